@@ -1,0 +1,1 @@
+"""rtlib clients package."""

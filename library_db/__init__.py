@@ -1,0 +1,1 @@
+"""rtlib library_db package."""

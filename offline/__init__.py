@@ -1,0 +1,1 @@
+"""rtlib offline package."""

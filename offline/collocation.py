@@ -1,0 +1,177 @@
+"""Legendre–Gauss–Lobatto (LGL) pseudospectral collocation (thesis §4.3).
+
+Trajectories are polynomials through their values at the LGL nodes of each mesh
+interval.  On one interval with N nodes τ₁ = −1 < … < τ_N = 1 (the roots of
+(1 − τ²) P'_{N−1}(τ)):
+
+* the quadrature ∫₋₁¹ p(τ) dτ ≈ Σ wᵢ p(τᵢ) is exact for degree ≤ 2N − 3,
+* the differentiation matrix D gives p'(τᵢ) = Σ_j D_ij p(τ_j) exactly for
+  degree ≤ N − 1,
+* barycentric Lagrange interpolation evaluates the polynomial anywhere.
+
+Several mesh intervals share their end nodes, so a trajectory over K intervals of
+N nodes has K(N − 1) + 1 distinct node values.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+from numpy.polynomial import legendre as npleg
+
+
+def lgl_nodes(n: int) -> np.ndarray:
+    """LGL nodes on [−1, 1], ascending: ±1 and the roots of P'_{n−1}."""
+    if n < 2:
+        raise ValueError(f"nodes: need at least 2 LGL nodes, got {n}")
+    coeffs = np.zeros(n)
+    coeffs[-1] = 1.0  # P_{n-1}
+    interior = npleg.legroots(npleg.legder(coeffs)) if n > 2 else np.array([])
+    return np.concatenate([[-1.0], np.sort(np.real(interior)), [1.0]])
+
+
+def lgl_weights(nodes: np.ndarray) -> np.ndarray:
+    """LGL quadrature weights wᵢ = 2 / (n(n − 1) P_{n−1}(τᵢ)²)."""
+    n = len(nodes)
+    coeffs = np.zeros(n)
+    coeffs[-1] = 1.0
+    p = npleg.legval(nodes, coeffs)
+    return 2.0 / (n * (n - 1) * p**2)
+
+
+def barycentric_weights(nodes: np.ndarray) -> np.ndarray:
+    """Barycentric weights λ_j = 1 / Π_{k≠j} (τ_j − τ_k), scaled to max |λ| = 1."""
+    diff = nodes[:, None] - nodes[None, :]
+    np.fill_diagonal(diff, 1.0)
+    lam = 1.0 / np.prod(diff, axis=1)
+    return lam / np.max(np.abs(lam))
+
+
+def differentiation_matrix(nodes: np.ndarray) -> np.ndarray:
+    """D with p'(τᵢ) = Σ_j D_ij p(τ_j), from barycentric weights (negative-sum trick)."""
+    lam = barycentric_weights(nodes)
+    diff = nodes[:, None] - nodes[None, :]
+    np.fill_diagonal(diff, 1.0)
+    d = (lam[None, :] / lam[:, None]) / diff
+    np.fill_diagonal(d, 0.0)
+    np.fill_diagonal(d, -d.sum(axis=1))
+    return d
+
+
+def interpolation_matrix(nodes: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Matrix L with p(points) = L @ p(nodes) (barycentric formula of the second kind)."""
+    points = np.atleast_1d(np.asarray(points, dtype=float))
+    lam = barycentric_weights(nodes)
+    diff = points[:, None] - nodes[None, :]
+    exact = np.isclose(diff, 0.0, atol=1e-14, rtol=0.0)
+    diff[exact] = 1.0
+    terms = lam[None, :] / diff
+    mat = terms / terms.sum(axis=1, keepdims=True)
+    rows = np.any(exact, axis=1)
+    mat[rows] = exact[rows].astype(float)
+    return mat
+
+
+@dataclass(frozen=True)
+class LGL:
+    """LGL transcription of a horizon [0, T]: ``nodes`` per interval, ``intervals`` pieces.
+
+    Parameters
+    ----------
+    nodes:
+        LGL nodes per mesh interval (N ≥ 2; thesis uses 30–50 on one interval).
+    intervals:
+        Number of equal mesh intervals; neighbouring intervals share their end node.
+    """
+
+    nodes: int = 30
+    intervals: int = 1
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.nodes, int) or self.nodes < 3:
+            raise ValueError(f"nodes: must be an integer ≥ 3, got {self.nodes!r}")
+        if not isinstance(self.intervals, int) or self.intervals < 1:
+            raise ValueError(f"intervals: must be an integer ≥ 1, got {self.intervals!r}")
+
+    @cached_property
+    def tau(self) -> np.ndarray:
+        """LGL nodes of one interval on [−1, 1]."""
+        return lgl_nodes(self.nodes)
+
+    @property
+    def n_points(self) -> int:
+        """Distinct node values over the whole mesh."""
+        return self.intervals * (self.nodes - 1) + 1
+
+    def times(self, horizon: float) -> np.ndarray:
+        """Node times on [0, horizon] for the whole mesh (shared end nodes once)."""
+        h = horizon / self.intervals
+        local = (self.tau + 1.0) * (h / 2.0)
+        pieces = [k * h + local[(1 if k else 0):] for k in range(self.intervals)]
+        return np.concatenate(pieces)
+
+    def quadrature(self, horizon: float) -> np.ndarray:
+        """Weights q with ∫₀ᵀ p dt ≈ q @ p(nodes) over the whole mesh."""
+        h = horizon / self.intervals
+        w = lgl_weights(self.tau) * (h / 2.0)
+        q = np.zeros(self.n_points)
+        for k in range(self.intervals):
+            s = k * (self.nodes - 1)
+            q[s : s + self.nodes] += w
+        return q
+
+    def derivative(self, horizon: float) -> np.ndarray:
+        """Block matrix D_T with ṗ(nodes) ≈ D_T @ p(nodes), one row per collocation row.
+
+        Each interval contributes its own N rows (so a shared end node is collocated
+        on both sides); the result has shape (intervals·N, n_points).
+        """
+        h = horizon / self.intervals
+        d = differentiation_matrix(self.tau) * (2.0 / h)
+        out = np.zeros((self.intervals * self.nodes, self.n_points))
+        for k in range(self.intervals):
+            s = k * (self.nodes - 1)
+            out[k * self.nodes : (k + 1) * self.nodes, s : s + self.nodes] = d
+        return out
+
+    def collocation_rows(self) -> np.ndarray:
+        """Node index (into the mesh points) of each row of :meth:`derivative`."""
+        return np.concatenate(
+            [k * (self.nodes - 1) + np.arange(self.nodes) for k in range(self.intervals)]
+        )
+
+    def interpolation(self, horizon: float, t: np.ndarray) -> np.ndarray:
+        """Matrix L with p(t) = L @ p(nodes); piecewise over the mesh, t clipped to [0, T]."""
+        t = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), 0.0, horizon)
+        return interpolation_matrix_mesh(self.nodes, self.intervals, horizon, t)
+
+
+def interpolation_matrix_mesh(nodes: int, intervals: int, horizon: float, t: np.ndarray) -> np.ndarray:
+    """Barycentric interpolation over a mesh of equal LGL intervals (see :class:`LGL`)."""
+    tau = lgl_nodes(nodes)
+    h = horizon / intervals
+    n_points = intervals * (nodes - 1) + 1
+    out = np.zeros((len(t), n_points))
+    k = np.minimum((t // h).astype(int), intervals - 1)
+    for j in np.unique(k):
+        rows = k == j
+        local = 2.0 * (t[rows] - j * h) / h - 1.0
+        s = j * (nodes - 1)
+        out[np.ix_(rows, np.arange(s, s + nodes))] = interpolation_matrix(tau, local)
+    return out
+
+
+def interpolate(node_times: np.ndarray, values: np.ndarray, t: np.ndarray, *, intervals: int = 1) -> np.ndarray:
+    """Evaluate node values (n_points × dim) at times ``t`` with the mesh interpolant.
+
+    ``node_times`` must be the times of an LGL mesh (as stored in a library); the
+    node count per interval is recovered from its length.
+    """
+    node_times = np.asarray(node_times, dtype=float)
+    values = np.asarray(values, dtype=float)
+    nodes = (len(node_times) - 1) // intervals + 1
+    horizon = float(node_times[-1] - node_times[0])
+    tt = np.clip(np.atleast_1d(np.asarray(t, dtype=float)) - node_times[0], 0.0, horizon)
+    return interpolation_matrix_mesh(nodes, intervals, horizon, tt) @ values
