@@ -1,0 +1,1 @@
+"""Alembic migration scripts of the library database (run through library_db.migrate)."""
