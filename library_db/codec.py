@@ -40,7 +40,7 @@ def encode(array, field: str = "array") -> tuple[bytes, list[int]]:
     arr = np.asarray(array)
     if arr.dtype.kind not in "biuf":
         raise CodecError(f"{field}: expected a real numeric array, got dtype {arr.dtype}")
-    arr = np.ascontiguousarray(arr, dtype=DTYPE)
+    arr = arr.astype(DTYPE, order="C", copy=False)  # (ascontiguousarray would turn 0-d into 1-d)
     return arr.tobytes(order="C"), list(arr.shape)
 
 
