@@ -1,0 +1,1 @@
+"""Closed-loop simulation harness: true plants, signals, controllers, scenarios, metrics, plots."""

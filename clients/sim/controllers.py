@@ -1,0 +1,260 @@
+"""Controllers behind one interface (thesis §4.4, §5.5, §6.2 baselines and ours).
+
+Every controller is called once per control step with the time and the observed
+plant state and returns the command; the harness times each call. RHC controllers
+replan every ``replan_period`` seconds (thesis: 0.1 s) and in between play their
+current plan's control at the elapsed time (open-loop within a period, as in the
+thesis's "apply the obtained control inputs for a fixed duration").
+
+* :class:`LQR` — infinite-horizon LQR on the linearisation at the equilibrium.
+* :class:`OnlineRHC` — replans with an offline solver built once
+  (``nominal`` / ``mcp`` / ``exchange``, single or multi-model problem). Its
+  ``warm`` mode chooses the initial guess of each solve: ``none`` (cold),
+  ``previous`` (the last plan) or ``library`` (the library's plan for the current
+  state — the "memory of motion" warm start).
+* :class:`LibraryRHC` — asks the library server over HTTP; either replans like
+  the others (plan from the query) or takes the server's ``u`` at every step.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from offline.collocation import interpolate
+
+
+@dataclass
+class ControllerStats:
+    """Bookkeeping a controller exposes for the metrics."""
+
+    replans: int = 0
+    failures: int = 0
+    solve_times: list[float] = field(default_factory=list)
+    iterations: list[int] = field(default_factory=list)
+    statuses: dict[str, int] = field(default_factory=dict)
+    out_of_domain: int = 0
+
+    def to_dict(self) -> dict:
+        it = np.asarray(self.iterations, float)
+        st = np.asarray(self.solve_times, float)
+        return {
+            "replans": self.replans,
+            "failures": self.failures,
+            "statuses": dict(self.statuses),
+            "out_of_domain": self.out_of_domain,
+            "iterations_mean": float(it.mean()) if it.size else None,
+            "iterations_total": int(it.sum()) if it.size else 0,
+            "solve_time_mean_s": float(st.mean()) if st.size else None,
+            "solve_time_total_s": float(st.sum()) if st.size else 0.0,
+        }
+
+
+class Controller:
+    """Interface: ``reset(t0, x0)`` before a run, ``control(t, x) -> u`` every step."""
+
+    name: str = "controller"
+
+    def __init__(self) -> None:
+        self.stats = ControllerStats()
+
+    def reset(self, t0: float, x0: np.ndarray) -> None:
+        self.stats = ControllerStats()
+
+    def control(self, t: float, x: np.ndarray) -> np.ndarray:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Release resources (HTTP connections)."""
+
+
+class LQR(Controller):
+    """u = −K x from the continuous ARE on the nominal model linearised at (x=0, u=0, w=0, θ_nominal).
+
+    The weights are the problem's: Q_x = Cᵀ Q C with C = ∂h/∂x, R from the spec.
+    """
+
+    name = "lqr"
+
+    def __init__(self, problem, q_reg: float = 0.0):
+        super().__init__()
+        import casadi as ca
+        from scipy.linalg import solve_continuous_are
+
+        m = problem.nominal
+        x = ca.SX.sym("x", m.nx)
+        u = ca.SX.sym("u", problem.nu)
+        w = ca.SX.sym("w", problem.nw)
+        th = problem.theta_nominal
+        fx = m.f(x, u, w, th, 0.0)
+        jac = ca.Function("linearise", [x, u, w], [ca.jacobian(fx, x), ca.jacobian(fx, u), ca.jacobian(m.h(x), x)])
+        A, B, C = (np.asarray(v, float) for v in jac(np.zeros(m.nx), np.zeros(problem.nu), np.zeros(problem.nw)))
+        Qx = C.T @ problem.Q @ C + q_reg * np.eye(m.nx)
+        R = problem.R
+        self.A, self.B = A, B
+        self.P = solve_continuous_are(A, B, Qx, R)
+        self.K = np.linalg.solve(R, B.T @ self.P)
+        eig = np.linalg.eigvals(A - B @ self.K)
+        if not np.all(eig.real < 0):
+            raise ValueError(f"problem: LQR on the linearisation is not stabilising (closed-loop eigenvalues {eig})")
+
+    def control(self, t, x):
+        return -self.K @ x
+
+
+class _Planner(Controller):
+    """Shared RHC logic: replan on a period, play the plan in between."""
+
+    def __init__(self, replan_period: float, control_period: float = 0.01):
+        super().__init__()
+        if not replan_period > 0:
+            raise ValueError(f"replan_period: must be > 0, got {replan_period}")
+        if not control_period > 0:
+            raise ValueError(f"control_period: must be > 0, got {control_period}")
+        self.replan_period = replan_period
+        self.control_period = control_period
+        self._plan: tuple[np.ndarray, np.ndarray] | None = None
+        self._table: np.ndarray | None = None
+        self._t_plan = -np.inf
+
+    def reset(self, t0, x0):
+        super().reset(t0, x0)
+        self._plan = None
+        self._t_plan = -np.inf
+
+    def _due(self, t: float) -> bool:
+        return t >= self._t_plan + self.replan_period - 1e-9
+
+    def _set_plan(self, t: float, tn: np.ndarray, un: np.ndarray) -> None:
+        """Adopt a plan at time t; its control is tabulated once on the control grid of
+        the coming replan period (barycentric evaluation is cheap per call but not free)."""
+        self._plan = (np.asarray(tn, float), np.asarray(un, float))
+        self._t_plan = t
+        n = int(np.ceil(self.replan_period / self.control_period - 1e-9)) + 2
+        self._table = interpolate(self._plan[0], self._plan[1], np.arange(n) * self.control_period)
+
+    def _play(self, t: float, nu: int) -> np.ndarray:
+        if self._plan is None:
+            return np.zeros(nu)
+        s = t - self._t_plan
+        j = int(round(s / self.control_period))
+        if abs(j * self.control_period - s) < 1e-9 and 0 <= j < len(self._table):
+            return self._table[j]
+        tn, un = self._plan
+        return interpolate(tn, un, [s])[0]
+
+    def _count(self, status: str) -> None:
+        self.stats.statuses[status] = self.stats.statuses.get(status, 0) + 1
+
+
+class OnlineRHC(_Planner):
+    """RHC that solves its trajectory optimisation online at every replan.
+
+    Parameters
+    ----------
+    problem:
+        The RobustProblem the controller believes in (single or multi-model).
+    solver:
+        A solver spec from ``offline.solvers.make_solver``; built once here.
+    warm:
+        ``"none"``, ``"previous"`` or ``"library"`` (needs ``client`` and ``library``).
+    """
+
+    def __init__(self, name: str, problem, solver, replan_period: float = 0.1, warm: str = "previous",
+                 client=None, library: str | None = None, control_period: float = 0.01):
+        super().__init__(replan_period, control_period)
+        if warm not in ("none", "previous", "library"):
+            raise ValueError(f"warm: must be one of none, previous, library; got {warm!r}")
+        if warm == "library" and (client is None or library is None):
+            raise ValueError("warm: 'library' needs a LibraryClient and a library name")
+        self.name = name
+        self.problem = problem
+        self.built = solver.build(problem)
+        self.warm = warm
+        self.client = client
+        self.library = library
+        self._last = None
+
+    def reset(self, t0, x0):
+        super().reset(t0, x0)
+        self._last = None
+
+    def _library_guess(self, x: np.ndarray):
+        from offline.solution import Solution
+
+        q = self.client.query(self.library, x)
+        if not q.in_domain:
+            self.stats.out_of_domain += 1
+        t, u, xs = q.plan.arrays()
+        pr = self.problem
+        traj = self.client.trajectory(self.library, q.neighbors[0].id) if q.neighbors else None
+        if traj is not None and len(traj.t) == len(t):
+            w, th = np.asarray(traj.w, float), np.asarray(traj.theta, float)
+        else:
+            w, th = np.zeros((len(t), pr.nw)), np.tile(pr.theta_nominal, (len(t), 1))
+        cost = traj.cost if traj is not None and traj.cost is not None else 0.0
+        return Solution(solver="library", x0=np.asarray(x, float), t=t, x=[xs], u=u, w=w, theta=th, cost=cost)
+
+    def control(self, t, x):
+        if self._due(t):
+            if self.warm == "library":
+                guess = self._library_guess(x)
+            elif self.warm == "previous":
+                guess = self._last
+            else:
+                guess = None
+            sol = self.built.solve(x, warm_start=guess)
+            self.stats.replans += 1
+            self.stats.solve_times.append(sol.solve_time_s)
+            self.stats.iterations.append(sol.iterations)
+            self._count(sol.status)
+            if sol.success:
+                self._set_plan(t, sol.t, sol.u)
+                self._last = sol
+            else:
+                # Keep playing the old plan (if any) rather than stopping; a failure is
+                # counted and reported, never hidden.
+                self.stats.failures += 1
+                if self._plan is None:
+                    self._t_plan = t
+        return self._play(t, self.problem.nu)
+
+
+class LibraryRHC(_Planner):
+    """RHC from the trajectory library over HTTP.
+
+    ``per_step=True`` queries at every control step and applies the server's ``u``
+    (the blended control at the current state); otherwise the query's plan is played
+    for a replan period like the online controllers.
+    """
+
+    def __init__(self, client, library: str, nu: int, replan_period: float = 0.1, per_step: bool = False,
+                 k: int | None = None, method: str | None = None, name: str = "library-rhc",
+                 control_period: float = 0.01):
+        super().__init__(replan_period, control_period)
+        self.name = name
+        self.client = client
+        self.library = library
+        self.nu = nu
+        self.per_step = per_step
+        self.k = k
+        self.method = method
+
+    def control(self, t, x):
+        if self.per_step or self._due(t):
+            t0 = time.perf_counter()
+            q = self.client.query(self.library, x, k=self.k, method=self.method)
+            self.stats.solve_times.append(time.perf_counter() - t0)
+            self.stats.replans += 1
+            if not q.in_domain:
+                self.stats.out_of_domain += 1
+            if self.per_step:
+                return q.u_array
+            tn, un, _ = q.plan.arrays()
+            self._set_plan(t, tn, un)
+        return self._play(t, self.nu)
+
+    def close(self):
+        self.client.close()

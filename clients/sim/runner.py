@@ -1,0 +1,256 @@
+"""Run one scenario with one controller in closed loop; metrics and the JSON record.
+
+Metrics (per run):
+
+* ``success`` — all plant states stay within ``±state_limit`` and end within
+  ``final_tol`` of the equilibrium (the run stops early once a state leaves the limit);
+* ``cost`` — J = ½∫(‖h(x)‖²_Q + ‖u‖²_R) dt + ½ x(T)ᵀ P x(T), the part of the thesis's
+  objective a controller is responsible for (the −γ²‖w‖² term is in ``cost_game``);
+* ``max_deviation`` (max ‖x‖∞), ``final_error``, ``control_effort`` (∫‖u‖² dt);
+* ``step_time_p50_ms`` / ``p99_ms`` — wall time of each controller call.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from clients.sim.controllers import LQR, Controller, LibraryRHC, OnlineRHC
+from clients.sim.plants import Actuator, TrueSystem, make_plant
+from clients.sim.scenarios import CONTROLLERS, Scenario
+
+
+def controller_problem(scenario: Scenario, variant: str = "single"):
+    """The RobustProblem the scenario's controllers use (system defaults + overrides)."""
+    from offline.systems import get_system
+
+    return get_system(scenario.system).problem(variant, **scenario.problem)
+
+
+@dataclass
+class Context:
+    """What controllers may need besides the scenario: a library server."""
+
+    client: object | None = None  # LibraryClient
+    library: str | None = None
+    problems: dict = field(default_factory=dict)  # cache of built problems by variant
+
+    def problem(self, scenario: Scenario, variant: str = "single"):
+        key = (scenario.system, variant, json.dumps(scenario.problem, sort_keys=True))
+        if key not in self.problems:
+            self.problems[key] = controller_problem(scenario, variant)
+        return self.problems[key]
+
+
+def build_controller(name: str, scenario: Scenario, ctx: Context | None = None) -> Controller:
+    """A controller by name (see :data:`clients.sim.scenarios.CONTROLLERS`)."""
+    from offline.solvers import make_solver
+
+    ctx = ctx or Context()
+    cs = scenario.controllers
+    rp = scenario.replan_period
+    cp = scenario.control_period
+    if name not in CONTROLLERS:
+        raise ValueError(f"controller: unknown controller {name!r}; known: {', '.join(CONTROLLERS)}")
+    if name == "lqr":
+        return LQR(ctx.problem(scenario))
+    if name in ("library-rhc", "library-rhc-step", "warm-rhc") and (ctx.client is None or ctx.library is None):
+        raise ValueError(f"controller: {name!r} needs a library server (--server URL --library NAME)")
+    if name == "library-rhc":
+        return LibraryRHC(ctx.client, ctx.library, ctx.problem(scenario).nu, rp, per_step=False,
+                          k=cs.library_k, method=cs.library_method, name=name, control_period=cp)
+    if name == "library-rhc-step":
+        return LibraryRHC(ctx.client, ctx.library, ctx.problem(scenario).nu, rp, per_step=True,
+                          k=cs.library_k, method=cs.library_method, name=name, control_period=cp)
+    opts = dict(cs.solver_options)
+    if name == "nominal-rhc":
+        return OnlineRHC(name, ctx.problem(scenario), make_solver("nominal", **opts), rp, control_period=cp)
+    if name in ("robust-rhc", "robust-rhc-cold", "warm-rhc"):
+        warm = {"robust-rhc": "previous", "robust-rhc-cold": "none", "warm-rhc": "library"}[name]
+        return OnlineRHC(name, ctx.problem(scenario), make_solver(cs.robust_solver, **opts), rp, warm=warm,
+                         client=ctx.client, library=ctx.library, control_period=cp)
+    variant = {"mm-theta-rhc": "mm_theta", "mm-filter-rhc": "mm_filter"}[name]
+    return OnlineRHC(name, ctx.problem(scenario, variant), make_solver(cs.robust_solver, **opts), rp, control_period=cp)
+
+
+def build_true_system(scenario: Scenario, ctx: Context | None = None) -> TrueSystem:
+    ctx = ctx or Context()
+    pr = ctx.problem(scenario)
+    plant = make_plant(scenario.system, **scenario.plant_options)
+    lo, hi = pr.bounds("u")
+    if not scenario.actuator.saturate:
+        lo, hi = np.full_like(lo, -np.inf), np.full_like(hi, np.inf)
+    act = Actuator(lo, hi, scenario.actuator.delay_s, scenario.actuator.lowpass_hz, scenario.actuator.lowpass_zeta)
+    solution = None
+    if "worst_case" in (scenario.disturbance.kind, scenario.theta.kind):
+        solution = worst_case_solution(scenario, ctx)
+    w = scenario.disturbance.build(plant.nw, solution=solution, field="w")
+    if scenario.theta.kind == "none":
+        from clients.sim.signals import ConstantSignal
+
+        th = ConstantSignal(value=list(pr.theta_nominal)).build(plant.ntheta)
+    else:
+        th = scenario.theta.build(plant.ntheta, solution=solution, field="theta")
+    return TrueSystem(plant, act, w, th, pr.Q, pr.R, max_step=scenario.max_step)
+
+
+def worst_case_solution(scenario: Scenario, ctx: Context):
+    """The open-loop worst-case (w, θ) of a robust solve from the scenario's x0."""
+    from offline.solvers import make_solver
+
+    spec = scenario.disturbance if scenario.disturbance.kind == "worst_case" else scenario.theta
+    sol = make_solver(spec.solver, certify=False).build(ctx.problem(scenario)).solve(scenario.x0)
+    if not sol.success:
+        raise RuntimeError(f"disturbance: the robust solve for the worst-case signal failed: {sol.message}")
+    return sol
+
+
+@dataclass
+class RunRecord:
+    """Everything about one closed-loop run (saved as JSON)."""
+
+    scenario: dict
+    controller: str
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    w: np.ndarray
+    theta: np.ndarray
+    step_time_s: np.ndarray
+    metrics: dict
+    controller_stats: dict
+    wall_time_s: float
+
+    def to_dict(self) -> dict:
+        return {
+            "scenario": self.scenario,
+            "controller": self.controller,
+            "metrics": self.metrics,
+            "controller_stats": self.controller_stats,
+            "wall_time_s": self.wall_time_s,
+            "t": self.t.tolist(),
+            "x": self.x.tolist(),
+            "u": self.u.tolist(),
+            "w": self.w.tolist(),
+            "theta": self.theta.tolist(),
+            "step_time_s": self.step_time_s.tolist(),
+        }
+
+    def save(self, path: Path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(_clean(self.to_dict())))
+        return path
+
+    @classmethod
+    def load(cls, path: Path) -> "RunRecord":
+        d = json.loads(Path(path).read_text())
+        arr = {k: np.asarray(d[k], float) for k in ("t", "x", "u", "w", "theta", "step_time_s")}
+        return cls(scenario=d["scenario"], controller=d["controller"], metrics=d["metrics"],
+                   controller_stats=d["controller_stats"], wall_time_s=d["wall_time_s"], **arr)
+
+
+def _clean(obj):
+    if isinstance(obj, float):
+        return obj if np.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_clean(v) for v in obj]
+    return obj
+
+
+def simulate(scenario: Scenario, controller: Controller, ctx: Context | None = None,
+             system: TrueSystem | None = None) -> RunRecord:
+    """Run ``controller`` on the scenario's true system; returns the record with metrics."""
+    ctx = ctx or Context()
+    system = system or build_true_system(scenario, ctx)
+    pr = ctx.problem(scenario)
+    dt = scenario.control_period
+    n_steps = int(round(scenario.duration / dt))
+    limit = np.broadcast_to(np.asarray(scenario.success.state_limit, float), (system.plant.nx,))
+    xfull = system.reset(scenario.x0)
+    controller.reset(0.0, system.observe(xfull))
+    ts, xs, us, ws, ths, times = [], [], [], [], [], []
+    z_cost = u_cost = w_energy = 0.0
+    reason = ""
+    wall0 = time.perf_counter()
+    t = 0.0
+    for k in range(n_steps):
+        t = k * dt
+        x = system.observe(xfull)
+        c0 = time.perf_counter()
+        u = np.asarray(controller.control(t, x), float).reshape(system.plant.nu)
+        times.append(time.perf_counter() - c0)
+        u = system.actuator.saturate(u)
+        ts.append(t)
+        xs.append(x)
+        us.append(u)
+        ws.append(system.disturbance.value(t, x))
+        ths.append(system.theta.value(t, x))
+        with np.errstate(over="ignore", invalid="ignore"):
+            xfull, inc = system.step(t, xfull, u, dt)
+        z_cost += inc.z_cost
+        u_cost += inc.u_cost
+        w_energy += inc.w_energy
+        xn = system.observe(xfull)
+        if not np.all(np.isfinite(xn)):
+            reason = f"state became non-finite at t = {t + dt:.3f} s"
+            break
+        if np.any(np.abs(xn) > limit):
+            i = int(np.argmax(np.abs(xn) / limit))
+            reason = f"{system.plant.state_names[i]} left ±{limit[i]:g} at t = {t + dt:.3f} s"
+            break
+    t_end = t + dt
+    x_end = system.observe(xfull)
+    ts.append(t_end)
+    xs.append(x_end)
+    wall = time.perf_counter() - wall0
+    X = np.asarray(xs)
+    finite = np.all(np.isfinite(x_end))
+    final_error = float(np.max(np.abs(x_end))) if finite else float("inf")
+    if not reason and final_error > scenario.success.final_tol:
+        reason = f"final error {final_error:.3g} > final_tol {scenario.success.final_tol:g}"
+    P = pr.spec.P_scale * pr.nominal.P
+    terminal = 0.5 * float(x_end @ P @ x_end) if finite else float("inf")
+    st = np.asarray(times)
+    metrics = {
+        "success": not reason,
+        "reason": reason or "ok",
+        "t_end": t_end,
+        "cost": z_cost + u_cost + terminal,
+        "cost_game": z_cost + u_cost + terminal - 0.5 * pr.gamma**2 * w_energy,
+        "max_deviation": float(np.nanmax(np.abs(X))) if X.size else float("nan"),
+        "final_error": final_error,
+        # commands are held for a control period, so the integral is an exact sum
+        "control_effort": float(np.sum(np.asarray(us) ** 2) * dt),
+        "disturbance_energy": w_energy,
+        "step_time_p50_ms": float(np.percentile(st, 50) * 1e3),
+        "step_time_p99_ms": float(np.percentile(st, 99) * 1e3),
+        "step_time_mean_ms": float(st.mean() * 1e3),
+        "step_time_max_ms": float(st.max() * 1e3),
+        "steps": len(st),
+    }
+    return RunRecord(
+        scenario=scenario.model_dump(mode="json"),
+        controller=controller.name,
+        t=np.asarray(ts),
+        x=X,
+        u=np.asarray(us),
+        w=np.asarray(ws),
+        theta=np.asarray(ths),
+        step_time_s=st,
+        metrics=metrics,
+        controller_stats=controller.stats.to_dict(),
+        wall_time_s=wall,
+    )
+
+
+def run(scenario: Scenario, controller_name: str, ctx: Context | None = None) -> RunRecord:
+    ctx = ctx or Context()
+    ctrl = build_controller(controller_name, scenario, ctx)
+    return simulate(scenario, ctrl, ctx)

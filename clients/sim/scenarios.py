@@ -1,0 +1,211 @@
+"""Named, versioned closed-loop scenarios (pydantic; they round-trip through JSON).
+
+A scenario fixes everything about a run except the controller: the true plant and
+its initial state, disturbance, true parameter signal, unmodelled actuator dynamics,
+timing (duration, control period, replan period), the success test, and the
+settings of the controllers' own problems. Its key is ``name@vN``; changing a
+scenario's numbers means adding a new version, so stored results stay comparable.
+
+The toy2d scenarios follow thesis §3.4/§4.4/§5.5: x₀ = (1, 1) (§3.4), true
+θ(t) = 0.01 sin t, 10 s runs, replan every 0.1 s. The amplitude and frequency of the
+"sinusoidal disturbance" are not given in the thesis; we use w = sin t.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from clients.sim.signals import ConstantSignal, NoSignal, SignalSpec, SinusoidSignal, StateFeedbackSignal
+
+ControllerName = Literal[
+    "lqr", "nominal-rhc", "robust-rhc", "robust-rhc-cold", "mm-theta-rhc", "mm-filter-rhc",
+    "library-rhc", "library-rhc-step", "warm-rhc",
+]
+CONTROLLERS: tuple[str, ...] = ControllerName.__args__  # type: ignore[attr-defined]
+
+
+class _Spec(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class ActuatorSpec(_Spec):
+    """Unmodelled input dynamics between the controller and the plant."""
+
+    saturate: bool = Field(True, description="Clip commands to the problem's control bounds (actuator limit).")
+    delay_s: float = Field(0.0, ge=0, description="Pure input delay in seconds.")
+    lowpass_hz: float | None = Field(None, gt=0, description="Cutoff of a 2nd-order input low-pass filter; None = no filter.")
+    lowpass_zeta: float = Field(1.0, gt=0, description="Damping ratio of the input filter.")
+
+
+class SuccessSpec(_Spec):
+    """A run succeeds if every state stays within ±state_limit and ends within final_tol of 0."""
+
+    state_limit: list[float] = Field(description="Bound on |x_i| over the whole run (one value broadcasts).")
+    final_tol: float = Field(gt=0, description="Bound on max_i |x_i(T)| at the end of the run.")
+
+
+class ControllerSettings(_Spec):
+    """How the scenario's controllers are configured."""
+
+    robust_solver: Literal["mcp", "exchange"] = Field("exchange", description="Online robust solver.")
+    solver_options: dict[str, float | int | bool] = Field(
+        default_factory=lambda: {"certify": False, "max_iter": 300},
+        description="Options of the online solvers (certification is off: a controller needs u, not a certificate).",
+    )
+    library_k: int | None = Field(None, ge=1, description="Neighbours per library query (server default if None).")
+    library_method: Literal["nearest", "idw", "tangent"] | None = Field(None, description="Library blending method.")
+
+
+class Scenario(_Spec):
+    """One closed-loop experiment without its controller."""
+
+    name: str = Field(description="Scenario name, e.g. 'toy2d-sine-w'.")
+    version: int = Field(1, ge=1, description="Bumped whenever a number changes.")
+    description: str = ""
+    thesis_ref: str = Field("", description="Thesis figure/table this reproduces.")
+    system: str = Field(description="Registered system (plant and controller models).")
+    problem: dict[str, Any] = Field(default_factory=dict, description="ProblemSpec overrides for the controllers' problems.")
+    x0: list[float] = Field(description="Initial plant state.")
+    duration: float = Field(gt=0, description="Simulated time in seconds.")
+    control_period: float = Field(0.01, gt=0, description="Controller call period in seconds (zero-order hold).")
+    replan_period: float = Field(0.1, gt=0, description="RHC replan period in seconds (thesis: 0.1 s).")
+    max_step: float = Field(1e-3, gt=0, description="Largest RK4 step of the plant integration.")
+    disturbance: SignalSpec = Field(default_factory=NoSignal, description="w(t, x) acting on the true plant.")
+    theta: SignalSpec = Field(default_factory=NoSignal, description="True θ(t); 'none' = nominal θ.")
+    actuator: ActuatorSpec = Field(default_factory=ActuatorSpec)
+    plant_options: dict[str, float] = Field(default_factory=dict, description="True-plant parameters (gravity, mass scale…).")
+    success: SuccessSpec
+    controllers: ControllerSettings = Field(default_factory=ControllerSettings)
+    default_controllers: list[ControllerName] = Field(
+        default_factory=lambda: ["lqr", "robust-rhc", "library-rhc"], description="Controllers the report runs."
+    )
+    library_variant: str = Field("single", description="Problem variant a library for this scenario must have.")
+
+    @model_validator(mode="after")
+    def _check(self) -> "Scenario":
+        if self.replan_period < self.control_period - 1e-12:
+            raise ValueError(f"replan_period: {self.replan_period} is shorter than control_period {self.control_period}")
+        if self.max_step > self.control_period + 1e-12:
+            raise ValueError(f"max_step: {self.max_step} is longer than control_period {self.control_period}")
+        return self
+
+    @property
+    def key(self) -> str:
+        return f"{self.name}@v{self.version}"
+
+    def with_(self, **changes) -> "Scenario":
+        """A modified copy (validated); for tests, sweeps and smoke runs."""
+        data = self.model_dump()
+        data.update(changes)
+        return Scenario.model_validate(data)
+
+    def to_json(self) -> str:
+        return json.dumps(self.model_dump(mode="json"), sort_keys=True, indent=2)
+
+    @classmethod
+    def from_json(cls, text: str) -> "Scenario":
+        return cls.model_validate_json(text)
+
+
+_THETA_TRUE = SinusoidSignal(amplitude=[0.01], omega=[1.0])
+_TOY2D_OK = SuccessSpec(state_limit=[5.0], final_tol=0.05)
+
+_ALL: list[Scenario] = [
+    Scenario(
+        name="toy2d-optimal-w",
+        description="toy2d RHC under the game's optimal disturbance w = x2^2, true theta = 0.01 sin t",
+        thesis_ref="Fig. 4.2(a)",
+        system="toy2d",
+        x0=[1.0, 1.0],
+        duration=10.0,
+        disturbance=StateFeedbackSignal(index=1, power=2.0, coef=1.0),
+        theta=_THETA_TRUE,
+        success=_TOY2D_OK,
+        default_controllers=["lqr", "nominal-rhc", "robust-rhc", "library-rhc", "library-rhc-step", "warm-rhc"],
+    ),
+    Scenario(
+        name="toy2d-sine-w",
+        description="toy2d RHC under a sinusoidal disturbance w = sin t, true theta = 0.01 sin t",
+        thesis_ref="Fig. 4.2(b)",
+        system="toy2d",
+        x0=[1.0, 1.0],
+        duration=10.0,
+        disturbance=SinusoidSignal(amplitude=[1.0], omega=[1.0]),
+        theta=_THETA_TRUE,
+        success=_TOY2D_OK,
+        default_controllers=["lqr", "nominal-rhc", "robust-rhc", "library-rhc", "library-rhc-step", "warm-rhc"],
+    ),
+    Scenario(
+        name="toy2d-mm-nominal",
+        description="multi-model set 1 (theta signals) vs set 2 (input filter) on the nominal plant, w = x2^2",
+        thesis_ref="Fig. 5.5(a)",
+        system="toy2d",
+        x0=[1.0, 1.0],
+        duration=10.0,
+        disturbance=StateFeedbackSignal(index=1, power=2.0, coef=1.0),
+        theta=_THETA_TRUE,
+        success=_TOY2D_OK,
+        default_controllers=["lqr", "mm-theta-rhc", "mm-filter-rhc"],
+        library_variant="mm_filter",
+    ),
+    Scenario(
+        name="toy2d-mm-true",
+        description="multi-model set 1 vs set 2 on the 'true' plant with a 10 Hz input low-pass filter, w = x2^2",
+        thesis_ref="Fig. 5.5(b)",
+        system="toy2d",
+        x0=[1.0, 1.0],
+        duration=10.0,
+        disturbance=StateFeedbackSignal(index=1, power=2.0, coef=1.0),
+        theta=_THETA_TRUE,
+        actuator=ActuatorSpec(lowpass_hz=10.0, lowpass_zeta=1.0),
+        success=_TOY2D_OK,
+        default_controllers=["lqr", "mm-theta-rhc", "mm-filter-rhc"],
+        library_variant="mm_filter",
+    ),
+    Scenario(
+        name="toy2d-nodist",
+        description="toy2d from x0 = (1, 1) with no disturbance and nominal theta (sanity baseline)",
+        thesis_ref="Fig. 3.2(b) setting",
+        system="toy2d",
+        x0=[1.0, 1.0],
+        duration=10.0,
+        disturbance=NoSignal(),
+        theta=ConstantSignal(value=[0.0]),
+        success=_TOY2D_OK,
+    ),
+]
+
+SCENARIOS: dict[str, dict[int, Scenario]] = {}
+for _s in _ALL:
+    SCENARIOS.setdefault(_s.name, {})[_s.version] = _s
+
+
+def register_scenario(scenario: Scenario) -> None:
+    versions = SCENARIOS.setdefault(scenario.name, {})
+    if scenario.version in versions and versions[scenario.version] != scenario:
+        raise ValueError(f"version: {scenario.key} is already registered with different numbers; bump the version")
+    versions[scenario.version] = scenario
+
+
+def scenario_names() -> list[str]:
+    return sorted(SCENARIOS)
+
+
+def get_scenario(name: str) -> Scenario:
+    """``name`` (latest version) or ``name@vN``; unknown names list the known ones."""
+    base, _, ver = name.partition("@")
+    if base not in SCENARIOS:
+        raise ValueError(f"scenario: unknown scenario {base!r}; known: {', '.join(scenario_names())}")
+    versions = SCENARIOS[base]
+    if not ver:
+        return versions[max(versions)]
+    try:
+        v = int(ver.lstrip("v"))
+    except ValueError:
+        raise ValueError(f"scenario: bad version {ver!r} in {name!r}; use name@vN") from None
+    if v not in versions:
+        raise ValueError(f"scenario: {base} has no version {v}; known: {', '.join(f'v{k}' for k in sorted(versions))}")
+    return versions[v]

@@ -1,0 +1,125 @@
+"""Closed-loop harness: LQR on toy2d, scenario configs, metrics, records and plots."""
+
+import json
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from clients.sim.controllers import LQR, Controller
+from clients.sim.runner import Context, RunRecord, build_controller, run, simulate
+from clients.sim.scenarios import SCENARIOS, Scenario, get_scenario, scenario_names
+from clients.sim.signals import NoSignal, SinusoidSignal
+
+
+def _short(name="toy2d-nodist", **changes):
+    return get_scenario(name).with_(**changes)
+
+
+def test_lqr_gain_matches_the_riccati_equation():
+    ctx = Context()
+    sc = _short()
+    lqr = LQR(ctx.problem(sc))
+    A, B, P, K = lqr.A, lqr.B, lqr.P, lqr.K
+    np.testing.assert_allclose(A, [[0, 1], [-1, 0]], atol=1e-12)  # toy2d linearised at 0
+    np.testing.assert_allclose(B, [[0], [1]], atol=1e-12)
+    Qx = np.diag([0.0, 1.0])  # h = x2, Q = 1
+    res = A.T @ P + P @ A - P @ B @ B.T @ P + Qx
+    np.testing.assert_allclose(res, 0.0, atol=1e-10)
+    assert np.all(np.linalg.eigvals(A - B @ K).real < 0)
+
+
+def test_lqr_stabilises_toy2d_from_a_small_state():
+    sc = _short(x0=[0.2, -0.1], duration=12.0, success={"state_limit": [1.0], "final_tol": 0.01})
+    rec = run(sc, "lqr")
+    assert rec.metrics["success"], rec.metrics["reason"]
+    assert rec.metrics["final_error"] < 0.01
+    # and the state really decays (not just ends small by chance)
+    norms = np.linalg.norm(rec.x, axis=1)
+    assert norms[-1] < 0.1 * norms[0]
+
+
+class _Zero(Controller):
+    name = "zero"
+
+    def control(self, t, x):
+        return np.zeros(1)
+
+
+def test_uncontrolled_toy2d_fails_under_optimal_disturbance():
+    """The success test can fail: without control, w = x2^2 keeps toy2d from settling."""
+    sc = _short("toy2d-optimal-w", duration=5.0)
+    rec = simulate(sc, _Zero(), Context())
+    assert not rec.metrics["success"]
+
+
+def test_metrics_cost_matches_an_independent_sum():
+    sc = _short(x0=[0.5, 0.5], duration=3.0)
+    rec = run(sc, "lqr")
+    dt = sc.control_period
+    # Trapezoid on the 10 ms samples of h(x) = x2 plus exact ZOH sum of u; terminal ½‖x(T)‖².
+    z = rec.x[:, 1]
+    approx = 0.5 * np.trapezoid(z**2, rec.t) + 0.5 * np.sum(rec.u[:, 0] ** 2) * dt + 0.5 * rec.x[-1] @ rec.x[-1]
+    assert rec.metrics["cost"] == pytest.approx(approx, rel=1e-3)
+    assert rec.metrics["control_effort"] == pytest.approx(np.sum(rec.u[:, 0] ** 2) * dt, rel=1e-12)
+    assert rec.metrics["steps"] == 300
+    assert rec.metrics["step_time_p99_ms"] >= rec.metrics["step_time_p50_ms"] > 0
+
+
+def test_saturation_is_applied():
+    sc = _short(x0=[1.4, 1.4], duration=1.0)
+    rec = run(sc, "lqr")
+    assert np.max(np.abs(rec.u)) <= 0.5 + 1e-12  # toy2d |u| ≤ 0.5 (thesis §4.4)
+    assert np.max(np.abs(rec.u)) == pytest.approx(0.5)
+
+
+def test_record_round_trips(tmp_path):
+    rec = run(_short(duration=0.5), "lqr")
+    path = rec.save(tmp_path / "run.json")
+    back = RunRecord.load(path)
+    np.testing.assert_allclose(back.x, rec.x)
+    assert back.metrics == json.loads(json.dumps(rec.metrics))
+    assert Scenario.model_validate(back.scenario) == _short(duration=0.5)
+
+
+@pytest.mark.parametrize("name", scenario_names())
+def test_every_registered_scenario_round_trips(name):
+    for sc in SCENARIOS[name].values():
+        text = sc.to_json()
+        back = Scenario.from_json(text)
+        assert back == sc
+        assert back.to_json() == text
+        assert get_scenario(sc.key) == sc
+
+
+def test_scenario_errors_name_the_field():
+    with pytest.raises(ValueError, match="unknown scenario 'nope'"):
+        get_scenario("nope")
+    with pytest.raises(ValueError, match="no version 99"):
+        get_scenario("toy2d-sine-w@v99")
+    with pytest.raises(ValidationError, match="replan_period"):
+        _short(replan_period=0.001)
+    with pytest.raises(ValidationError, match="extra"):
+        Scenario.model_validate({**_short().model_dump(), "bogus": 1})
+    with pytest.raises(ValidationError, match="kind"):
+        _short(disturbance={"kind": "laser", "amplitude": [1.0]})
+    with pytest.raises(ValueError, match="controller: unknown controller"):
+        build_controller("pid", _short())
+    with pytest.raises(ValueError, match="needs a library server"):
+        build_controller("library-rhc", _short())
+
+
+def test_signal_specs_round_trip_inside_a_scenario():
+    sc = _short(disturbance=SinusoidSignal(amplitude=[0.3], omega=[2.0], phase=[0.1]).model_dump(),
+                theta=NoSignal().model_dump())
+    back = Scenario.from_json(sc.to_json())
+    assert back.disturbance == SinusoidSignal(amplitude=[0.3], omega=[2.0], phase=[0.1])
+
+
+def test_plots_are_written(tmp_path):
+    from clients.sim.plots import plot_phase, plot_scenario
+
+    recs = [run(_short(duration=0.5), "lqr"), simulate(_short(duration=0.5), _Zero(), Context())]
+    paths = plot_scenario(recs, tmp_path, "toy2d-nodist") + [plot_phase(recs, tmp_path / "phase.png")]
+    for p in paths:
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
