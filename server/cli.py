@@ -1,0 +1,49 @@
+"""``rtlib serve``: run the query server with uvicorn (imports stay inside the command)."""
+
+from __future__ import annotations
+
+from typing import Annotated, Optional
+
+import typer
+
+
+def serve(
+    db: Annotated[str, typer.Option("--db", help="Library database: SQLite file path or SQLAlchemy URL.", envvar="RTLIB_DB")] = "library.db",
+    host: Annotated[str, typer.Option(help="Bind address (loopback by default).", envvar="RTLIB_HOST")] = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="TCP port.", envvar="RTLIB_PORT")] = 8000,
+    library: Annotated[Optional[list[str]], typer.Option("--library", help="Serve only this library (repeatable).")] = None,
+    reload_interval: Annotated[
+        Optional[float], typer.Option(help="Seconds between database polls for new trajectories; 0 disables. [default: 2]")
+    ] = None,
+    method: Annotated[Optional[str], typer.Option(help="Default interpolation method: nearest, idw or tangent.")] = None,
+    algorithm: Annotated[Optional[str], typer.Option(help="Neighbour backend: kd_tree (scikit-learn), ckdtree (scipy) or brute.")] = None,
+    max_batch: Annotated[Optional[int], typer.Option(help="Most states per batch query. [default: 1024]")] = None,
+    log_level: Annotated[str, typer.Option(help="uvicorn log level.")] = "info",
+) -> None:
+    """Serve trajectory libraries over HTTP (see DESIGN.md for the routes).
+
+    Other settings are read from RTLIB_* environment variables (server/settings.py).
+    """
+    import uvicorn
+    from pydantic import ValidationError
+
+    from server.app import create_app
+    from server.settings import Settings
+
+    given = {
+        "db": db,
+        "host": host,
+        "port": port,
+        "libraries": library or None,
+        "reload_interval_s": reload_interval,
+        "default_method": method,
+        "algorithm": algorithm,
+        "max_batch": max_batch,
+        "log_level": log_level,
+    }
+    try:
+        settings = Settings(**{k: v for k, v in given.items() if v is not None})
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        raise typer.BadParameter(f"{'.'.join(str(p) for p in err['loc'])}: {err['msg']}") from None
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level=settings.log_level)
