@@ -154,7 +154,8 @@ def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError):
         errors = [{"loc": list(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", "")} for e in exc.errors()]
-        detail = "; ".join(f"{_loc(e['loc'])}: {e['msg']}" for e in errors) or "body: invalid request"
+        # a JSON syntax error's loc ends in the character position, not a field
+        detail = "; ".join(f"{'body' if e['type'] == 'json_invalid' else _loc(e['loc'])}: {e['msg']}" for e in errors)
         return JSONResponse(status_code=422, content={"detail": detail, "errors": errors})
 
     @app.exception_handler(QueryError)
@@ -264,7 +265,7 @@ def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
 
     # outermost first: metrics see the 413s of the body limit too
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
-    app.add_middleware(MetricsMiddleware, metrics=metrics)
+    app.add_middleware(MetricsMiddleware, metrics=metrics, routes=lambda: app.routes)
     return app
 
 

@@ -43,9 +43,24 @@ class Metrics:
 class MetricsMiddleware:
     """Count and time every HTTP request under its route template (``/libraries/{name}/query``)."""
 
-    def __init__(self, app, metrics: Metrics) -> None:
+    def __init__(self, app, metrics: Metrics, routes=None) -> None:
         self.app = app
         self.metrics = metrics
+        self.routes = routes  # callable returning the app's routes, for requests rejected before routing
+
+    def _template(self, scope) -> str:
+        route = scope.get("route")
+        if route is not None:
+            return route.path
+        # e.g. a 413 from the body limit: find the route the request was aimed at
+        from starlette.routing import Match
+
+        for candidate in self.routes() if self.routes is not None else ():
+            match, _ = candidate.matches(scope)
+            if match == Match.FULL:
+                return candidate.path
+        # unmatched paths share one label, so scanners cannot blow up the label set
+        return "<unmatched>"
 
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http":
@@ -62,9 +77,7 @@ class MetricsMiddleware:
         try:
             await self.app(scope, receive, send_wrapper)
         finally:
-            route = scope.get("route")
-            # unmatched paths share one label, so scanners cannot blow up the label set
-            template = getattr(route, "path", None) or "<unmatched>"
+            template = self._template(scope)
             method = scope.get("method", "")
             self.metrics.requests.labels(template, method, str(status)).inc()
             self.metrics.latency.labels(template, method).observe(time.perf_counter() - start)
