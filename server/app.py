@@ -49,11 +49,13 @@ ERRORS = {404: {"model": ErrorResponse}, 413: {"model": ErrorResponse}, 422: {"m
 
 
 # ---------------------------------------------------------------- dependencies
-def get_registry(request: Request) -> Registry:
+# ``async def`` although they never await: FastAPI runs plain-``def`` dependencies in the
+# thread pool, one hop each, which costs more than the query itself.
+async def get_registry(request: Request) -> Registry:
     return request.app.state.registry
 
 
-def get_settings(request: Request) -> Settings:
+async def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
@@ -61,7 +63,7 @@ RegistryDep = Annotated[Registry, Depends(get_registry)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 
 
-def get_entry(name: Annotated[str, Path(description="Library name.")], registry: RegistryDep) -> Entry:
+async def get_entry(name: Annotated[str, Path(description="Library name.")], registry: RegistryDep) -> Entry:
     entry = registry.get(name)
     if entry is None:
         known = ", ".join(sorted(registry.snapshot.entries)) or "(none)"
@@ -72,7 +74,7 @@ def get_entry(name: Annotated[str, Path(description="Library name.")], registry:
 EntryDep = Annotated[Entry, Depends(get_entry)]
 
 
-def get_index(entry: EntryDep) -> LibraryIndex:
+async def get_index(entry: EntryDep) -> LibraryIndex:
     if entry.index is None:
         raise HTTPException(
             404, detail=f"name: library {entry.info.name!r} has no usable trajectories yet ({entry.info.n_failed} failed)"
