@@ -24,7 +24,6 @@ message and the run goes on.
 
 from __future__ import annotations
 
-import math
 import os
 import sys
 import time
@@ -35,13 +34,14 @@ from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
-from sqlalchemy import select, update
+from sqlalchemy import select
 
-from library_db.codec import decode, decode_many, encode, none_to_nan
+from library_db import jobs
+from library_db.codec import decode, decode_many, none_to_nan
 from library_db.engine import make_engine, writer_session
 from library_db.migrate import init_db
-from library_db.models import OK_STATUSES, Job, Library, Trajectory, utcnow
-from library_db.write import ConfigMismatch, bump_revision, config_hash, ensure_library, trajectory_row
+from library_db.models import OK_STATUSES, Trajectory
+from library_db.write import ConfigMismatch, config_hash, ensure_library, trajectory_row
 from offline.grid import Grid, parse_grid
 from offline.problem import ProblemSpec, SpecError
 from offline.solution import Solution
@@ -232,34 +232,6 @@ def make_backend(settings: PrecomputeSettings):
 
 
 # --------------------------------------------------------------------------- the queue
-def _x0_key(x0: np.ndarray) -> bytes:
-    return encode(np.ravel(x0))[0]
-
-
-def register_points(session, library_id: int, points: np.ndarray) -> tuple[np.ndarray, int]:
-    """Give every point a job; points already queued (bit-identical x0) keep theirs.
-
-    Returns the grid index of each point and how many were new. New points are
-    numbered after the library's largest index, so a second grid extends a library.
-    """
-    existing = {bytes(x): gi for gi, x in session.execute(select(Job.grid_index, Job.x0).where(Job.library_id == library_id))}
-    nxt = max(existing.values(), default=-1) + 1
-    index = np.empty(len(points), dtype=np.int64)
-    new = []
-    for i, p in enumerate(points):
-        key = _x0_key(p)
-        if key in existing:
-            index[i] = existing[key]
-            continue
-        data, shape = encode(np.ravel(p))
-        new.append({"library_id": library_id, "grid_index": nxt, "x0": data, "x0_shape": shape, "state": "pending", "attempts": 0, "created_at": utcnow()})
-        existing[key] = index[i] = nxt
-        nxt += 1
-    if new:
-        session.execute(Job.__table__.insert(), new)
-    return index, len(new)
-
-
 def solution_from_record(row: Trajectory, solver: str) -> Solution:
     """A :class:`Solution` rebuilt from a stored row (for warm starts after a resume)."""
     return Solution(
@@ -380,30 +352,9 @@ class _Writer:
             self.flush()
 
     def flush(self) -> None:
-        now = utcnow()
+        rows = [(_row_for(self.library_id, gi, x0, res, att, self.settings.sensitivity), att) for gi, x0, res, att in self.finished]
         with writer_session(self.engine) as s, s.begin():
-            lib = self.library_id
-            done_idx = {gi for gi, *_ in self.finished}
-            started = [gi for gi in self.running if gi not in done_idx]
-            if started:
-                s.execute(update(Job).where(Job.library_id == lib, Job.grid_index.in_(started)).values(state="running", started_at=now))
-            if self.finished:
-                # a retried, previously failed point replaces its old row
-                s.query(Trajectory).filter(Trajectory.library_id == lib, Trajectory.grid_index.in_(done_idx)).delete(synchronize_session=False)
-                rows = [_row_for(lib, gi, x0, res, att, self.settings.sensitivity) for gi, x0, res, att in self.finished]
-                s.add_all(rows)
-                s.flush()
-                for (gi, _x0, res, att), row in zip(self.finished, rows):
-                    failed = row.status == "failed"
-                    s.execute(
-                        update(Job)
-                        .where(Job.library_id == lib, Job.grid_index == gi)
-                        .values(
-                            state="failed" if failed else "done", attempts=Job.attempts + att, trajectory_id=row.id,
-                            last_error=row.message if failed else None, finished_at=now,
-                        )
-                    )
-            bump_revision(s, lib)
+            jobs.commit_batch(s, self.library_id, self.running, rows)
         self.running.clear()
         self.finished.clear()
         self.last = time.monotonic()
@@ -424,12 +375,9 @@ def _open_library(engine, settings: PrecomputeSettings, problem, solver_spec, gr
                 f"  domain.low: stored {lib.domain_low}, requested {grid.low.tolist()}\n"
                 f"  domain.high: stored {lib.domain_high}, requested {grid.high.tolist()}"
             )
-        _index, new = register_points(s, lib.id, grid.points)
-        # a killed run leaves 'running' jobs behind: nothing of theirs was committed
-        s.execute(update(Job).where(Job.library_id == lib.id, Job.state == "running").values(state="pending"))
-        if settings.retry_failed:
-            s.execute(update(Job).where(Job.library_id == lib.id, Job.state == "failed").values(state="pending"))
-        return lib.id, new, int(s.query(Job).filter(Job.library_id == lib.id, Job.state == "done").count())
+        _index, new = jobs.register_points(s, lib.id, grid.points)
+        jobs.requeue(s, lib.id, failed=settings.retry_failed)  # a killed run leaves 'running' jobs
+        return lib.id, new, jobs.counts(s, lib.id).get("done", 0)
 
 
 def run_precompute(problem_spec: ProblemSpec, solver_spec, settings: PrecomputeSettings, *, progress: bool = True) -> PrecomputeReport:
@@ -455,9 +403,7 @@ def run_precompute(problem_spec: ProblemSpec, solver_spec, settings: PrecomputeS
     try:
         lib_id, new, already = _open_library(engine, settings, problem, solver_spec, grid)
         with writer_session(engine) as s:
-            todo = s.execute(
-                select(Job.grid_index, Job.x0, Job.x0_shape).where(Job.library_id == lib_id, Job.state == "pending").order_by(Job.grid_index)
-            ).all()
+            pending = jobs.pending(s, lib_id)
             neighbours = Neighbours(grid.low, grid.high)
             if settings.warm_start:
                 solved = s.scalars(
@@ -465,8 +411,7 @@ def run_precompute(problem_spec: ProblemSpec, solver_spec, settings: PrecomputeS
                 ).all()
                 for row in solved:
                     neighbours.add(solution_from_record(row, solver_spec.kind))
-        report = PrecomputeReport(settings.name, already + len(todo), new, already)
-        pending = [(int(gi), decode(x, sh)) for gi, x, sh in todo]
+        report = PrecomputeReport(settings.name, already + len(pending), new, already)
         # centre outwards, so a point's inner neighbours are usually solved before it
         pending.sort(key=lambda p: (float(np.linalg.norm(neighbours.z(p[1]))), p[0]))
         if settings.limit is not None:
@@ -554,5 +499,4 @@ __all__ = [
     "Task",
     "TaskResult",
     "solution_from_record",
-    "register_points",
 ]

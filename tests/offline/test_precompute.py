@@ -23,7 +23,8 @@ from library_db import change_token, init_db, list_libraries, load_library, make
 from library_db.models import Job, Trajectory
 from library_db.write import ConfigMismatch
 from offline.grid import parse_grid
-from offline.precompute import Neighbours, PrecomputeSettings, register_points, run_precompute
+from library_db.jobs import register_points
+from offline.precompute import Neighbours, PrecomputeSettings, run_precompute
 from offline.solvers import make_solver
 from offline.systems import get_system
 
