@@ -307,3 +307,38 @@ def test_cli_resume_from_the_stored_config(tmp_path):
     assert bad.exit_code == 2 and "problem.nodes: stored 10, requested 9" in bad.output
     wrong = runner.invoke(app, ["--db", db, "--name", "x", "--system", "toy2d", "--solver", "nominal", "--grid", "cube:3"])
     assert wrong.exit_code == 2 and "valid spellings" in wrong.output
+
+
+def test_run_file_with_flag_overrides(tmp_path):
+    from offline.cli_precompute import load_run_file, resolve
+    from offline.problem import SpecError
+
+    run = tmp_path / "run.toml"
+    run.write_text(textwrap.dedent(f"""
+        name = "from-file"
+        db = "{tmp_path / 'f.sqlite'}"
+        grid = "sobol:8"
+        workers = 3
+        [problem]
+        system = "toy2d"
+        nodes = 12
+        horizon = 2.5
+        [solver]
+        name = "nominal"
+        max_iter = 77
+    """))
+    data = load_run_file(run)
+    sp, so, st = resolve(data, {"workers": 1, "grid": None}, {"nodes": 14}, None, False)
+    assert (sp.nodes, sp.horizon, so.kind, so.max_iter) == (14, 2.5, "nominal", 77)  # the flag wins over the file
+    assert (st.name, st.grid, st.workers) == ("from-file", "sobol:8", 1)
+    # switching solver by flag drops the file's options for the other solver
+    _, so2, _ = resolve(data, {}, {}, "mcp", False)
+    assert so2.kind == "mcp" and so2.max_iter == 500
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "x"\ngirdd = "tensor:3"\n')
+    with pytest.raises(SpecError, match="unknown key 'girdd'"):
+        load_run_file(bad)
+    with pytest.raises(SpecError, match="max_iterations: unknown option of solver 'nominal'"):
+        resolve({**data, "solver": {"name": "nominal", "max_iterations": 3}}, {}, {}, None, False)
+    with pytest.raises(SpecError, match="workers"):
+        resolve(data, {"workers": 0}, {}, None, False)
