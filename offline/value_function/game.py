@@ -85,6 +85,9 @@ class ControlAffineGame:
     control_weight: ControlWeight = "example"
     """Which constant S to use in u* and in the HJI; see the module docstring."""
     state_names: tuple[str, ...] = ()
+    control_scale: tuple[float, ...] | None = None
+    """Physical control u = control_scale ⊙ ũ when the game is written in scaled controls
+    ũ = R^{½}u (a weighted cost ½uᵀRu becomes the ½‖ũ‖² of eq. 3.4); None means 1."""
 
     @classmethod
     def make(cls, **kwargs) -> ControlAffineGame:
@@ -162,12 +165,16 @@ class ControlAffineGame:
         S = self.control_matrix(x)
         u = -np.einsum("qba,qib,qi->qa", S, self.g2(x), Vx)
         w = np.einsum("qip,qi->qp", self.g1(x), Vx) / self.gamma**2
+        if self.control_scale is not None:
+            u = u * np.asarray(self.control_scale)[None, :]
         return u, w
 
     def xdot(self, x: np.ndarray, u: np.ndarray, w: np.ndarray, F: np.ndarray | float = 0.0) -> np.ndarray:
-        """Right-hand side of eq. 1.8 with Δf, Δg₂ from eq. 1.10; F is (m, s) or a scalar."""
+        """Right-hand side of eq. 1.8 with Δf, Δg₂ from eq. 1.10; F is (m, s) or a scalar; u physical."""
         x = np.atleast_2d(x)
         u = np.atleast_2d(u)
+        if self.control_scale is not None:
+            u = u / np.asarray(self.control_scale)[None, :]
         w = np.atleast_2d(w)
         F = np.broadcast_to(np.asarray(F, dtype=float), (self.n_controls, self.E1(x).shape[1]))
         g2 = self.g2(x)

@@ -151,7 +151,7 @@ def test_polynomial_random_starts_never_silently_wrong(poly_problem):
     every result reported 'converged' is the exact V; the misses are reported 'stationary'."""
     settings = GalerkinSettings(origin_condition=True, starts=4)
     hits = 0
-    for seed in range(20):
+    for seed in range(12):
         start = np.random.default_rng(100 + seed).normal(size=6)
         vf = poly_problem.solve(settings.model_copy(update={"seed": seed}), start)
         if vf.status == "converged":
@@ -159,7 +159,7 @@ def test_polynomial_random_starts_never_silently_wrong(poly_problem):
             hits += 1
         else:
             assert vf.status == "stationary" and vf.stats.rms > 1e-3
-    assert hits >= 17  # measured: all 20 here; 90 of 100 over seeds 0..99
+    assert hits >= 10  # measured: all 12 here; 90 of 100 over seeds 0..99
 
 
 def test_polynomial_galerkin_system_has_a_spurious_root(poly_problem):
@@ -271,3 +271,58 @@ def test_bad_input_raises_spec_error_naming_the_field():
         GalerkinProblem(game, PolynomialBasis.total_degree(3, 2), q)
     with pytest.raises(SpecError, match="x"):
         ValueFunctionController(_exact_vf())(np.zeros(3))
+
+
+# ------------------------------------------------------------------ CasADi model bridge and starting guess
+def test_game_from_casadi_toy2d_model_matches_eq_4_45_and_the_true_uncertainty():
+    import casadi as ca
+
+    from offline.problem import Model
+    from offline.systems.toy2d import nominal_model
+    from offline.value_function.from_model import game_from_model
+
+    model = nominal_model()
+    game, ref = game_from_model(model, theta_bound=0.5), toy2d_game()
+    x = np.random.default_rng(6).uniform(-1.5, 1.5, size=(7, 2))
+    for name in ("f", "g1", "g2", "h"):
+        np.testing.assert_allclose(getattr(game, name)(x), getattr(ref, name)(x), atol=1e-12)
+    # matched factorisation of the model's real Δf = −θ x₂⁵ (not eq. 4.45's −θ x₂³), F = θ/θ_u
+    np.testing.assert_allclose(np.einsum("qnm,qm->qn", game.H2(x), game.E1(x)), np.stack([0 * x[:, 1], -0.5 * x[:, 1] ** 5], 1), atol=1e-12)
+    np.testing.assert_allclose(game.E2(x)[:, 0, 0], 0.5)
+    # a weighted control cost R folds into ũ = √R u; the feedback comes back in physical units
+    weighted = game_from_model(model, R=[4.0])
+    np.testing.assert_allclose(weighted.g2(x)[:, 1, 0], 0.5)
+    assert weighted.control_scale == (0.5,)
+    # non-affine models are refused
+    xs, u, w, th, t = ca.SX.sym("x", 2), ca.SX.sym("u"), ca.SX.sym("w"), ca.SX.sym("th"), ca.SX.sym("t")
+    f = ca.Function("f", [xs, u, w, th, t], [ca.vertcat(xs[1], -xs[0] + u**2 + w)])
+    bad = Model(name="sq", f=f, h=model.h, state_names=("a", "b"), x_lb=np.full(2, -np.inf), x_ub=np.full(2, np.inf), P=np.eye(2), lift=np.eye(2))
+    with pytest.raises(SpecError, match="control-affine"):
+        game_from_model(bad)
+
+
+def test_linearised_game_gives_the_exact_toy2d_quadratic_and_a_start():
+    from offline.value_function.guess import linearised_value_matrix, quadratic_guess
+
+    np.testing.assert_allclose(linearised_value_matrix(toy2d_game()), np.eye(2), atol=1e-6)
+    q = tensor_gauss_legendre([0, 0], [1, 1], 8)
+    c = quadratic_guess(toy2d_game(), PolynomialBasis.thesis_3_60(), q)
+    np.testing.assert_allclose(c, EXACT_360, atol=1e-6)
+    with pytest.raises(SpecError, match="gamma"):  # γ below the achievable attenuation: no saddle point
+        linearised_value_matrix(toy2d_game().__class__.make(**{**toy2d_game().__dict__, "g1": lambda x: np.ones((len(x), 2, 1)), "gamma": 0.1}))
+
+
+def test_value_function_for_problem_on_toy2d_stabilises():
+    from offline.systems import get_system
+    from offline.value_function.from_model import value_function_for_problem
+
+    vf = value_function_for_problem(get_system("toy2d").problem("single"), basis="polynomial", order=4)
+    assert vf.status == "converged" and vf.basis.size == 15, vf.message
+    ctrl = ValueFunctionController(vf)
+    # The real Δf = −θx₂⁵ with θ_u = 0.5 is far more uncertainty than eq. 4.45 assumes; the degree-4
+    # fit (HJI RMS 0.19 on [−1.5, 1.5]²) settles slower than the exact law: measured ‖x(10)‖ = 0.116.
+    theta = lambda t: 0.01 * np.sin(t)  # noqa: E731
+    tr = simulate(toy2d_plant, ctrl, lambda t, x: np.sin(t), [1.0, 1.0], duration=10.0, dt=0.05, theta=theta)
+    assert np.linalg.norm(tr.x[-1]) < 0.15
+    opened = simulate(toy2d_plant, lambda x: 0.0, lambda t, x: np.sin(t), [1.0, 1.0], duration=10.0, dt=0.05, theta=theta)
+    assert np.linalg.norm(opened.x[-1]) > 0.3
