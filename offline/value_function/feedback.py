@@ -27,6 +27,8 @@ class ValueFunctionController:
         Optional control bounds (the thesis's value-function controller is unbounded).
     """
 
+    name = "value_function"
+
     def __init__(self, vf: ValueFunction, *, u_lb=None, u_ub=None):
         m = vf.game.n_controls
         self.vf = vf
@@ -45,6 +47,17 @@ class ValueFunctionController:
         if x.shape[-1] != self.n_states:
             raise SpecError(f"x: expected {self.n_states} states, got shape {x.shape}")
         return np.clip(self.vf.u(x), self.u_lb, self.u_ub)
+
+    # duck-typed to the harness's Controller interface (reset / control(t, x) / close)
+    def reset(self, t0: float, x0: np.ndarray) -> None:
+        """Stateless: nothing to reset."""
+
+    def control(self, t: float, x: np.ndarray) -> np.ndarray:
+        """``control(t, x) -> u`` as the simulation harness calls it."""
+        return self(x)
+
+    def close(self) -> None:
+        """No resources to release."""
 
     def disturbance(self, x: np.ndarray) -> np.ndarray:
         """The worst-case disturbance w*(x) of eq. 3.19 (for 'optimal disturbance' tests)."""

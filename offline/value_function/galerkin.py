@@ -203,15 +203,24 @@ class GalerkinProblem:
             return cache["v"][1]
 
         tic = time.perf_counter()
+        try:
+            cf, nfev, njev, status, message = self._run_solver(settings, fun, jac, c_init[free])
+        except (ValueError, np.linalg.LinAlgError) as exc:  # scipy refuses non-finite residuals
+            cf, nfev, njev, status, message = c_init[free], 0, 0, "failed", f"solver error: {exc}"
+        elapsed = time.perf_counter() - tic
+        return self._result(settings, full, equations, cf, nfev, njev, status, message, elapsed, grad0, f0, M0, l0, phi0)
+
+    @staticmethod
+    def _run_solver(settings, fun, jac, start):
         if settings.method == "hybr":
-            sol = root(fun, c_init[free], jac=jac, method="hybr", options={"maxfev": settings.max_iterations, "xtol": settings.tol})
+            sol = root(fun, start, jac=jac, method="hybr", options={"maxfev": settings.max_iterations, "xtol": settings.tol})
             cf, nfev, njev = sol.x, int(sol.nfev), int(getattr(sol, "njev", 0))
             status = "converged" if sol.status == 1 else ("max_iterations" if sol.status == 2 else "failed")
             message = str(sol.message)
         else:
             sol = least_squares(
                 fun,
-                c_init[free],
+                start,
                 jac=jac,
                 method=settings.method,
                 max_nfev=settings.max_iterations,
@@ -222,7 +231,10 @@ class GalerkinProblem:
             cf, nfev, njev = sol.x, int(sol.nfev), int(sol.njev or 0)
             status = "converged" if sol.status > 0 else ("max_iterations" if sol.status == 0 else "failed")
             message = str(sol.message)
-        elapsed = time.perf_counter() - tic
+        return cf, nfev, njev, status, message
+
+    def _result(self, settings, full, equations, cf, nfev, njev, status, message, elapsed, grad0, f0, M0, l0, phi0):
+        w, free = self._w, self.free
         c = full(cf)
         eqs = equations(cf)[0]
         R = _residual(self._grad, self._f, self._M, self._l, c)[0]

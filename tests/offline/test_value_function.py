@@ -205,6 +205,7 @@ def test_feedback_matches_analytic_laws_on_a_set_of_states(uncoupled):
     ctrl = ValueFunctionController(uncoupled)
     assert ctrl(x[3]).shape == (1,) and ctrl(x).shape == (len(x), 1)
     np.testing.assert_allclose(ctrl(x[3]), -2 * x[3, 1], atol=1e-5)
+    np.testing.assert_allclose(ctrl.control(0.0, x[3]), ctrl(x[3]))  # harness-style call
     clipped = ValueFunctionController(uncoupled, u_lb=-0.5, u_ub=0.5)
     assert clipped(np.array([0.0, 0.9]))[0] == -0.5
 
@@ -326,3 +327,8 @@ def test_value_function_for_problem_on_toy2d_stabilises():
     assert np.linalg.norm(tr.x[-1]) < 0.15
     opened = simulate(toy2d_plant, lambda x: 0.0, lambda t, x: np.sin(t), [1.0, 1.0], duration=10.0, dt=0.05, theta=theta)
     assert np.linalg.norm(opened.x[-1]) > 0.3
+
+
+def test_numerical_failure_is_reported_not_raised(poly_problem):
+    vf = poly_problem.solve(initial=np.full(6, np.nan))
+    assert vf.status == "failed" and not vf.success and "solver error" in vf.message
