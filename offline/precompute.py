@@ -28,7 +28,6 @@ import os
 import sys
 import time
 import traceback
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -292,9 +291,6 @@ def decay_guess(x0: np.ndarray, t: np.ndarray, problem) -> Solution:
 
 
 # --------------------------------------------------------------------------- coordinator
-ProgressFn = Callable[[int, int], None]
-
-
 def _progress_bar(total: int, initial: int, enabled: bool):
     from tqdm import tqdm
 
