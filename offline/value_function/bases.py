@@ -145,7 +145,13 @@ class FourierBasis:
 
     @classmethod
     def uncoupled(cls, order: int, low, high) -> FourierBasis:
-        """The constant plus cos(kπx̃ⱼ), k = 1…order, per state: 1 + n·order functions."""
+        """The constant plus cos(kπx̃ⱼ), k = 1…order, per state: 1 + n·order functions.
+
+        Structural limit: Ṽ = Σⱼ vⱼ(xⱼ), so ∂Ṽ/∂xⱼ depends on xⱼ alone.  For a mechanism
+        x = (q, q̇) with g₂ = [0; M⁻¹B] the law u* = −S g₂ᵀV_xᵀ then sees q̇ only (through
+        M(q) as a gain): no restoring torque at rest.  Fine for toy2d (u* = −2x₂ is a
+        function of x₂ only); it cannot stabilise an inverted-pendulum-like biped3.
+        """
         n = len(np.atleast_1d(low))
         _check_order(order)
         rows = [np.zeros(n, dtype=int)]
