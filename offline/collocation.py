@@ -16,14 +16,26 @@ N nodes has K(N − 1) + 1 distinct node values.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from functools import cached_property
 
 import numpy as np
 from numpy.polynomial import legendre as npleg
 
 
+@lru_cache(maxsize=64)
+def _lgl_nodes_cached(n: int) -> np.ndarray:
+    nodes = _lgl_nodes(n)
+    nodes.flags.writeable = False
+    return nodes
+
+
 def lgl_nodes(n: int) -> np.ndarray:
-    """LGL nodes on [−1, 1], ascending: ±1 and the roots of P'_{n−1}."""
+    """LGL nodes on [−1, 1], ascending: ±1 and the roots of P'_{n−1} (cached, read-only)."""
+    return _lgl_nodes_cached(int(n))
+
+
+def _lgl_nodes(n: int) -> np.ndarray:
     if n < 2:
         raise ValueError(f"nodes: need at least 2 LGL nodes, got {n}")
     coeffs = np.zeros(n)
@@ -42,6 +54,20 @@ def lgl_weights(nodes: np.ndarray) -> np.ndarray:
 
 
 def barycentric_weights(nodes: np.ndarray) -> np.ndarray:
+    """Barycentric weights of ``nodes`` (cached for the LGL node sets)."""
+    if not nodes.flags.writeable:
+        return _bary_cached(len(nodes))
+    return _barycentric_weights(nodes)
+
+
+@lru_cache(maxsize=64)
+def _bary_cached(n: int) -> np.ndarray:
+    lam = _barycentric_weights(lgl_nodes(n))
+    lam.flags.writeable = False
+    return lam
+
+
+def _barycentric_weights(nodes: np.ndarray) -> np.ndarray:
     """Barycentric weights λ_j = 1 / Π_{k≠j} (τ_j − τ_k), scaled to max |λ| = 1."""
     diff = nodes[:, None] - nodes[None, :]
     np.fill_diagonal(diff, 1.0)

@@ -8,6 +8,7 @@ conventions so that the results can be checked number for number against it
 * spatial motions and forces are 6-vectors with the linear part first;
 * every quantity of body *i* is expressed in the frame of joint *i*;
 * ``liMi = jointPlacement · X_J(q)`` maps joint-*i* coordinates into its parent's;
+* ``model.armature`` (reflected rotor inertia) adds to the diagonal of M, as in Pinocchio;
 * gravity enters as the base acceleration ``a₀ = −g`` (Featherstone, *Rigid Body
   Dynamics Algorithms*, 2008, §5.3; the manipulator equation is thesis eq. 6.3).
 
@@ -182,6 +183,8 @@ class RigidBodyDynamics:
                 com=np.array(Y.lever), inertia=np.array(Y.inertia), S=S,
             ))
         self.joints: tuple[_Joint, ...] = tuple(joints)
+        #: reflected rotor inertia per joint (``model.armature``), added to M's diagonal
+        self.armature = np.array(model.armature, dtype=float).ravel()
         self.gravity0 = np.array(model.gravity.linear)
         self._frames = {fr.name: (int(fr.parentJoint), np.array(fr.placement.rotation), np.array(fr.placement.translation))
                         for fr in model.frames}
@@ -306,7 +309,7 @@ class RigidBodyDynamics:
         tau = [None] * n
         for k in reversed(range(n)):
             j = self.joints[k]
-            tau[k] = ca.dot(ca.DM(j.S), force[k])
+            tau[k] = ca.dot(ca.DM(j.S), force[k]) + self.armature[k] * a[k]
             if j.parent > 0:
                 R, p = loc[k]
                 force[j.parent - 1] = force[j.parent - 1] + _act_force(R, p, force[k])
@@ -326,7 +329,7 @@ class RigidBodyDynamics:
         M = [[None] * n for _ in range(n)]
         for k in range(n):
             F = ca.mtimes(Ic[k], ca.DM(self.joints[k].S))
-            M[k][k] = ca.dot(ca.DM(self.joints[k].S), F)
+            M[k][k] = ca.dot(ca.DM(self.joints[k].S), F) + self.armature[k]
             i = k
             while self.joints[i].parent > 0:
                 F = ca.mtimes(X[i].T, F)
@@ -363,7 +366,7 @@ class RigidBodyDynamics:
             j = self.joints[k]
             S = ca.DM(j.S)
             U[k] = ca.mtimes(IA[k], S)
-            D[k] = ca.dot(S, U[k])
+            D[k] = ca.dot(S, U[k]) + self.armature[k]
             u[k] = tau[k] - ca.dot(S, pA[k])
             if j.parent > 0:
                 Ia = IA[k] - ca.mtimes(U[k], U[k].T) / D[k]

@@ -1,0 +1,219 @@
+"""Certification: the best response of (w, θ) to a fixed control (thesis §4.3, eq. 4.24).
+
+The MCP formulation keeps only first-order conditions of the inner maximisation, which
+do not make it a maximum, so its claimed cost can sit well below what an adversary can
+actually reach against its control. ``certify`` measures that: a multi-start IPOPT
+maximisation of the cost over piecewise-constant (w, θ) on a fine uniform grid
+(:mod:`offline.finegrid`), with the control taken from the solution's LGL interpolant
+and clipped to its bounds (an actuator saturates). Every start's result is re-evaluated
+by a forward simulation, so the reported worst case is the cost of a concrete
+admissible (w, θ), never a solver's claim.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from offline.collocation import interpolate
+from offline.finegrid import FineGrid, FineModel, fine_models, simulate_cost, stage_controls
+from offline.problem import RobustProblem
+from offline.solution import Solution, relative_gap
+
+IPOPT_QUIET = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes"}
+
+
+@dataclass
+class Scenario:
+    """A concrete adversary: piecewise-constant w (M, p) and θ (M, q) on a fine grid."""
+
+    w: np.ndarray
+    theta: np.ndarray
+
+
+@dataclass
+class BestResponseResult:
+    cost: float
+    scenario: Scenario
+    model_costs: list[float]
+    states: list[np.ndarray]
+    iterations: int
+    starts: int
+    solve_time_s: float
+    per_start: list[float] = field(default_factory=list)
+
+
+class BestResponse:
+    """Built best-response workspace for one problem (build once, certify many controls).
+
+    Parameters
+    ----------
+    problem:
+        The robust problem.
+    intervals, substeps:
+        The fine grid (default 150 pieces, 2 RK4 steps each).
+    random_starts:
+        Extra random starts besides w = 0 with θ at its nominal value and at each bound.
+    max_iter:
+        IPOPT iteration cap per start.
+    """
+
+    def __init__(self, problem: RobustProblem, *, intervals: int = 150, substeps: int = 2,
+                 random_starts: int = 1, max_iter: int = 200, seed: int = 0) -> None:
+        if intervals < 150:
+            raise ValueError(f"intervals: the certificate needs a fine grid of ≥ 150 pieces, got {intervals}")
+        self.problem = problem
+        self.grid = FineGrid(problem.horizon, intervals, substeps)
+        self.fms = fine_models(problem, self.grid)
+        self.random_starts = random_starts
+        self.max_iter = max_iter
+        self.rng = np.random.default_rng(seed)
+        self.w_lb, self.w_ub = problem.bounds("w")
+        self.th_lb, self.th_ub = problem.bounds("theta")
+        agg = problem.spec.aggregate
+        # max: each model has its own adversary (max_w max_α = max_α max_w); sum: one shared.
+        self.targets = [[a] for a in range(len(problem.models))] if agg == "max" else [list(range(len(problem.models)))]
+        self._solvers = [self._build(t) for t in self.targets]
+
+    def _build(self, target: list[int]):
+        pr, g = self.problem, self.grid
+        M, p, q = g.intervals, pr.nw, pr.ntheta
+        uses_theta = any(pr.models[a].uses_theta for a in target)
+        x0 = ca.MX.sym("x0", pr.nominal.nx)
+        U = ca.MX.sym("U", pr.nu * g.n_stage, M)
+        W = ca.MX.sym("W", p, M)
+        TH = ca.MX.sym("TH", q, M) if uses_theta else None
+        th_fixed = ca.MX.sym("THfix", q, M)
+        T0 = ca.DM(g.starts).T
+        dec, g_eq, J = [W], [], 0
+        if TH is not None:
+            dec.append(TH)
+        zs = []
+        for a in target:
+            fm = self.fms[a]
+            Z = ca.MX.sym(f"Z{a}", fm.model.nx, M)
+            zs.append(Z)
+            dec.append(Z)
+            xa0 = ca.mtimes(ca.DM(fm.model.lift), x0)
+            starts = ca.horzcat(xa0, Z[:, :-1])
+            xf, run = fm.mapped(starts, U, W, TH if TH is not None else th_fixed, T0)
+            g_eq.append(ca.vec(xf - Z))
+            J = J + ca.sum2(run) + pr.terminal_cost(fm.model, Z[:, -1])
+        xvec = ca.vertcat(*[ca.vec(d) for d in dec])
+        params = ca.vertcat(x0, ca.vec(U), ca.vec(th_fixed))
+        nlp = {"x": xvec, "p": params, "f": -J, "g": ca.vertcat(*g_eq)}
+        opts = dict(IPOPT_QUIET, **{"ipopt.max_iter": self.max_iter, "ipopt.tol": 1e-8, "expand": True})
+        solver = ca.nlpsol("best_response", "ipopt", nlp, opts)
+        inf = np.inf
+        lbx = [np.tile(self.w_lb[:, None], (1, M)).ravel(order="F")]
+        ubx = [np.tile(self.w_ub[:, None], (1, M)).ravel(order="F")]
+        if TH is not None:
+            lbx.append(np.tile(self.th_lb[:, None], (1, M)).ravel(order="F"))
+            ubx.append(np.tile(self.th_ub[:, None], (1, M)).ravel(order="F"))
+        for a in target:
+            n = pr.models[a].nx * M
+            lbx.append(np.full(n, -inf))
+            ubx.append(np.full(n, inf))
+        return {
+            "solver": solver, "target": target, "uses_theta": uses_theta,
+            "lbx": np.concatenate(lbx), "ubx": np.concatenate(ubx), "ng": int(nlp["g"].size1()),
+        }
+
+    # -- evaluation -------------------------------------------------------------------
+    def controls(self, t_nodes: np.ndarray, u_nodes: np.ndarray) -> np.ndarray:
+        """Stage controls from the node interpolant, clipped to the control bounds."""
+        lo, hi = self.problem.bounds("u")
+        us = stage_controls(t_nodes, u_nodes, self.grid, interpolate)
+        lo_t = np.tile(lo, self.grid.n_stage)[:, None]
+        hi_t = np.tile(hi, self.grid.n_stage)[:, None]
+        return np.clip(us, lo_t, hi_t)
+
+    def evaluate(self, x0, ustage, scenario: Scenario) -> tuple[float, list[float], list[np.ndarray]]:
+        costs, states = simulate_cost(self.problem, self.fms, self.grid, np.asarray(x0, float), ustage,
+                                      scenario.w, scenario.theta)
+        return self.problem.combine(costs), costs, states
+
+    def _start_scenarios(self, extra: list[Scenario]) -> list[Scenario]:
+        M, p = self.grid.intervals, self.problem.nw
+        th_nom = self.problem.theta_nominal
+        w0 = np.zeros((M, p))
+        w0 = np.clip(w0, self.w_lb, self.w_ub)
+        cands = [th_nom, self.th_ub, self.th_lb]
+        out, seen = [], []
+        for th in cands:
+            if np.all(np.isfinite(th)) and not any(np.allclose(th, s) for s in seen):
+                seen.append(th)
+                out.append(Scenario(w0.copy(), np.tile(th, (M, 1))))
+        for _ in range(self.random_starts):
+            lo = np.where(np.isfinite(self.th_lb), self.th_lb, th_nom - 1)
+            hi = np.where(np.isfinite(self.th_ub), self.th_ub, th_nom + 1)
+            wlo = np.where(np.isfinite(self.w_lb), self.w_lb, -0.5)
+            whi = np.where(np.isfinite(self.w_ub), self.w_ub, 0.5)
+            out.append(Scenario(self.rng.uniform(wlo, whi, (M, p)), self.rng.uniform(lo, hi, (M, len(th_nom)))))
+        return out + list(extra)
+
+    def solve(self, x0, t_nodes, u_nodes, extra_starts: list[Scenario] | None = None) -> BestResponseResult:
+        """Worst (w, θ) against the control u(t) interpolated from (t_nodes, u_nodes)."""
+        start = time.perf_counter()
+        x0 = np.asarray(x0, float)
+        ustage = self.controls(np.asarray(t_nodes, float), np.asarray(u_nodes, float))
+        M = self.grid.intervals
+        th_nom_grid = np.tile(self.problem.theta_nominal, (M, 1))
+        best: BestResponseResult | None = None
+        iters, per_start, n_starts = 0, [], 0
+        for built in self._solvers:
+            for sc in self._start_scenarios(extra_starts or []):
+                n_starts += 1
+                th_init = sc.theta if built["uses_theta"] else th_nom_grid
+                _, _, states = self.evaluate(x0, ustage, Scenario(sc.w, th_init))
+                x_init = [sc.w.T.ravel(order="F")]
+                if built["uses_theta"]:
+                    x_init.append(th_init.T.ravel(order="F"))
+                for a in built["target"]:
+                    x_init.append(states[a][1:].ravel())  # (M, nx) rows → column-major of (nx, M)
+                xg = np.clip(np.concatenate(x_init), built["lbx"], built["ubx"])
+                params = np.concatenate([x0, ustage.ravel(order="F"), th_nom_grid.T.ravel(order="F")])
+                res = built["solver"](x0=xg, p=params, lbx=built["lbx"], ubx=built["ubx"], lbg=0, ubg=0)
+                iters += int(built["solver"].stats().get("iter_count", 0))
+                xopt = np.asarray(res["x"]).ravel()
+                p, q = self.problem.nw, self.problem.ntheta
+                w = np.clip(xopt[: p * M].reshape(M, p), self.w_lb, self.w_ub)
+                if built["uses_theta"]:
+                    th = np.clip(xopt[p * M : (p + q) * M].reshape(M, q), self.th_lb, self.th_ub)
+                else:
+                    th = th_nom_grid
+                scen = Scenario(w, th)
+                total, costs, states = self.evaluate(x0, ustage, scen)
+                value = total  # the aggregated cost of a concrete admissible (w, θ)
+                per_start.append(value)
+                if np.isfinite(value) and (best is None or value > best.cost):
+                    best = BestResponseResult(value, scen, costs, states, 0, 0, 0.0)
+        if best is None:
+            raise RuntimeError(f"best response: no start gave a finite cost (per start: {per_start})")
+        best.iterations, best.starts = iters, n_starts
+        best.solve_time_s = time.perf_counter() - start
+        best.per_start = per_start
+        return best
+
+
+def best_response_for(problem: RobustProblem) -> BestResponse:
+    """The problem's cached best-response workspace (built on first use)."""
+    br = problem.extras.get("_best_response")
+    if br is None:
+        br = BestResponse(problem)
+        problem.extras["_best_response"] = br
+    return br
+
+
+def certify(problem: RobustProblem, solution: Solution) -> tuple[float, float]:
+    """Fill ``solution.worst_case_cost`` and ``solution.gap``; return both."""
+    if solution.status == "failed":
+        return float("nan"), float("nan")
+    res = best_response_for(problem).solve(solution.x0, solution.t, solution.u)
+    solution.worst_case_cost = res.cost
+    solution.gap = relative_gap(res.cost, solution.cost)
+    solution.extras["certify_time_s"] = res.solve_time_s
+    return solution.worst_case_cost, solution.gap

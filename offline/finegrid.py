@@ -1,0 +1,149 @@
+"""Fine uniform-grid integration shared by certification and the exchange solver.
+
+The control is the LGL interpolant of the solution's node values; disturbance w and
+parameter θ are piecewise constant on ``intervals`` equal pieces of the horizon; each
+piece is integrated by ``substeps`` classical RK4 steps with the running cost as an
+extra state. Because the best response (:mod:`offline.certify`) and the exchange
+solver's scenarios use this same discretisation, the exchange certificate holds for
+the continuous-time problem with piecewise-constant (w, θ), not only at the nodes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from offline.problem import Model, RobustProblem
+
+
+@dataclass(frozen=True)
+class FineGrid:
+    """Uniform grid of ``intervals`` pieces, ``substeps`` RK4 steps each."""
+
+    horizon: float
+    intervals: int = 150
+    substeps: int = 2
+
+    def __post_init__(self) -> None:
+        if self.intervals < 1:
+            raise ValueError(f"intervals: must be ≥ 1, got {self.intervals}")
+        if self.substeps < 1:
+            raise ValueError(f"substeps: must be ≥ 1, got {self.substeps}")
+
+    @property
+    def dt(self) -> float:
+        return self.horizon / self.intervals
+
+    @cached_property
+    def starts(self) -> np.ndarray:
+        """Start time of each piece."""
+        return np.arange(self.intervals) * self.dt
+
+    @cached_property
+    def stage_times(self) -> np.ndarray:
+        """Times at which RK4 evaluates u, shape (intervals, 2·substeps + 1)."""
+        h = self.dt / self.substeps
+        local = np.arange(2 * self.substeps + 1) * (h / 2.0)
+        return self.starts[:, None] + local[None, :]
+
+    @property
+    def n_stage(self) -> int:
+        return 2 * self.substeps + 1
+
+    def piece_of(self, t: np.ndarray) -> np.ndarray:
+        """Index of the piece containing each time (right end belongs to the last piece)."""
+        return np.minimum((np.asarray(t) / self.dt).astype(int), self.intervals - 1)
+
+
+def interval_function(problem: RobustProblem, model: Model, grid: FineGrid) -> ca.Function:
+    """Φ(x, U_stage, w, θ, t0) -> (x_end, running cost) over one piece of the grid.
+
+    ``U_stage`` stacks the control at the 2·substeps + 1 stage times column by column
+    (shape m·(2s+1) × 1).
+    """
+    nx, m = model.nx, problem.nu
+    p, q = problem.nw, problem.ntheta
+    x = ca.MX.sym("x", nx)
+    us = ca.MX.sym("U", m * grid.n_stage)
+    w = ca.MX.sym("w", p)
+    th = ca.MX.sym("theta", q)
+    t0 = ca.MX.sym("t0")
+    h = grid.dt / grid.substeps
+
+    xs = ca.SX.sym("x", nx)
+    uu = ca.SX.sym("u", m)
+    ws = ca.SX.sym("w", p)
+    ths = ca.SX.sym("th", q)
+    ts = ca.SX.sym("t")
+    rhs = ca.Function(
+        "rhs",
+        [xs, uu, ws, ths, ts],
+        [model.f(xs, uu, ws, ths, ts), problem.stage_cost(model, xs, uu, ws)],
+    )
+
+    xk, ck = x, 0
+    for j in range(grid.substeps):
+        ua = us[(2 * j) * m : (2 * j + 1) * m]
+        ub = us[(2 * j + 1) * m : (2 * j + 2) * m]
+        uc = us[(2 * j + 2) * m : (2 * j + 3) * m]
+        tj = t0 + j * h
+        k1, l1 = rhs(xk, ua, w, th, tj)
+        k2, l2 = rhs(xk + h / 2 * k1, ub, w, th, tj + h / 2)
+        k3, l3 = rhs(xk + h / 2 * k2, ub, w, th, tj + h / 2)
+        k4, l4 = rhs(xk + h * k3, uc, w, th, tj + h)
+        xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        ck = ck + h / 6 * (l1 + 2 * l2 + 2 * l3 + l4)
+    return ca.Function("phi", [x, us, w, th, t0], [xk, ck], ["x", "U", "w", "theta", "t0"], ["xf", "cost"])
+
+
+@dataclass
+class FineModel:
+    """One model's piece function, mapped over all pieces of the grid."""
+
+    model: Model
+    phi: ca.Function
+    mapped: ca.Function
+    accum: ca.Function
+
+
+def fine_models(problem: RobustProblem, grid: FineGrid) -> list[FineModel]:
+    out = []
+    for model in problem.models:
+        phi = interval_function(problem, model, grid)
+        out.append(FineModel(model=model, phi=phi, mapped=phi.map(grid.intervals), accum=phi.mapaccum(grid.intervals)))
+    return out
+
+
+def stage_controls(node_times: np.ndarray, u_nodes: np.ndarray, grid: FineGrid, interp) -> np.ndarray:
+    """Control at every stage time, arranged (m·(2s+1)) × intervals for :func:`interval_function`."""
+    tt = grid.stage_times.ravel()
+    uu = interp(node_times, u_nodes, tt)  # (intervals·n_stage, m)
+    m = uu.shape[1]
+    return uu.reshape(grid.intervals, grid.n_stage * m).T
+
+
+def simulate_cost(
+    problem: RobustProblem,
+    fms: list[FineModel],
+    grid: FineGrid,
+    x0: np.ndarray,
+    ustage: np.ndarray,
+    w: np.ndarray,
+    theta: np.ndarray,
+) -> tuple[list[float], list[np.ndarray]]:
+    """Forward simulation on the grid (single shooting): per-model cost and states.
+
+    ``w`` and ``theta`` have shape (intervals, p) and (intervals, q). Returns the cost of
+    each model and its states at the grid's piece boundaries, shape (intervals + 1, nx).
+    """
+    costs, states = [], []
+    for fm in fms:
+        xa0 = fm.model.lift @ x0
+        xs, run = fm.accum(xa0, ustage, w.T, theta.T, grid.starts[None, :])
+        xs = np.vstack([xa0[None, :], xs.full().T])
+        costs.append(float(run.full().sum()) + float(problem.terminal_cost(fm.model, xs[-1])))
+        states.append(xs)
+    return costs, states

@@ -1,0 +1,208 @@
+"""Shared machinery of the solvers: settings base, variable layout, LGL collocation of
+each model, IPOPT calls, warm starts, sensitivities and the re-simulation defect."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from offline.collocation import interpolate
+from offline.problem import Model, RobustProblem
+from offline.resim import simulate
+from offline.solution import Solution
+
+
+class SolverSpec(BaseModel):
+    """Settings common to every solver (house style 5: one docstring per field)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    max_iter: int = Field(500, ge=1, le=100000, description="IPOPT iteration cap per NLP solve.")
+    tol: float = Field(1e-8, gt=0, lt=1, description="IPOPT convergence tolerance.")
+    certify: bool = Field(True, description="Run the fine-grid best response and fill worst_case_cost/gap.")
+    certify_starts: int = Field(1, ge=0, le=20, description="Random starts of the best response besides the deterministic ones.")
+
+    def canonical(self) -> dict:
+        return self.model_dump(mode="json")
+
+
+class Layout:
+    """Named blocks of a decision (or parameter) vector, each a (rows × cols) matrix."""
+
+    def __init__(self, kind: str = "x", sym=ca.MX) -> None:
+        self.kind = kind
+        self.sym = sym
+        self.blocks: dict[str, tuple[int, int, int]] = {}
+        self.syms: list[ca.MX] = []
+        self.lbs: list[np.ndarray] = []
+        self.ubs: list[np.ndarray] = []
+        self.size = 0
+
+    def add(self, name: str, rows: int, cols: int, lb=-np.inf, ub=np.inf):
+        sym = self.sym.sym(name, rows, cols)
+        self.blocks[name] = (self.size, rows, cols)
+        self.size += rows * cols
+        self.syms.append(sym)
+        self.lbs.append(np.broadcast_to(np.asarray(lb, float).reshape(-1, 1) if np.ndim(lb) else lb, (rows, cols)).ravel(order="F"))
+        self.ubs.append(np.broadcast_to(np.asarray(ub, float).reshape(-1, 1) if np.ndim(ub) else ub, (rows, cols)).ravel(order="F"))
+        return sym
+
+    def vec(self) -> ca.MX:
+        return ca.vertcat(*[ca.vec(s) for s in self.syms])
+
+    @property
+    def lb(self) -> np.ndarray:
+        return np.concatenate(self.lbs) if self.lbs else np.zeros(0)
+
+    @property
+    def ub(self) -> np.ndarray:
+        return np.concatenate(self.ubs) if self.ubs else np.zeros(0)
+
+    def unpack(self, v) -> dict[str, np.ndarray]:
+        v = np.asarray(v, dtype=float).ravel()
+        return {n: v[o : o + r * c].reshape((r, c), order="F") for n, (o, r, c) in self.blocks.items()}
+
+    def pack(self, values: dict[str, np.ndarray], default: float = 0.0) -> np.ndarray:
+        out = np.full(self.size, default, dtype=float)
+        for n, (o, r, c) in self.blocks.items():
+            if n in values:
+                out[o : o + r * c] = np.broadcast_to(np.asarray(values[n], float), (r, c)).ravel(order="F")
+        return out
+
+
+@dataclass
+class Collocation:
+    """LGL collocation matrices of a problem (thesis §4.3, eq. 4.29–4.32)."""
+
+    problem: RobustProblem
+    t: np.ndarray = field(init=False)
+    q: np.ndarray = field(init=False)
+    D: np.ndarray = field(init=False)
+    rows: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        lgl, T = self.problem.transcription, self.problem.horizon
+        self.t = lgl.times(T)
+        self.q = lgl.quadrature(T)
+        self.D = lgl.derivative(T)
+        self.rows = lgl.collocation_rows()
+
+    @property
+    def n(self) -> int:
+        return len(self.t)
+
+    def defects(self, model: Model, X, U, W, TH) -> ca.MX:
+        """ẋ − f at every collocation row, for X (nx × N), U (m × N), W (p × N), TH (q × N)."""
+        r = self.rows
+        F = model.f.map(len(r))(X[:, r], U[:, r], W[:, r], TH[:, r], ca.DM(self.t[r]).T)
+        return ca.mtimes(X, ca.DM(self.D).T) - F
+
+    def cost(self, model: Model, X, U, W) -> ca.MX:
+        """Quadrature of the running cost plus the terminal cost."""
+        pr = self.problem
+        xs, us, ws = ca.MX.sym("x", model.nx), ca.MX.sym("u", pr.nu), ca.MX.sym("w", pr.nw)
+        ell = ca.Function("ell", [xs, us, ws], [pr.stage_cost(model, xs, us, ws)]).map(self.n)
+        return ca.mtimes(ell(X, U, W), ca.DM(self.q)) + pr.terminal_cost(model, X[:, -1])
+
+
+def ipopt_options(spec: SolverSpec, extra: dict | None = None) -> dict:
+    opts = {
+        "ipopt.print_level": 0,
+        "print_time": False,
+        "ipopt.sb": "yes",
+        "ipopt.max_iter": spec.max_iter,
+        "ipopt.tol": spec.tol,
+        "ipopt.acceptable_tol": max(spec.tol * 100, 1e-6),
+        "ipopt.acceptable_iter": 5,
+    }
+    opts.update(extra or {})
+    return opts
+
+
+def run_ipopt(solver: ca.Function, **kw) -> tuple[dict, dict, float]:
+    t0 = time.perf_counter()
+    res = solver(**kw)
+    dt = time.perf_counter() - t0
+    return {k: np.asarray(v).ravel() for k, v in res.items()}, solver.stats(), dt
+
+
+def succeeded(stats: dict) -> bool:
+    return bool(stats.get("success")) or stats.get("return_status") in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+
+class KKTSensitivity:
+    """First-order sensitivity d x*/d p of an NLP solution from its KKT system.
+
+    At a solution with multipliers (λ_g, λ_x), constraints with lbg = ubg or a multiplier
+    above ``active_tol`` are held active and variables on an active bound are held fixed;
+    then [H Aᵀ; A 0] [dx; dλ] = −[∂²L/∂x∂p; ∂g_A/∂p] (Fiacco's theorem). CasADi's own
+    ``nlpsol`` sensitivity factory returned zeros on a test problem here, so we form the
+    system ourselves; tests check it against finite differences of re-solves.
+    """
+
+    def __init__(self, nlp: dict, active_tol: float = 1e-7) -> None:
+        x, p, f, g = nlp["x"], nlp["p"], nlp["f"], nlp["g"]
+        lam = ca.MX.sym("lam", g.size1())
+        lag = f + ca.dot(lam, g)
+        grad = ca.gradient(lag, x)
+        self.fn = ca.Function(
+            "kkt_sens", [x, p, lam],
+            [ca.jacobian(grad, x), ca.jacobian(g, x), ca.jacobian(grad, p), ca.jacobian(g, p)],
+        )
+        self.active_tol = active_tol
+
+    def __call__(self, x, p, lam_g, lam_x, lbg, ubg) -> np.ndarray:
+        H, A, Bp, Gp = (np.asarray(ca.DM(m)) for m in self.fn(x, p, lam_g))
+        act_g = (np.asarray(lbg) == np.asarray(ubg)) | (np.abs(lam_g) > self.active_tol)
+        free = np.abs(lam_x) <= self.active_tol
+        Hf = H[np.ix_(free, free)]
+        Af = A[np.ix_(act_g, free)]
+        na = Af.shape[0]
+        kkt = np.block([[Hf, Af.T], [Af, np.zeros((na, na))]])
+        rhs = -np.vstack([Bp[free], Gp[act_g]])
+        sol = np.linalg.lstsq(kkt, rhs, rcond=None)[0]
+        out = np.zeros((len(x), Bp.shape[1]))
+        out[free] = sol[: int(free.sum())]
+        return out
+
+
+def warm_guess(problem: RobustProblem, warm: Solution | None, t: np.ndarray, x0: np.ndarray) -> dict[str, np.ndarray]:
+    """Initial guess on the node times ``t``: a given solution interpolated (coarse-to-fine,
+    thesis §6.5), shifted to the new x0 with a linearly decaying offset; else x ≡ x0."""
+    n = len(t)
+    g: dict[str, np.ndarray] = {}
+    fade = (1.0 - t / t[-1])[None, :]
+    if warm is None:
+        for a, m in enumerate(problem.models):
+            g[f"X{a}"] = np.tile((m.lift @ x0)[:, None], (1, n))
+        g["U"] = np.zeros((problem.nu, n))
+        g["W"] = np.zeros((problem.nw, n))
+        g["TH"] = np.tile(problem.theta_nominal[:, None], (1, n))
+        return g
+    g["U"] = interpolate(warm.t, warm.u, t).T
+    g["W"] = interpolate(warm.t, warm.w, t).T
+    g["TH"] = interpolate(warm.t, warm.theta, t).T
+    for a, m in enumerate(problem.models):
+        xa = interpolate(warm.t, warm.x[a], t).T if a < len(warm.x) else np.tile((m.lift @ x0)[:, None], (1, n))
+        g[f"X{a}"] = xa + (m.lift @ (x0 - warm.x0))[:, None] * fade
+    return g
+
+
+def resimulate_defect(problem: RobustProblem, sol: Solution) -> float:
+    """Max over models and nodes of |x_collocated − x_resimulated| under the solution's
+    own (u, w, θ) interpolants (u clipped to its bounds), by :func:`offline.resim.simulate`."""
+    u_lo, u_hi = problem.bounds("u")
+    sig_u = lambda tt: np.clip(interpolate(sol.t, sol.u, tt), u_lo, u_hi)  # noqa: E731
+    sig_w = lambda tt: interpolate(sol.t, sol.w, tt)  # noqa: E731
+    sig_th = lambda tt: interpolate(sol.t, sol.theta, tt)  # noqa: E731
+    worst = 0.0
+    for a, m in enumerate(problem.models):
+        xs = simulate(m, m.lift @ sol.x0, problem.horizon, sig_u, sig_w, sig_th, sol.t)
+        if not np.all(np.isfinite(xs)):
+            return float("inf")
+        worst = max(worst, float(np.max(np.abs(xs - sol.x[a]))))
+    return worst

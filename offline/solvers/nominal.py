@@ -1,0 +1,144 @@
+"""Nominal solver: w = 0, θ = nominal — the non-robust baseline (thesis §6.2, "nominal RHC")."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import casadi as ca
+import numpy as np
+
+from offline.certify import certify
+from offline.problem import RobustProblem
+from offline.solution import Solution
+from offline.solvers.base import (
+    Collocation, KKTSensitivity, Layout, SolverSpec, ipopt_options, resimulate_defect, run_ipopt,
+    succeeded, warm_guess,
+)
+
+
+class Nominal(SolverSpec):
+    """Optimal control of every model with w = 0 and θ at its nominal value."""
+
+    kind: Literal["nominal"] = "nominal"
+
+    def build(self, problem: RobustProblem) -> "NominalSolver":
+        return NominalSolver(self, problem)
+
+
+class CollocatedSolver:
+    """Common driver: subclasses define the NLP in ``_define``; this class solves it."""
+
+    name = "base"
+
+    def __init__(self, spec: SolverSpec, problem: RobustProblem) -> None:
+        self.spec = spec
+        self.problem = problem
+        self.col = Collocation(problem)
+        self.x = Layout("x")
+        self.x0 = ca.MX.sym("x0", problem.nominal.nx)
+        f, g, lbg, ubg = self._define()
+        self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
+        self.nlp = {"x": self.x.vec(), "p": self.x0, "f": f, "g": ca.vertcat(*g)}
+        self.solver = ca.nlpsol(self.name, "ipopt", self.nlp, ipopt_options(spec, self._ipopt_extra()))
+        self._sens: KKTSensitivity | None = None
+
+    def _ipopt_extra(self) -> dict:
+        return {}
+
+    # Pieces shared by the subclasses -------------------------------------------------
+    def _controls(self) -> ca.MX:
+        lo, hi = self.problem.bounds("u")
+        return self.x.add("U", self.problem.nu, self.col.n, lo, hi)
+
+    def _model_states(self, a: int, suffix: str = "") -> ca.MX:
+        m = self.problem.models[a]
+        return self.x.add(f"X{a}{suffix}", m.nx, self.col.n, m.x_lb, m.x_ub)
+
+    def _initial(self, a: int, X: ca.MX) -> ca.MX:
+        return X[:, 0] - ca.mtimes(ca.DM(self.problem.models[a].lift), self.x0)
+
+    def _aggregate(self, costs: list[ca.MX], g: list, lbg: list, ubg: list) -> ca.MX:
+        """Sum, or an epigraph variable τ ≥ J_α for ``max``."""
+        if self.problem.spec.aggregate == "sum" or len(costs) == 1:
+            return sum(costs)
+        tau = self.x.add("tau", 1, 1)
+        for c in costs:
+            g.append(tau - c)
+            lbg.append(np.zeros(1))
+            ubg.append(np.full(1, np.inf))
+        return tau
+
+    # Solve ---------------------------------------------------------------------------
+    def solve(self, x0, warm_start: Solution | None = None, sensitivity: bool = False) -> Solution:
+        x0 = self.problem.check_x0(x0)
+        guess = self._guess(warm_start, x0)
+        args = {"x0": self.x.pack(guess), "p": x0, "lbx": self.x.lb, "ubx": self.x.ub, "lbg": self.lbg, "ubg": self.ubg}
+        args["x0"] = np.clip(args["x0"], self.x.lb, self.x.ub)
+        res, stats, dt = run_ipopt(self.solver, **args)
+        ok = succeeded(stats) and np.all(np.isfinite(res["x"]))
+        sol = self._solution(x0, res, stats, dt, ok)
+        if ok and sensitivity:
+            if self._sens is None:
+                self._sens = KKTSensitivity(self.nlp)
+            jac = self._sens(res["x"], x0, res["lam_g"], res["lam_x"], self.lbg, self.ubg)
+            o, r, c = self.x.blocks["U"]
+            sol.sensitivity = jac[o : o + r * c].reshape(c, r, -1)  # column-major (m × N) → (N, m, n)
+        if ok:
+            sol.defect = resimulate_defect(self.problem, sol)
+            if self.spec.certify:
+                certify(self.problem, sol)
+        return sol
+
+    def _guess(self, warm: Solution | None, x0: np.ndarray) -> dict:
+        g = warm_guess(self.problem, warm, self.col.t, x0)
+        if warm is not None and warm.solver == self.name:
+            # Multipliers and other solver-specific blocks carry over when shapes agree.
+            for k, val in warm.extras.get("raw", {}).items():
+                if k in self.x.blocks and val.shape == self.x.blocks[k][1:] and k not in g:
+                    g[k] = val
+        if "tau" in self.x.blocks and warm is not None:
+            g["tau"] = np.array([[warm.cost]])
+        return g
+
+    def _solution(self, x0, res, stats, dt, ok: bool) -> Solution:
+        return self._solution_from(self.x.unpack(res["x"]), x0, res, stats, dt, ok)
+
+    def _solution_from(self, v: dict, x0, res, stats, dt, ok: bool) -> Solution:
+        pr = self.problem
+        n = self.col.n
+        W = v.get("W", np.zeros((pr.nw, n)))
+        TH = v.get("TH", np.tile(pr.theta_nominal[:, None], (1, n)))
+        return Solution(
+            solver=self.name,
+            x0=x0,
+            t=self.col.t.copy(),
+            x=[v[f"X{a}"].T.copy() for a in range(len(pr.models))],
+            u=v["U"].T.copy(),
+            w=W.T.copy(),
+            theta=TH.T.copy(),
+            cost=float(res["f"][0]),
+            status="optimal" if ok else "failed",
+            iterations=int(stats.get("iter_count", 0)),
+            solve_time_s=dt,
+            message=str(stats.get("return_status", "")),
+            extras={"raw": {k: val for k, val in v.items() if k not in ("U",) and not k.startswith("X")}},
+        )
+
+
+class NominalSolver(CollocatedSolver):
+    name = "nominal"
+
+    def _define(self):
+        pr, col = self.problem, self.col
+        U = self._controls()
+        W = ca.DM.zeros(pr.nw, col.n)
+        TH = ca.DM(np.tile(pr.theta_nominal[:, None], (1, col.n)))
+        g, lbg, ubg, costs = [], [], [], []
+        for a, m in enumerate(pr.models):
+            X = self._model_states(a)
+            d = ca.vertcat(ca.vec(col.defects(m, X, U, W, TH)), self._initial(a, X))
+            g.append(d)
+            lbg.append(np.zeros(d.size1()))
+            ubg.append(np.zeros(d.size1()))
+            costs.append(col.cost(m, X, U, W))
+        return self._aggregate(costs, g, lbg, ubg), g, lbg, ubg
