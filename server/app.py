@@ -24,6 +24,7 @@ from fastapi import Depends, FastAPI, HTTPException, Path, Query, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
+from starlette.concurrency import run_in_threadpool
 from starlette.responses import Response
 
 from server.index import LibraryIndex, QueryError
@@ -44,6 +45,8 @@ from server.schemas import (
 from server.settings import Settings
 
 log = logging.getLogger("rtlib.server")
+
+BATCH_INLINE = 64  # batches up to this size are answered on the event loop, larger ones in a thread
 
 ERRORS = {404: {"model": ErrorResponse}, 413: {"model": ErrorResponse}, 422: {"model": ErrorResponse}}
 
@@ -211,11 +214,17 @@ def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
             raise HTTPException(
                 422, detail=f"states[{bad}]: expected {index.state_dim} values ({', '.join(index.info.state_names)}), got {len(body.states[bad])}"
             )
-        results = index.query_many(np.asarray(body.states, dtype=float), k=body.k, t=body.t, method=body.method, field="states")
+        states = np.asarray(body.states, dtype=float)
+        if n > BATCH_INLINE:  # a big batch would stall every other request on the event loop
+            results = await run_in_threadpool(index.query_many, states, k=body.k, t=body.t, method=body.method, field="states")
+        else:
+            results = index.query_many(states, k=body.k, t=body.t, method=body.method, field="states")
         inside = sum(r.in_domain for r in results)
         method = results[0].method
         metrics.queries.labels(index.info.name, method, "true").inc(inside)
         metrics.queries.labels(index.info.name, method, "false").inc(n - inside)
+        if n > BATCH_INLINE:
+            return {"results": await run_in_threadpool(lambda: [r.to_dict() for r in results])}
         return {"results": [r.to_dict() for r in results]}
 
     @app.get("/libraries/{name}/trajectories/{id}", response_model=TrajectoryResponse, responses=ERRORS)

@@ -233,3 +233,13 @@ def test_empty_library_is_listed_but_not_queryable(tmp_path):
         assert c.get("/libraries").json()[0]["n_trajectories"] == 0
         assert _detail(c.post("/libraries/allfailed/query", json={"state": [0, 0]}), 404).startswith("name: library 'allfailed' has no usable trajectories yet")
     engine.dispose()
+
+
+def test_large_batch_runs_off_the_event_loop_and_agrees(db):
+    path, *_ = db
+    states = np.random.default_rng(5).uniform(-1.5, 1.5, (300, 2))
+    with _client(path) as c:
+        big = c.post("/libraries/syn/query/batch", json={"states": states.tolist(), "method": "tangent"}).json()["results"]
+        small = c.post("/libraries/syn/query/batch", json={"states": states[:10].tolist(), "method": "tangent"}).json()["results"]
+    assert len(big) == 300
+    assert [b["u"] for b in big[:10]] == [s["u"] for s in small]

@@ -68,8 +68,8 @@ def test_blending_beats_nearest_at_midpoints(client, library):
 
     Measured on this grid (nodes=20): nearest ≈ 0.11, idw ≈ 0.09, tangent ≈ 0.05. Neither
     blend is better at every single midpoint (the optimal u saturates and is strongly
-    nonlinear in x₀ at this spacing; at 2 of the 12 pairs the nearest plan is the better
-    one), so the assertions are on the average.
+    nonlinear in x₀ at this spacing; idw loses to nearest at 4 of the 12 pairs, tangent
+    at 2), so the assertions are on the average.
     """
     from offline.systems import build_problem
 
