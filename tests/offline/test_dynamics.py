@@ -43,7 +43,14 @@ def _branched_model() -> pin.Model:
     return m
 
 
+def _with_armature() -> pin.Model:
+    m = pin.buildSampleModelManipulator()
+    m.armature = np.linspace(0.05, 0.5, m.nv)
+    return m
+
+
 MODELS = {
+    "sample_with_armature": _with_armature,
     "biped3": lambda: pin.buildModelFromUrdf(str(URDF / "biped3.urdf")),
     "kr5": lambda: pin.buildModelFromUrdf(str(URDF / "kr5.urdf")),
     "sample_manipulator": pin.buildSampleModelManipulator,
