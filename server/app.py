@@ -131,6 +131,10 @@ def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
 
         own_engine = engine is None
         eng = make_engine(settings.db) if own_engine else engine
+        from library_db.migrate import current_revision
+
+        if await asyncio.to_thread(current_revision, eng) is None:
+            raise RuntimeError(f"db: {settings.db!r} holds no rtlib library schema (build a library with `rtlib precompute` first)")
         registry = Registry(eng, options=settings.index_options(), names=settings.libraries)
         await asyncio.to_thread(_refresh, registry, metrics)
         app.state.registry = registry

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
@@ -18,7 +19,7 @@ def serve(
     method: Annotated[Optional[str], typer.Option(help="Default interpolation method: nearest, idw or tangent.")] = None,
     algorithm: Annotated[Optional[str], typer.Option(help="Neighbour backend: kd_tree (scikit-learn), ckdtree (scipy) or brute.")] = None,
     max_batch: Annotated[Optional[int], typer.Option(help="Most states per batch query. [default: 1024]")] = None,
-    log_level: Annotated[str, typer.Option(help="uvicorn log level.")] = "info",
+    log_level: Annotated[Optional[str], typer.Option(help="uvicorn log level. [default: info]")] = None,
 ) -> None:
     """Serve trajectory libraries over HTTP (see DESIGN.md for the routes).
 
@@ -41,6 +42,8 @@ def serve(
         "max_batch": max_batch,
         "log_level": log_level,
     }
+    if "://" not in db and not Path(db).expanduser().exists():
+        raise typer.BadParameter(f"db: no database file at {db!r} (build a library first with `rtlib precompute`)", param_hint="--db")
     try:
         settings = Settings(**{k: v for k, v in given.items() if v is not None})
     except ValidationError as exc:

@@ -243,3 +243,12 @@ def test_large_batch_runs_off_the_event_loop_and_agrees(db):
         small = c.post("/libraries/syn/query/batch", json={"states": states[:10].tolist(), "method": "tangent"}).json()["results"]
     assert len(big) == 300
     assert [b["u"] for b in big[:10]] == [s["u"] for s in small]
+
+
+def test_a_database_without_the_schema_fails_at_start_with_a_clear_message(tmp_path):
+    import sqlite3
+
+    sqlite3.connect(tmp_path / "empty.sqlite").close()
+    with pytest.raises(RuntimeError, match="holds no rtlib library schema"):
+        with _client(tmp_path / "empty.sqlite"):
+            pass
