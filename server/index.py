@@ -268,6 +268,8 @@ class LibraryIndex:
         if self.sensitivity is not None and self.sensitivity.shape != (n, N, m, d):
             raise ValueError(f"sensitivity: expected shape {(n, N, m, d)}, got {self.sensitivity.shape}")
         self._id_pos = {int(i): p for p, i in enumerate(self.ids.tolist())}
+        # Sᵢ x₀ᵢ per trajectory (n, N·m): the tangent blend then needs two small products per query
+        self._s_x0 = None if self.sensitivity is None else _readonly(np.einsum("knmd,kd->knm", self.sensitivity, self.x0).reshape(n, -1))
 
         low = np.asarray(info.domain_low, dtype=float)
         high = np.asarray(info.domain_high, dtype=float)
@@ -454,27 +456,23 @@ class LibraryIndex:
         nb = self.neighbors
         dist, idx = nb.search(((s - nb.center) * nb._inv)[None, :], k)
         d, i = dist[0], idx[0]
-        if method == "nearest" or k == 1:
+        if d[0] <= _EXACT or method == "nearest" or k == 1:
             w = np.zeros(k)
             w[0] = 1.0
             j = i[0]
-            nodes_u, nodes_x = self.u[j], self.x[j]
-            if method == "tangent":
+            nodes_u, nodes_x = self.u[j], self.x[j]  # read-only views: an exact hit returns the stored plan
+            if method == "tangent" and d[0] > _EXACT:
                 nodes_u = nodes_u + self.sensitivity[j] @ (s - self.x0[j])
         else:
-            if d[0] <= _EXACT:
-                w = np.zeros(k)
-                w[0] = 1.0
-            else:
-                w = d ** (-self.options.idw_power)
-                w /= w.sum()
-            shape_u, shape_x = self.u.shape[1:], self.x.shape[1:]
+            w = d ** (-self.options.idw_power)
+            w /= w.sum()
+            shape_u = self.u.shape[1:]
             nodes_u = (w @ self.u[i].reshape(k, -1)).reshape(shape_u)
-            nodes_x = (w @ self.x[i].reshape(k, -1)).reshape(shape_x)
+            nodes_x = (w @ self.x[i].reshape(k, -1)).reshape(self.x.shape[1:])
             if method == "tangent":
-                dx = s - self.x0[i]  # (k, d)
-                corr = self.sensitivity[i].reshape(k, -1, dx.shape[1]) @ dx[:, :, None]  # (k, N·m, 1)
-                nodes_u += (w @ corr[:, :, 0]).reshape(shape_u)
+                # Σ wᵢ Sᵢ (x − x₀ᵢ) = (Σ wᵢ Sᵢ) x − Σ wᵢ (Sᵢ x₀ᵢ), with Sᵢ x₀ᵢ precomputed at build
+                S = (w @ self.sensitivity[i].reshape(k, -1)).reshape(-1, s.size)
+                nodes_u += (S @ s - w @ self._s_x0[i]).reshape(shape_u)
         if self._plan_matrix is None:
             plan_u, plan_x = nodes_u, nodes_x
         else:
