@@ -88,7 +88,7 @@ def bench_inprocess(sizes, dims, algorithms, methods, queries: int) -> list[dict
                         t0 = time.perf_counter()
                         index.query(s, method=method)
                         lat.append(time.perf_counter() - t0)
-                    rows.append({"n": n, "dim": d, "controls": m, "algorithm": algorithm, "method": method, "k": 1 if method == "nearest" else index.options.blend_k, "build_s": build_s, **percentiles(lat)})
+                    rows.append({"n": n, "dim": d, "controls": m, "algorithm": algorithm, "method": method, "k": index.default_k(method), "build_s": build_s, **percentiles(lat)})
                 del index
     return rows
 

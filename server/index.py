@@ -71,9 +71,11 @@ class IndexOptions:
     default_method:
         Method used when a request names none. ``tangent`` falls back to ``idw`` for a
         library stored without sensitivities.
-    blend_k:
-        Neighbours blended by ``idw``/``tangent`` when a request gives no ``k``
-        (capped at the library size); ``nearest`` defaults to 1.
+    idw_k, tangent_k:
+        Neighbours blended by ``idw`` / ``tangent`` when a request gives no ``k`` (capped
+        at the library size); ``nearest`` uses 1. The defaults are the measured best of
+        ``benchmarks/bench_interpolation.py`` on toy2d (idw: 4; tangent: 1 and 2 tie on
+        the median cost excess, 2 has the smaller worst case).
     idw_power:
         Exponent p of the inverse-distance weights.
     coverage_factor:
@@ -88,7 +90,8 @@ class IndexOptions:
     metric: Literal["euclidean", "manhattan", "chebyshev"] = "euclidean"
     leaf_size: int = 40
     default_method: Method = "tangent"
-    blend_k: int = 4
+    idw_k: int = 4
+    tangent_k: int = 2
     idw_power: float = 2.0
     coverage_factor: float = 1.0
     plan_samples: int | None = None
@@ -100,8 +103,10 @@ class IndexOptions:
             raise ValueError(f"metric: unknown value {self.metric!r}; possible values: {', '.join(METRICS)}")
         if self.default_method not in METHODS:
             raise ValueError(f"default_method: unknown value {self.default_method!r}; possible values: {', '.join(METHODS)}")
-        if isinstance(self.blend_k, bool) or not isinstance(self.blend_k, int) or self.blend_k < 1:
-            raise ValueError(f"blend_k: must be an integer ≥ 1, got {self.blend_k!r}")
+        for name in ("idw_k", "tangent_k"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name}: must be an integer ≥ 1, got {v!r}")
         if not (math.isfinite(self.idw_power) and self.idw_power > 0):
             raise ValueError(f"idw_power: must be finite and > 0, got {self.idw_power!r}")
         if not (math.isfinite(self.coverage_factor) and self.coverage_factor > 0):
@@ -356,6 +361,10 @@ class LibraryIndex:
         m = self.options.default_method
         return "idw" if m == "tangent" and self.sensitivity is None else m
 
+    def default_k(self, method: str) -> int:
+        """Neighbours used by ``method`` when a query gives no ``k`` (before capping at n)."""
+        return {"nearest": 1, "idw": self.options.idw_k, "tangent": self.options.tangent_k}[method]
+
     def position(self, trajectory_id: int) -> int | None:
         """Row of ``trajectory_id`` in the stacked arrays, or None if it is not indexed."""
         return self._id_pos.get(int(trajectory_id))
@@ -378,7 +387,7 @@ class LibraryIndex:
             raise QueryError("method", f"'tangent' needs stored sensitivities and library {self.info.name!r} has none; use 'idw' or 'nearest'")
         n = self.n_trajectories
         if k is None:
-            k = 1 if method == "nearest" else min(self.options.blend_k, n)
+            k = min(self.default_k(method), n)
         elif isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 1 <= k <= n:
             raise QueryError("k", f"must be an integer in [1, {n}] (the library size), got {k!r}")
         if t is None:

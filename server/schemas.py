@@ -25,7 +25,7 @@ class QueryRequest(_Request):
 
     state: list[FiniteFloat] = Field(description="Query state, one value per state of the library's nominal model.")
     k: Annotated[int, Field(strict=True, ge=1)] | None = Field(
-        None, description="Neighbours to blend (1 … library size); default 1 for 'nearest', the server's blend_k otherwise."
+        None, description="Neighbours to blend (1 … library size); default 1 for 'nearest', the server's idw_k / tangent_k otherwise."
     )
     t: Annotated[float, Field(strict=True, ge=0, allow_inf_nan=False)] | None = Field(
         None, description="Time into the plan (0 … horizon) at which `u` is evaluated; default 0."

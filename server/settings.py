@@ -27,7 +27,8 @@ class Settings(BaseSettings):
     metric: Literal["euclidean", "manhattan", "chebyshev"] = Field("euclidean", description="Distance in domain-scaled units.")
     leaf_size: int = Field(40, ge=1, description="Tree leaf size.")
     default_method: Literal["nearest", "idw", "tangent"] = Field("tangent", description="Method when a request names none.")
-    blend_k: int = Field(4, ge=1, description="Neighbours blended by idw/tangent when a request gives no k.")
+    idw_k: int = Field(4, ge=1, description="Neighbours blended by idw when a request gives no k.")
+    tangent_k: int = Field(2, ge=1, description="Neighbours blended by tangent when a request gives no k.")
     idw_power: float = Field(2.0, gt=0, description="Exponent of the inverse-distance weights.")
     coverage_factor: float = Field(1.0, gt=0, description="Multiplier of the coverage radius behind in_domain.")
     plan_samples: int | None = Field(None, ge=2, description="Uniform plan samples; None: the LGL node times.")
@@ -39,7 +40,8 @@ class Settings(BaseSettings):
             metric=self.metric,
             leaf_size=self.leaf_size,
             default_method=self.default_method,
-            blend_k=self.blend_k,
+            idw_k=self.idw_k,
+            tangent_k=self.tangent_k,
             idw_power=self.idw_power,
             coverage_factor=self.coverage_factor,
             plan_samples=self.plan_samples,
