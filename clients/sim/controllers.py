@@ -26,6 +26,25 @@ import numpy as np
 from offline.collocation import interpolate
 
 
+def plan_values(t_nodes: np.ndarray, values: np.ndarray, t) -> np.ndarray:
+    """Evaluate a plan at times ``t`` (clipped to its span).
+
+    Plans on single-interval LGL node times (solvers, and the server's default) use
+    their polynomial interpolant; any other time grid (a server configured with
+    uniform ``plan_samples``) is interpolated linearly.
+    """
+    from offline.collocation import LGL
+
+    t_nodes = np.asarray(t_nodes, float)
+    values = np.asarray(values, float)
+    n = len(t_nodes)
+    T = float(t_nodes[-1] - t_nodes[0])
+    if n >= 3 and np.allclose(t_nodes - t_nodes[0], LGL(nodes=n).times(T), atol=1e-9 * max(T, 1.0)):
+        return interpolate(t_nodes, values, t)
+    tt = np.clip(np.atleast_1d(np.asarray(t, float)), t_nodes[0], t_nodes[-1])
+    return np.stack([np.interp(tt, t_nodes, values[:, j]) for j in range(values.shape[1])], axis=1)
+
+
 @dataclass
 class ControllerStats:
     """Bookkeeping a controller exposes for the metrics."""
@@ -133,7 +152,7 @@ class _Planner(Controller):
         self._plan = (np.asarray(tn, float), np.asarray(un, float))
         self._t_plan = t
         n = int(np.ceil(self.replan_period / self.control_period - 1e-9)) + 2
-        self._table = interpolate(self._plan[0], self._plan[1], np.arange(n) * self.control_period)
+        self._table = plan_values(self._plan[0], self._plan[1], np.arange(n) * self.control_period)
 
     def _play(self, t: float, nu: int) -> np.ndarray:
         if self._plan is None:
@@ -143,7 +162,7 @@ class _Planner(Controller):
         if abs(j * self.control_period - s) < 1e-9 and 0 <= j < len(self._table):
             return self._table[j]
         tn, un = self._plan
-        return interpolate(tn, un, [s])[0]
+        return plan_values(tn, un, [s])[0]
 
     def _count(self, status: str) -> None:
         self.stats.statuses[status] = self.stats.statuses.get(status, 0) + 1

@@ -1,0 +1,158 @@
+"""Closed-loop report: every scenario × controller, side by side with the thesis.
+
+Builds (or reuses) the demo's toy2d library, serves it with the real server, runs the
+scenario tables and writes ``docs/results.md`` (tables, thesis outcomes, cost ratios of
+library RHC to online robust RHC, per-step time ratios) with plots in ``docs/results/``
+and the raw rows in ``benchmarks/results/closed_loop.json``.
+
+    .venv/bin/python benchmarks/report_closed_loop.py                 # full (slow: online solves)
+    .venv/bin/python benchmarks/report_closed_loop.py --duration 3    # shorter runs
+    .venv/bin/python benchmarks/report_closed_loop.py --smoke         # seconds; pipeline check only
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import shutil
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+# What the thesis reports for the same settings (its figures/tables; "—" = not run there).
+THESIS = {
+    ("toy2d-optimal-w", "robust-rhc"): "stable (Fig. 4.2a)",
+    ("toy2d-sine-w", "robust-rhc"): "stable (Fig. 4.2b)",
+    ("toy2d-mm-nominal", "mm-theta-rhc"): "stable (Fig. 5.5a)",
+    ("toy2d-mm-nominal", "mm-filter-rhc"): "stable, slower (Fig. 5.5a)",
+    ("toy2d-mm-true", "mm-theta-rhc"): "FAILS (Fig. 5.5b)",
+    ("toy2d-mm-true", "mm-filter-rhc"): "stable (Fig. 5.5b)",
+}
+LIBRARY_SCENARIOS = ("toy2d-optimal-w", "toy2d-sine-w")
+ONLINE_ONLY = ("toy2d-mm-nominal", "toy2d-mm-true")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--work", type=Path, default=ROOT / "benchmarks" / "results" / "closed_loop")
+    ap.add_argument("--doc", type=Path, default=ROOT / "docs" / "results.md")
+    ap.add_argument("--duration", type=float, default=None, help="Simulated time per run (default: the scenario's).")
+    ap.add_argument("--scenarios", nargs="*", default=list(LIBRARY_SCENARIOS + ONLINE_ONLY))
+    ap.add_argument("--controllers", nargs="*", default=None, help="Controllers for the library scenarios.")
+    ap.add_argument("--smoke", action="store_true", help="Tiny library and runs (pipeline check, numbers meaningless).")
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args(argv)
+
+    from clients.client import LibraryClient
+    from clients.sim.demo import FULL, SMOKE
+    from clients.sim.experiment import Row, format_table, match_library, run_controllers
+    from clients.sim.library import build_library
+    from clients.sim.runner import Context
+    from clients.sim.scenarios import get_scenario
+    from clients.sim.serverproc import ServerProcess
+
+    cfg = SMOKE if args.smoke else FULL
+    work = args.work
+    work.mkdir(parents=True, exist_ok=True)
+    db = work / "library.db"
+    t0 = time.perf_counter()
+    report = build_library(db, cfg.library, solver=cfg.solver, solver_options=cfg.solver_options, problem=cfg.problem,
+                           grid=cfg.grid, workers=args.workers, low=cfg.low, high=cfg.high,
+                           sensitivity=cfg.sensitivity, progress=False)
+    print(report.summary(), flush=True)
+    lib_controllers = args.controllers or ["lqr", "nominal-rhc", "robust-rhc", "library-rhc", "library-rhc-step", "warm-rhc"]
+    rows: list[Row] = []
+    with ServerProcess(db, log=work / "server.log", settings={"reload_interval_s": 0}) as srv, LibraryClient(srv.url) as client:
+        info = client.library(cfg.library)
+        ctx = Context(client=client, library=cfg.library)
+        for name in args.scenarios:
+            sc = match_library(get_scenario(name), info)
+            if args.duration or args.smoke:
+                sc = sc.with_(duration=args.duration or cfg.duration)
+            if cfg.x0 is not None:
+                sc = sc.with_(x0=cfg.x0)
+            ctrls = lib_controllers if name in LIBRARY_SCENARIOS else list(sc.default_controllers)
+            recs = run_controllers(sc, ctrls, ctx, out_dir=work, echo=lambda s: print(s, flush=True))
+            rows.extend(Row.of(r) for r in recs)
+    print(format_table(rows))
+    (ROOT / "benchmarks" / "results").mkdir(parents=True, exist_ok=True)
+    (ROOT / "benchmarks" / "results" / "closed_loop.json").write_text(json.dumps([r.__dict__ for r in rows], indent=2))
+    write_markdown(args.doc, rows, work, info, report, cfg, args, time.perf_counter() - t0)
+    print(f"wrote {args.doc}")
+    return 0
+
+
+def _ratio(a, b):
+    return float("nan") if a is None or b is None or b == 0 else a / b
+
+
+def write_markdown(path: Path, rows, work: Path, info, report, cfg, args, wall: float) -> None:
+    plots_dir = path.parent / "results"
+    plots_dir.mkdir(parents=True, exist_ok=True)
+    by = {}
+    for r in rows:
+        by.setdefault(r.scenario.split("@")[0], []).append(r)
+    lines = [
+        "# Closed-loop results",
+        "",
+        f"Generated by `benchmarks/report_closed_loop.py{' --smoke' if args.smoke else ''}"
+        f"{f' --duration {args.duration:g}' if args.duration else ''}` in {wall:.0f} s on "
+        f"{platform.machine()} ({platform.python_version()}); the machine was shared with other jobs, "
+        "so absolute times are inflated — the ratios are the result.",
+        "",
+        f"Library `{info.name}`: toy2d, solver `{info.solver}`, grid `{cfg.grid}` over the domain "
+        f"{info.domain.low}–{info.domain.high}, {info.n_trajectories} trajectories, horizon {info.horizon} s, "
+        f"problem overrides `{json.dumps(cfg.problem)}`, solver options `{json.dumps(cfg.solver_options)}`. "
+        f"Precompute: {report.summary()}",
+        "",
+        "Cost J = ½∫(‖h(x)‖²_Q + ‖u‖²_R)dt + ½x(T)ᵀPx(T) over the run (the controller's share of the "
+        "thesis objective). Success = all states within ±5 and max|x(T)| ≤ 0.05. "
+        "p50/p99 = wall time of one controller call (one call per 10 ms control step; RHC replans every 0.1 s). "
+        "Online controllers solve the library's own problem (same spec and solver).",
+        "",
+    ]
+    for name, rs in by.items():
+        lines += [f"## {name}", "", "| controller | success | thesis | cost J | max‖x‖∞ | p50 ms | p99 ms | replans | mean solve s | note |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
+        for r in rs:
+            solve = "-" if r.solve_mean_s is None else f"{r.solve_mean_s:.3f}"
+            note = "" if r.success else r.reason
+            if r.failures:
+                note = (note + "; " if note else "") + f"{r.failures} failed solves"
+            lines.append(
+                f"| {r.controller} | {'yes' if r.success else '**no**'} | {THESIS.get((name, r.controller), '—')} | "
+                f"{r.cost:.4f} | {r.max_deviation:.3f} | {r.p50_ms:.3f} | {r.p99_ms:.1f} | {r.replans} | {solve} | {note} |"
+            )
+        ref = {r.controller: r for r in rs}
+        base = ref.get("robust-rhc")
+        if base is not None:
+            lines += ["", "Relative to online robust RHC (same problem, same solver):", "",
+                      "| controller | cost ratio | p50 time ratio | p99 time ratio |", "|---|---|---|---|"]
+            for c in ("library-rhc", "library-rhc-step", "warm-rhc", "nominal-rhc", "lqr"):
+                if c in ref:
+                    r = ref[c]
+                    lines.append(f"| {c} | {_ratio(r.cost, base.cost):.3f} | {_ratio(r.p50_ms, base.p50_ms):.3g} | "
+                                 f"{_ratio(r.p99_ms, base.p99_ms):.3g} |")
+        if "warm-rhc" in ref and base is not None and base.iterations_mean:
+            w = ref["warm-rhc"]
+            lines += ["", f"Warm start from the library (`warm-rhc`) vs the previous-plan warm start of `robust-rhc`: "
+                          f"mean IPOPT iterations per replan {w.iterations_mean:.1f} vs {base.iterations_mean:.1f}, "
+                          f"mean solve time {w.solve_mean_s:.3f} s vs {base.solve_mean_s:.3f} s."]
+        for kind in ("states", "inputs", "times"):
+            src = work / f"{name}_{kind}.png"
+            if src.exists():
+                shutil.copy(src, plots_dir / src.name)
+                lines += ["", f"![{name} {kind}](results/{src.name})"]
+        lines.append("")
+    lines += ["## Not covered", "",
+              "biped3 S1–S4 (Table 6.2) and kr5 S1–S3 (Table 6.4) have no plants in the harness yet; "
+              "see the closing notes of issue 6.", ""]
+    path.write_text("\n".join(lines))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
