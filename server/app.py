@@ -287,9 +287,9 @@ def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
 def _intervals(entry: Entry) -> int:
     if entry.index is not None:
         return entry.index._intervals
-    from server.index import _find_key
+    from server.options import find_key
 
-    return int(_find_key(entry.info.config, "intervals") or 1)
+    return int(find_key(entry.info.config, "intervals") or 1)
 
 
 def _refresh(registry: Registry, metrics: Metrics) -> None:

@@ -33,17 +33,15 @@ interpolation matrix from the nodes to the plan grid) is built once in
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
 from offline.collocation import interpolation_matrix_mesh
-from server.neighbors import ALGORITHMS, METRICS, ScaledNeighbors
-
-Method = Literal["nearest", "idw", "tangent"]
-METHODS: tuple[str, ...] = ("nearest", "idw", "tangent")
+from server.neighbors import ScaledNeighbors
+from server.options import METHODS, IndexOptions, LibraryInfo, Method, find_key
 
 _EXACT = 1e-12  # scaled distance below which a query "is" a stored state
 
@@ -54,104 +52,6 @@ class QueryError(ValueError):
     def __init__(self, field: str, message: str) -> None:
         super().__init__(f"{field}: {message}")
         self.field = field
-
-
-@dataclass(frozen=True)
-class IndexOptions:
-    """How a library is indexed and queried (filled from :class:`server.settings.Settings`).
-
-    Attributes
-    ----------
-    algorithm:
-        Neighbour backend: ``kd_tree`` (scikit-learn), ``ckdtree`` (scipy) or ``brute``.
-    metric:
-        Distance in domain-scaled coordinates: ``euclidean``, ``manhattan``, ``chebyshev``.
-    leaf_size:
-        Tree leaf size.
-    default_method:
-        Method used when a request names none. ``tangent`` falls back to ``idw`` for a
-        library stored without sensitivities.
-    idw_k, tangent_k:
-        Neighbours blended by ``idw`` / ``tangent`` when a request gives no ``k`` (capped
-        at the library size); ``nearest`` uses 1. The defaults are the measured best of
-        ``benchmarks/bench_interpolation.py`` on toy2d (idw: 4; tangent: 1 and 2 tie on
-        the median cost excess, 2 has the smaller worst case).
-    idw_power:
-        Exponent p of the inverse-distance weights.
-    coverage_factor:
-        Multiplier of the coverage radius behind ``in_domain`` (see module docstring).
-    plan_samples:
-        ``None``: plans are returned at the library's LGL node times (exact). An
-        integer ≥ 2: at that many uniform times on [0, T] (interpolated once per
-        library through a precomputed matrix).
-    """
-
-    algorithm: Literal["kd_tree", "ckdtree", "brute"] = "kd_tree"
-    metric: Literal["euclidean", "manhattan", "chebyshev"] = "euclidean"
-    leaf_size: int = 40
-    default_method: Method = "tangent"
-    idw_k: int = 4
-    tangent_k: int = 2
-    idw_power: float = 2.0
-    coverage_factor: float = 1.0
-    plan_samples: int | None = None
-
-    def __post_init__(self) -> None:
-        if self.algorithm not in ALGORITHMS:
-            raise ValueError(f"algorithm: unknown value {self.algorithm!r}; possible values: {', '.join(ALGORITHMS)}")
-        if self.metric not in METRICS:
-            raise ValueError(f"metric: unknown value {self.metric!r}; possible values: {', '.join(METRICS)}")
-        if self.default_method not in METHODS:
-            raise ValueError(f"default_method: unknown value {self.default_method!r}; possible values: {', '.join(METHODS)}")
-        for name in ("idw_k", "tangent_k"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name}: must be an integer ≥ 1, got {v!r}")
-        if not (math.isfinite(self.idw_power) and self.idw_power > 0):
-            raise ValueError(f"idw_power: must be finite and > 0, got {self.idw_power!r}")
-        if not (math.isfinite(self.coverage_factor) and self.coverage_factor > 0):
-            raise ValueError(f"coverage_factor: must be finite and > 0, got {self.coverage_factor!r}")
-        if self.plan_samples is not None and (isinstance(self.plan_samples, bool) or not isinstance(self.plan_samples, int) or self.plan_samples < 2):
-            raise ValueError(f"plan_samples: must be None or an integer ≥ 2, got {self.plan_samples!r}")
-
-
-@dataclass(frozen=True)
-class LibraryInfo:
-    """Metadata of an indexed library (what the HTTP routes describe)."""
-
-    name: str
-    system: str = ""
-    variant: str = ""
-    solver: str = ""
-    state_names: tuple[str, ...] = ()
-    control_names: tuple[str, ...] = ()
-    horizon: float = 0.0
-    domain_low: tuple[float, ...] = ()
-    domain_high: tuple[float, ...] = ()
-    config: dict = field(default_factory=dict)
-    config_hash: str = ""
-    revision: int = 0
-    n_failed: int = 0
-
-    @classmethod
-    def from_library(cls, data) -> "LibraryInfo":
-        """Metadata of a :class:`library_db.read.LibraryData` (duck-typed)."""
-        counts = dict(getattr(data, "status_counts", {}) or {})
-        return cls(
-            name=data.name,
-            system=data.system,
-            variant=getattr(data, "variant", ""),
-            solver=data.solver,
-            state_names=tuple(data.state_names),
-            control_names=tuple(data.control_names),
-            horizon=float(data.horizon),
-            domain_low=tuple(float(v) for v in data.domain_low),
-            domain_high=tuple(float(v) for v in data.domain_high),
-            config=dict(data.config or {}),
-            config_hash=getattr(data, "config_hash", ""),
-            revision=int(getattr(data, "revision", 0)),
-            n_failed=int(counts.get("failed", 0)),
-        )
 
 
 @dataclass
@@ -184,23 +84,6 @@ class QueryResult:
             ],
             "in_domain": self.in_domain,
         }
-
-
-def _find_key(tree: Any, key: str) -> Any:
-    """First value stored under ``key`` anywhere in a nested dict/list (config lookups)."""
-    if isinstance(tree, dict):
-        if key in tree:
-            return tree[key]
-        for v in tree.values():
-            found = _find_key(v, key)
-            if found is not None:
-                return found
-    elif isinstance(tree, list):
-        for v in tree:
-            found = _find_key(v, key)
-            if found is not None:
-                return found
-    return None
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -315,8 +198,8 @@ class LibraryIndex:
     def from_library(cls, data, options: IndexOptions | None = None) -> "LibraryIndex":
         """Index a :class:`library_db.read.LibraryData` (duck-typed: only attributes are read)."""
         config = dict(data.config or {})
-        intervals = _find_key(config, "intervals") or 1
-        lb, ub = _find_key(config, "u_lb"), _find_key(config, "u_ub")
+        intervals = find_key(config, "intervals") or 1
+        lb, ub = find_key(config, "u_lb"), find_key(config, "u_ub")
         m = len(data.control_names)
         bounds = None
         if isinstance(lb, list) and isinstance(ub, list) and len(lb) == len(ub) == m:
@@ -496,4 +379,4 @@ class LibraryIndex:
         )
 
 
-__all__ = ["LibraryIndex", "LibraryInfo", "IndexOptions", "QueryResult", "QueryError", "METHODS"]
+__all__ = ["LibraryIndex", "LibraryInfo", "IndexOptions", "QueryResult", "QueryError", "METHODS", "Method"]
