@@ -241,6 +241,8 @@ def main() -> None:
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "bench_server.json"))
     ap.add_argument("--skip-http", action="store_true")
     ap.add_argument("--skip-solve", action="store_true")
+    ap.add_argument("--solves", type=int, default=2, help="online Exchange solves per system (each takes seconds to minutes)")
+    ap.add_argument("--systems", default="toy2d,biped3", help="systems for (c), comma separated")
     args = ap.parse_args()
     queries = 1000 if args.quick else 5000
     sizes = [100, 10_000] if args.quick else [100, 10_000, 100_000]
@@ -253,7 +255,7 @@ def main() -> None:
     http = [] if args.skip_http else bench_http(100, [1, 8], 300 if args.quick else 2000, ["nearest", "tangent"])
     if http:
         print(table(http, ["trajectories", "method", "clients", "requests", "p50_us", "p99_us", "throughput_qps"], "\n(b) HTTP /query against uvicorn on 127.0.0.1 (latency at the client) [µs, queries/s]"))
-    online = [] if args.skip_solve else bench_online_vs_library(["toy2d", "biped3"], 3 if args.quick else 5, inproc, http)
+    online = [] if args.skip_solve else bench_online_vs_library(args.systems.split(","), args.solves, inproc, http)
     if online:
         print("\n(c) one online Exchange solve vs one library query")
         for r in online:
