@@ -259,7 +259,8 @@ def test_kill_9_mid_run_then_rerun_stores_every_point_exactly_once(tmp_path):
 @pytest.mark.slow
 def test_reading_while_a_precompute_writes_never_hits_a_lock(tmp_path):
     db = str(tmp_path / "wal.sqlite")
-    proc = _start([*ARGS, "--grid", "tensor:3", "--db", db, "--name", "lib"], tmp_path)
+    with_bar = [a for a in ARGS if a != "--no-progress"]  # also exercise the progress bar
+    proc = _start([*with_bar, "--grid", "tensor:3", "--db", db, "--name", "lib"], tmp_path)
     seen, reads = [], 0
     try:
         eng = make_engine(db, busy_timeout_ms=1)  # a reader that would fail fast on a lock
@@ -283,6 +284,8 @@ def test_reading_while_a_precompute_writes_never_hits_a_lock(tmp_path):
     assert reads >= 10
     assert seen == sorted(seen) and seen[-1] == 9  # counts only grow, and reach the grid size
     assert len(set(seen)) >= 3  # we really read in the middle of the run
+    log = (tmp_path / "precompute.log").read_text()
+    assert "9/9" in log and "done=9, failed=0" in log and ("pt/s" in log or "s/pt" in log)  # count, postfix, rate
 
 
 def test_cli_resume_from_the_stored_config(tmp_path):
