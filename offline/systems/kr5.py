@@ -112,13 +112,13 @@ def reference_state(tau: float = 0.0, options: dict | None = None) -> np.ndarray
     p_ref, v_ref = reference(float(tau), options)
     q = ca.SX.sym("q", 6)
     err = ee(q, ca.DM.zeros(6))[0] - p_ref
-    nlp = {"x": q, "f": ca.sumsqr(err) + 1e-4 * ca.sumsqr(q - Q_SEED)}
+    nlp = {"x": q, "f": ca.sumsqr(q - Q_SEED), "g": err}  # the reference point exactly, nearest the seed
     solver = ca.nlpsol("ik", "ipopt", nlp, {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                                              "ipopt.tol": 1e-12})
-    res = solver(x0=Q_SEED, lbx=Q_LOW, ubx=Q_HIGH)
+    res = solver(x0=Q_SEED, lbx=Q_LOW, ubx=Q_HIGH, lbg=0, ubg=0)
     qs = np.asarray(res["x"]).ravel()
     p, _, J = (np.asarray(v) for v in ee(qs, np.zeros(6)))
-    if np.linalg.norm(p.ravel() - p_ref) > 1e-3:
+    if not solver.stats()["success"] or np.linalg.norm(p.ravel() - p_ref) > 1e-9:
         raise SpecError(f"options: the reference point {p_ref.round(3).tolist()} is out of the arm's reach")
     dq = np.linalg.pinv(J) @ v_ref
     return np.concatenate([qs, dq, [float(tau)]])

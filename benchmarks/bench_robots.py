@@ -1,0 +1,88 @@
+"""Robot section of the optimiser benchmark (issue 3): biped3 and kr5 solve times.
+
+    .venv/bin/python benchmarks/bench_robots.py [--cases biped3:single:nominal,...] [--repeats 3]
+        [--nodes 30] [--certify] [--max-iter 500] [--json out.json]
+
+Each case builds its solver once and solves from ``repeats`` fixed initial states in the
+problem's domain; it prints median solve time (IPOPT only), iterations, status counts,
+the Pinocchio re-simulation defect and, with ``--certify``, the certified gap.
+Targets (issue 3): biped3 MCP ≤ 0.5 s, kr5 single model ≤ 10 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from offline.robot_sim import pin_defect
+from offline.solvers import make_solver
+from offline.systems import biped3, kr5
+
+DEFAULT_CASES = ("biped3:single:nominal,biped3:single:mcp,biped3:single:exchange,biped3:mm_filter:nominal,"
+                 "biped3:mm_filter:mcp,kr5:single:nominal,kr5:single:mcp,kr5:mm_filter:nominal")
+SYSTEMS = {"biped3": biped3.SYSTEM, "kr5": kr5.SYSTEM}
+
+
+def initial_states(problem, n: int) -> list[np.ndarray]:
+    """Deterministic states: the domain centre moved towards corners by a fixed pattern."""
+    lo, hi = problem.domain_low, problem.domain_high
+    mid, half = (lo + hi) / 2, (hi - lo) / 2
+    rng = np.random.default_rng(0)
+    out = []
+    for k in range(n):
+        x = mid + half * rng.uniform(-0.8, 0.8, len(mid))
+        if problem.spec.system == "kr5":  # start on the reference, at a clock value of the domain
+            x = kr5.reference_state(float(x[12]), problem.spec.options)
+        out.append(x)
+    return out
+
+
+def run_case(system: str, variant: str, solver_name: str, nodes: int, repeats: int, certify: bool, max_iter: int) -> dict:
+    pr = SYSTEMS[system].problem(variant, nodes=nodes)
+    t0 = time.perf_counter()
+    solver = make_solver(solver_name, certify=certify, max_iter=max_iter).build(pr)
+    build = time.perf_counter() - t0
+    rows = []
+    for x0 in initial_states(pr, repeats):
+        t1 = time.perf_counter()
+        sol = solver.solve(x0)
+        wall = time.perf_counter() - t1
+        rows.append({"status": sol.status, "ipopt_s": sol.solve_time_s, "wall_s": wall, "iterations": sol.iterations,
+                     "cost": sol.cost, "gap": sol.gap, "pin_defect": pin_defect(pr, sol) if sol.success else float("nan"),
+                     "message": sol.message})
+    med = lambda k: float(np.median([r[k] for r in rows]))  # noqa: E731
+    return {"case": f"{system}:{variant}:{solver_name}", "states": sum(m.nx for m in pr.models), "nodes": nodes,
+            "build_s": build, "median_ipopt_s": med("ipopt_s"), "median_wall_s": med("wall_s"),
+            "median_iterations": med("iterations"), "statuses": [r["status"] for r in rows],
+            "median_gap": med("gap"), "max_pin_defect": float(np.nanmax([r["pin_defect"] for r in rows])) if any(
+                r["status"] != "failed" for r in rows) else float("nan"), "runs": rows}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--cases", default=DEFAULT_CASES)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--nodes", type=int, default=30)
+    ap.add_argument("--max-iter", type=int, default=500)
+    ap.add_argument("--certify", action="store_true")
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args()
+    results = []
+    print(f"{'case':32s} {'nx':>3s} {'N':>3s} {'build':>7s} {'ipopt':>8s} {'wall':>8s} {'iter':>5s} {'gap':>9s} {'defect':>9s} statuses")
+    for case in a.cases.split(","):
+        system, variant, solver = case.split(":")
+        r = run_case(system, variant, solver, a.nodes, a.repeats, a.certify, a.max_iter)
+        results.append(r)
+        print(f"{r['case']:32s} {r['states']:3d} {r['nodes']:3d} {r['build_s']:7.2f} {r['median_ipopt_s']:8.3f} "
+              f"{r['median_wall_s']:8.3f} {r['median_iterations']:5.0f} {r['median_gap']:9.3g} {r['max_pin_defect']:9.2g} "
+              f"{','.join(r['statuses'])}", flush=True)
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump(results, fh, indent=1, default=float)
+
+
+if __name__ == "__main__":
+    main()

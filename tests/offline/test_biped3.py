@@ -1,0 +1,144 @@
+"""biped3: coordinate map, COM helper, equilibrium, and solves re-simulated with pin.aba."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from offline.robot_sim import resimulate_pin
+from offline.solvers import make_solver
+from offline.systems import biped3
+
+X0S = [
+    np.array([0.05, -0.05, 0.05, 0.3, -0.3, 0.2]),
+    np.array([-0.1, 0.1, 0.0, 0.5, 0.5, -0.5]),
+    np.array([0.0, 0.0, 0.0, -0.5, 0.4, 0.3]),
+]
+
+
+def _pitch(R):
+    """Rotation angle about +y of a rotation about y."""
+    return float(np.arctan2(R[0, 2], R[2, 2]))
+
+
+def test_thesis_coordinates_map_to_urdf_joints():
+    dyn = biped3.dynamics()
+    model = dyn.model
+    data = model.createData()
+    coords, emap = biped3.joint_maps()
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        q = rng.uniform(-0.7, 0.7, 3)
+        pin.forwardKinematics(model, data, coords @ q)
+        stance = _pitch(data.oMi[model.getJointId("ankle")].rotation)
+        torso = _pitch(data.oMi[model.getJointId("hip_torso")].rotation)
+        swing = _pitch(data.oMi[model.getJointId("hip_swing")].rotation)
+        assert abs(stance - q[0]) < 1e-12  # q1: stance ankle angle
+        assert abs(torso - q[1]) < 1e-12  # q2: torso from the vertical
+        assert abs((swing - stance) - q[2]) < 1e-12  # q3: swing leg relative to stance leg
+    # Controls (ankle, hip_torso, hip_swing) reach the joints of those names.
+    for k, name in enumerate(biped3.JOINTS):
+        assert emap[model.getJointId(name) - 1, k] == 1.0 and emap[:, k].sum() == 1.0
+
+
+def test_com_helper_matches_pinocchio():
+    com = biped3.com_function()
+    model = biped3.dynamics().model
+    coords, _ = biped3.joint_maps()
+    rng = np.random.default_rng(1)
+    for _ in range(10):
+        x = np.concatenate([rng.uniform(-0.5, 0.5, 3), rng.normal(size=3)])
+        th = rng.uniform(-10, 10)
+        mod = pin.Model(model)
+        jid = mod.getJointId("hip_torso")
+        Y = mod.inertias[jid]
+        mod.inertias[jid] = pin.Inertia(biped3.TORSO_MASS + th, Y.lever, Y.inertia)
+        d = mod.createData()
+        pin.centerOfMass(mod, d, coords @ x[:3], coords @ x[3:])
+        cx, vx = (float(v) for v in com(x, th))
+        assert abs(cx - d.com[0][0]) < 1e-12 and abs(vx - d.vcom[0][0]) < 1e-12
+
+
+def test_upright_is_an_unstable_equilibrium_and_theta_is_torso_mass():
+    m = biped3.nominal_model()
+    assert np.allclose(np.asarray(m.f(np.zeros(6), np.zeros(3), np.zeros(3), 5.0, 0)).ravel(), 0, atol=1e-12)
+    x = np.array([0.05, 0, 0, 0, 0, 0])
+    a0 = np.asarray(m.f(x, np.zeros(3), np.zeros(3), 0.0, 0)).ravel()
+    a1 = np.asarray(m.f(x, np.zeros(3), np.zeros(3), 10.0, 0)).ravel()
+    assert a0[3] > 0  # leaning forward accelerates forward
+    assert not np.allclose(a0, a1)
+    np.testing.assert_allclose(m.numeric(x, np.zeros(3), np.zeros(3), [10.0]), a1, rtol=1e-10, atol=1e-12)
+
+
+def test_spec_defaults_and_errors():
+    sys_ = biped3.SYSTEM
+    pr = sys_.problem("mm_filter")
+    # Thesis §6.2: 18 states = 6 nominal + 6 for the filtered copy + 2 per filter.
+    assert [m.nx for m in pr.models] == [6, 12]
+    lo, hi = pr.bounds("u")
+    assert np.all(hi == 500) and np.all(lo == -500)
+    assert sys_.spec("single").theta_ub == [10.0]
+    with pytest.raises(ValueError, match="Q: biped3 has 6 outputs"):
+        sys_.problem("single", Q=[1.0])
+
+
+@pytest.fixture(scope="module")
+def single():
+    pr = biped3.SYSTEM.problem("single")
+    return pr, make_solver("nominal", certify=False).build(pr)
+
+
+@pytest.mark.parametrize("k", range(3))
+def test_nominal_solves_resimulate_with_pinocchio(single, k):
+    pr, solver = single
+    sol = solver.solve(X0S[k])
+    assert sol.status == "optimal", sol.message
+    _, _, defect = resimulate_pin(pr, sol)
+    assert defect < 1e-5, defect
+    assert np.abs(sol.u).max() <= 500 + 1e-6
+    # It balances: the final state is much closer to upright than the start.
+    assert np.abs(sol.x[0][-1][:3]).max() < 0.5 * max(np.abs(X0S[k][:3]).max(), 0.05)
+
+
+def test_torque_bound_is_active_and_respected():
+    pr = biped3.SYSTEM.problem("single", u_lb=[-150.0] * 3, u_ub=[150.0] * 3)
+    sol = make_solver("nominal", certify=False).build(pr).solve(X0S[1])
+    assert sol.status == "optimal", sol.message
+    assert np.abs(sol.u).max() <= 150 + 1e-6
+    assert np.abs(sol.u).max() >= 150 - 1e-3  # the bound binds, so the check means something
+    assert resimulate_pin(pr, sol)[2] < 1e-4
+
+
+def test_two_model_filter_design_solves_and_both_models_resimulate():
+    pr = biped3.SYSTEM.problem("mm_filter", nodes=20)
+    sol = make_solver("nominal", certify=False).build(pr).solve(X0S[0])
+    assert sol.status == "optimal", sol.message
+    assert sol.x[1].shape[1] == 12
+    for a in (0, 1):
+        assert resimulate_pin(pr, sol, a)[2] < 1e-4
+
+
+def test_coarse_to_fine_warm_start_reduces_iterations():
+    coarse = biped3.SYSTEM.problem("single", nodes=8)
+    fine = biped3.SYSTEM.problem("single", nodes=30)
+    s8 = make_solver("nominal", certify=False).build(coarse).solve(X0S[1])
+    solver = make_solver("nominal", certify=False).build(fine)
+    cold = solver.solve(X0S[1])
+    warm = solver.solve(X0S[1], warm_start=s8)
+    assert cold.status == warm.status == "optimal"
+    assert warm.iterations < cold.iterations
+    assert abs(warm.cost - cold.cost) <= 1e-6 * max(1.0, abs(cold.cost))
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="MCP converges to w on its bounds with a claimed cost of about "
+                   "-γ²‖w‖²T/2 < 0 on biped3 (issue-3 report); remove this mark when it passes")
+def test_mcp_robust_solve_succeeds():
+    pr = biped3.SYSTEM.problem("single", nodes=15)
+    nom = make_solver("nominal", certify=False).build(pr).solve(X0S[0])
+    sol = make_solver("mcp", certify=False, max_iter=1000).build(pr).solve(X0S[0], warm_start=nom)
+    assert sol.status == "optimal", sol.message
+    # max over (w, θ) of J(u, ·) ≥ J(u, w = 0, θ) ≥ 0: a negative robust cost cannot be a maximum.
+    assert sol.cost >= 0.0, sol.cost
+    assert resimulate_pin(pr, sol)[2] < 1e-3

@@ -1,0 +1,88 @@
+"""kr5: URDF facts, forward kinematics against Pinocchio, reference, and a small tracking solve."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from offline.robot_sim import resimulate_pin
+from offline.solvers import make_solver
+from offline.systems import kr5
+
+
+def test_urdf_mass_limits_and_reach():
+    model = kr5.dynamics().model
+    assert abs(sum(Y.mass for Y in model.inertias) - 127.0) < 1e-9  # thesis §6.3: 127 kg
+    np.testing.assert_allclose(model.lowerPositionLimit, kr5.Q_LOW, atol=1e-5)  # Table 6.3
+    np.testing.assert_allclose(model.upperPositionLimit, kr5.Q_HIGH, atol=1e-5)
+    np.testing.assert_allclose(model.velocityLimit, kr5.V_MAX, atol=1e-5)
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, np.zeros(6))
+    wrist = data.oMi[model.getJointId("a5")].translation
+    assert abs(np.hypot(wrist[0], wrist[1]) - 0.64) < 1e-9  # stretched horizontal reach ≈ 0.65 m
+    m = kr5.nominal_model()
+    np.testing.assert_allclose(m.x_lb[:12], np.concatenate([kr5.Q_LOW, -kr5.V_MAX]))
+    np.testing.assert_allclose(m.x_ub[:12], np.concatenate([kr5.Q_HIGH, kr5.V_MAX]))
+
+
+def test_end_effector_kinematics_equal_pinocchio_frames():
+    ee = kr5.ee_functions()
+    model = kr5.dynamics().model
+    data = model.createData()
+    fid = model.getFrameId(kr5.EE_FRAME)
+    rng = np.random.default_rng(0)
+    for _ in range(25):
+        q = rng.uniform(kr5.Q_LOW, kr5.Q_HIGH)
+        dq = rng.normal(size=6)
+        p, v, J = (np.asarray(a) for a in ee(q, dq))
+        pin.forwardKinematics(model, data, q, dq)
+        pin.updateFramePlacements(model, data)
+        np.testing.assert_allclose(p.ravel(), data.oMf[fid].translation, rtol=0, atol=1e-12)
+        Jp = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL_WORLD_ALIGNED)[:3]
+        np.testing.assert_allclose(J, Jp, atol=1e-12)
+        vp = pin.getFrameVelocity(model, data, fid, pin.LOCAL_WORLD_ALIGNED).linear
+        np.testing.assert_allclose(v.ravel(), vp, atol=1e-12)
+
+
+def test_reference_is_reachable_and_h_vanishes_on_it():
+    m = kr5.nominal_model()
+    for tau in np.linspace(0, 2 * np.pi, 7):
+        x = kr5.reference_state(tau)
+        assert abs(x[12] - tau) < 1e-15
+        assert np.abs(np.asarray(m.h(x)).ravel()).max() < 1e-6
+        # the clock advances at unit rate
+        assert float(m.f(x, np.zeros(6), np.zeros(6), 0.0, 0)[12]) == 1.0
+    a = kr5.nominal_model(attractor=True)
+    x = kr5.reference_state(1.0)
+    assert np.abs(np.asarray(a.h(x)).ravel()).max() < 1e-6  # J⁺ṗ_ref makes ė = 0 as well
+    with pytest.raises(ValueError, match="options: the reference point"):
+        kr5.reference_state(0.0, {"ref_cx": 1.5})
+
+
+def test_variants_and_uncertainty():
+    sys_ = kr5.SYSTEM
+    assert [m.nx for m in sys_.problem("mm_filter").models] == [13, 25]
+    g = sys_.problem("gravity").nominal
+    x = kr5.reference_state(0.0)
+    acc0 = np.asarray(g.f(x, np.zeros(6), np.zeros(6), 0.0, 0)).ravel()
+    acc1 = np.asarray(g.f(x, np.zeros(6), np.zeros(6), 1.0, 0)).ravel()
+    np.testing.assert_allclose(g.numeric(x, np.zeros(6), np.zeros(6), [1.0]), acc1, rtol=1e-9, atol=1e-9)
+    # unactuated, so q̈ = −M⁻¹(C q̇ + G); doubling g changes it
+    assert np.abs(acc1[6:12] - acc0[6:12]).max() > 1.0
+    mm = sys_.problem("single").nominal
+    u = np.array([10.0, 200.0, 80.0, 1.0, 2.0, 0.1])
+    np.testing.assert_allclose(mm.numeric(x, u, np.zeros(6), [0.2]), np.asarray(mm.f(x, u, np.zeros(6), 0.2, 0)).ravel(),
+                               rtol=1e-9, atol=1e-9)
+
+
+def test_small_tracking_solve_tracks_and_resimulates():
+    pr = kr5.SYSTEM.problem("single", nodes=16, horizon=0.5)
+    x0 = pr.extras["x_ref0"]
+    sol = make_solver("nominal", certify=False, max_iter=300).build(pr).solve(x0)
+    assert sol.status == "optimal", sol.message
+    err = np.array([np.linalg.norm(np.asarray(pr.nominal.h(x)).ravel()) for x in sol.x[0]])
+    assert err.max() < 0.01  # within 1 cm of the circle at every node
+    lo, hi = pr.nominal.x_lb, pr.nominal.x_ub
+    assert np.all(sol.x[0] >= lo - 1e-6) and np.all(sol.x[0] <= hi + 1e-6)
+    assert resimulate_pin(pr, sol)[2] < 5e-3  # measured 2.7e-3 at N = 16 (2.0e-2 at N = 12)
