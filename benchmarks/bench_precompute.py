@@ -61,6 +61,19 @@ def run_case(label: str, spec, solver, grid: str, workers: int, backend: str, wa
     }
 
 
+def _code_state() -> str:
+    """The commit measured, marked dirty when tracked files differ from it."""
+    import subprocess
+
+    try:
+        root = Path(__file__).resolve().parent.parent
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True, text=True).stdout.strip()
+        return head + ("-dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--grid", default="tensor:11")
@@ -95,7 +108,8 @@ def main(argv=None) -> dict:
     for r in results:
         r["speedup_vs_local1"] = base["wall_s"] / r["wall_s"] if base else float("nan")
 
-    print(f"\ntoy2d {args.grid}, solver {args.solver}, N = {args.nodes} nodes, {os.cpu_count()} CPUs")
+    code = _code_state()
+    print(f"\ntoy2d {args.grid}, solver {args.solver}, N = {args.nodes} nodes, {os.cpu_count()} CPUs, code {code}")
     head = f"{'case':8} {'backend':7} {'wk':>2} {'warm':>4} {'points':>6} {'failed':>6} {'wall s':>8} {'traj/s':>7} {'speed-up':>8} {'mean it':>7} {'load':>9}"
     print(head)
     print("-" * len(head))
@@ -113,7 +127,7 @@ def main(argv=None) -> dict:
         c = cold[0]["mean_iterations"]
         summary = {"mean_iterations_warm_started": w, "mean_iterations_cold": c, "iteration_saving": 1 - w / c}
         print(f"\nmean IPOPT iterations: {w:.1f} warm started from the nearest solved neighbour vs {c:.1f} cold ({100 * (1 - w / c):.0f}% fewer)")
-    out = {"grid": args.grid, "solver": args.solver, "nodes": args.nodes, "cpus": os.cpu_count(), "results": results, **summary}
+    out = {"code": code, "grid": args.grid, "solver": args.solver, "nodes": args.nodes, "cpus": os.cpu_count(), "results": results, **summary}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=2))
     print(f"wrote {args.out}")
