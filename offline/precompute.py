@@ -171,6 +171,8 @@ class LocalBackend:
 
     def __init__(self, workers: int) -> None:
         import multiprocessing as mp
+
+        self.slots = workers
         from concurrent.futures import ProcessPoolExecutor
 
         if sys.platform.startswith("linux"):
@@ -199,8 +201,11 @@ class DaskBackend:
         from dask.distributed import Client, LocalCluster
 
         self.cluster = None
+        self.slots = workers
         if scheduler:
             self.client = Client(scheduler)
+            # keep every thread of a real cluster busy, whatever --workers says
+            self.slots = max(workers, sum(self.client.nthreads().values()))
         else:
             self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
             self.client = Client(self.cluster)
@@ -431,7 +436,7 @@ def _drive(engine, lib_id, problem, problem_spec, solver_spec, settings, pending
     t_nodes = problem.transcription.times(problem.horizon)
     writer = _Writer(engine, lib_id, settings)
     backend = make_backend(settings)
-    capacity = settings.workers * settings.in_flight_per_worker
+    capacity = backend.slots * settings.in_flight_per_worker
     inflight: dict = {}
     queue = list(pending)
     bar = _progress_bar(total_jobs, already, progress)

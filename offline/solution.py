@@ -59,6 +59,7 @@ class Solution:
     message: str = ""
     sensitivity: np.ndarray | None = None
     defect: float = float("nan")
+    u_bounds: tuple[np.ndarray, np.ndarray] | None = None
     extras: dict = field(default_factory=dict)
 
     @property
@@ -66,9 +67,16 @@ class Solution:
         return self.status != "failed"
 
     def at(self, t) -> dict[str, np.ndarray]:
-        """Interpolated u, w, θ, x (nominal) at times ``t`` (barycentric, clipped to the horizon)."""
+        """Interpolated u, w, θ, x (nominal) at times ``t`` (barycentric, clipped to the horizon).
+
+        u is saturated at ``u_bounds``: between nodes the polynomial may overshoot a bound
+        slightly, and an actuator saturates (the certificate integrates the same clipped u).
+        """
+        u = interpolate(self.t, self.u, t)
+        if self.u_bounds is not None:
+            u = np.clip(u, self.u_bounds[0], self.u_bounds[1])
         return {
-            "u": interpolate(self.t, self.u, t),
+            "u": u,
             "w": interpolate(self.t, self.w, t),
             "theta": interpolate(self.t, self.theta, t),
             "x": interpolate(self.t, self.x[0], t),

@@ -218,4 +218,5 @@ class ExchangeSolver:
             solver=self.name, x0=x0, t=self.t.copy(), x=xs, u=U.T.copy(), w=sc.w[idx_nodes].copy(),
             theta=sc.theta[idx_nodes].copy(), cost=tau, worst_case_cost=best.cost, gap=relative_gap(best.cost, tau),
             status=status, iterations=iters, solve_time_s=elapsed, message=message, defect=defect,
+            u_bounds=pr.bounds("u"),
         )

@@ -37,6 +37,7 @@ class CollocatedSolver:
         self.x = Layout("x")
         self.x0 = ca.MX.sym("x0", problem.nominal.nx)
         f, g, lbg, ubg = self._define()
+        self._add_u_checks(g, lbg, ubg)
         self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
         self.nlp = {"x": self.x.vec(), "p": self.x0, "f": f, "g": ca.vertcat(*g)}
         self.solver = ca.nlpsol(self.name, "ipopt", self.nlp, ipopt_options(spec, self._ipopt_extra()))
@@ -47,8 +48,25 @@ class CollocatedSolver:
 
     # Pieces shared by the subclasses -------------------------------------------------
     def _controls(self) -> ca.MX:
+        """Node controls, bounded at the nodes and — since the LGL polynomial can overshoot
+        between nodes — at 20N uniform times and seven points inside every gap between
+        nodes (the gaps shrink towards the ends), as linear constraints."""
         lo, hi = self.problem.bounds("u")
-        return self.x.add("U", self.problem.nu, self.col.n, lo, hi)
+        U = self.x.add("U", self.problem.nu, self.col.n, lo, hi)
+        if np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)):
+            t = self.col.t
+            gaps = (t[:-1, None] + np.diff(t)[:, None] * (np.arange(1, 8) / 8.0)[None, :]).ravel()
+            tc = np.union1d(np.linspace(0.0, self.problem.horizon, 20 * self.col.n + 1), gaps)
+            lmat = self.problem.transcription.interpolation(self.problem.horizon, tc)
+            self._u_checks = (ca.vec(ca.mtimes(U, ca.DM(lmat).T)), np.tile(lo, len(tc)), np.tile(hi, len(tc)))
+        return U
+
+    def _add_u_checks(self, g: list, lbg: list, ubg: list) -> None:
+        checks = getattr(self, "_u_checks", None)
+        if checks is not None:
+            g.append(checks[0])
+            lbg.append(checks[1])
+            ubg.append(checks[2])
 
     def _model_states(self, a: int, suffix: str = "") -> ca.MX:
         m = self.problem.models[a]
@@ -121,6 +139,7 @@ class CollocatedSolver:
             iterations=int(stats.get("iter_count", 0)),
             solve_time_s=dt,
             message=str(stats.get("return_status", "")),
+            u_bounds=pr.bounds("u"),
             extras={"raw": {k: val for k, val in v.items() if k not in ("U",) and not k.startswith("X")}},
         )
 

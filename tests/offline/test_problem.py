@@ -1,0 +1,60 @@
+"""Problem spec: canonical JSON round trip, stable hash, input errors naming the field."""
+
+import json
+import math
+
+import pytest
+
+from offline.problem import ProblemSpec, SpecError
+from offline.systems import build_problem, get_system, known_systems
+
+
+def test_round_trip_and_stable_hash():
+    spec = get_system("toy2d").spec("mm_filter", nodes=20)
+    text = spec.canonical_json()
+    again = ProblemSpec.from_json(text)
+    assert again == spec
+    assert again.config_hash() == spec.config_hash()
+    # Key order in the input does not matter; any number does.
+    shuffled = json.dumps(dict(reversed(list(json.loads(text).items()))))
+    assert ProblemSpec.from_json(shuffled).config_hash() == spec.config_hash()
+    assert get_system("toy2d").spec("mm_filter", nodes=21).config_hash() != spec.config_hash()
+    assert len(build_problem(again).models) == 2
+
+
+def test_infinite_bounds_survive_json():
+    spec = get_system("toy2d").spec()
+    again = ProblemSpec.from_json(spec.canonical_json())
+    assert math.isinf(again.w_ub[0]) and again == spec
+
+
+@pytest.mark.parametrize(
+    ("overrides", "field"),
+    [
+        ({"u_lb": [1.0], "u_ub": [0.0]}, "u_lb"),
+        ({"theta_lb": [0.6]}, "theta"),
+        ({"R": [1.0, 2.0]}, "R"),
+        ({"Q": [float("nan")]}, "Q"),
+        ({"nodes": 2}, "nodes"),
+    ],
+)
+def test_bad_settings_name_the_field(overrides, field):
+    with pytest.raises(ValueError, match=field):
+        get_system("toy2d").spec(**overrides)
+
+
+def test_unknown_names_list_the_known_ones():
+    with pytest.raises(SpecError, match="known: .*toy2d"):
+        get_system("toy3d")
+    with pytest.raises(SpecError, match="variant.*single"):
+        get_system("toy2d").spec("nope")
+    with pytest.raises(SpecError, match="horizont.*known"):
+        get_system("toy2d").spec(horizont=2.0)
+    assert "toy2d" in known_systems()
+
+
+def test_multi_model_variants_have_thesis_state_counts():
+    sys = get_system("toy2d")
+    assert sum(m.nx for m in sys.problem("mm_theta").models) == 6
+    assert sum(m.nx for m in sys.problem("mm_filter").models) == 6
+    assert [m.uses_theta for m in sys.problem("mm_theta").models] == [True, False, False]

@@ -1,0 +1,162 @@
+"""Real IPOPT solves on toy2d (small N): nominal, MCP and certified exchange."""
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.optimize import minimize
+
+from offline.certify import certify
+from offline.collocation import interpolate
+from offline.problem import SpecError
+from offline.solvers import make_solver
+from offline.systems import get_system
+
+X0 = np.array([1.0, 1.0])
+
+
+@pytest.fixture(scope="module")
+def toy():
+    return get_system("toy2d").problem(nodes=20)
+
+
+@pytest.fixture(scope="module")
+def solved(toy):
+    out = {}
+    for name in ("nominal", "mcp", "exchange"):
+        out[name] = make_solver(name).build(toy).solve(X0)
+    return out
+
+
+def _toy_rhs(x, u, w=0.0, th=0.0):
+    return np.array([x[1], -(0.5 + th) * x[1] ** 5 - 0.5 * x[1] ** 3 - x[0] + x[1] * w + (1 + th) * u])
+
+
+def _shooting_cost(knots, T=3.0, sub=20):
+    """Piecewise-linear u through ``knots``, numpy RK4 — independent of offline/."""
+    n = len(knots) - 1
+    h = T / n / sub
+    x, J = X0.copy(), 0.0
+    tk = np.linspace(0, T, n + 1)
+
+    def u_at(t):
+        return np.interp(t, tk, knots)
+
+    def f(t, z):
+        u = u_at(t)
+        dx = _toy_rhs(z[:2], u)
+        return np.array([dx[0], dx[1], 0.5 * (z[1] ** 2 + u**2)])
+
+    z, t = np.array([*x, 0.0]), 0.0
+    for _ in range(n * sub):
+        k1 = f(t, z); k2 = f(t + h / 2, z + h / 2 * k1); k3 = f(t + h / 2, z + h / 2 * k2); k4 = f(t + h, z + h * k3)
+        z = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        t += h
+    return z[2] + 0.5 * (z[0] ** 2 + z[1] ** 2)
+
+
+def test_nominal_agrees_with_independent_shooting(solved):
+    sol = solved["nominal"]
+    assert sol.status == "optimal" and sol.defect < 1e-5
+    knots0 = np.interp(np.linspace(0, 3, 31), sol.t, sol.u[:, 0]) * 0  # cold start for scipy
+    res = minimize(_shooting_cost, knots0, method="L-BFGS-B", bounds=[(-0.5, 0.5)] * 31, options={"maxiter": 300})
+    assert res.success
+    assert abs(res.fun - sol.cost) / res.fun < 2e-3
+    u_ref = np.interp(sol.t, np.linspace(0, 3, 31), res.x)
+    assert np.max(np.abs(u_ref - sol.u[:, 0])) < 0.03
+
+
+def test_exchange_is_certified_and_beats_nominal_and_mcp(solved):
+    ex, nom, mcp = solved["exchange"], solved["nominal"], solved["mcp"]
+    assert ex.status == "certified", ex.message
+    assert ex.gap <= 1e-3 and ex.gap > -1e-6
+    assert ex.worst_case_cost <= nom.worst_case_cost
+    assert ex.worst_case_cost <= mcp.worst_case_cost
+    # The nominal control's worst case is far above its claimed (w = 0) cost.
+    assert nom.gap > 0.05
+    assert ex.defect < 1e-6
+
+
+def test_mcp_gap_is_computed(solved):
+    mcp = solved["mcp"]
+    assert mcp.status == "optimal", mcp.message
+    assert np.isfinite(mcp.worst_case_cost) and np.isfinite(mcp.gap)
+    # The certificate is the cost of a concrete admissible adversary, so it is at least
+    # what the adversary reaches with w = 0, θ = 0 against the same control.
+    assert mcp.worst_case_cost >= mcp.cost - 1e-6 or mcp.gap < 0
+
+
+def test_control_bounds_respected(solved):
+    for sol in solved.values():
+        assert np.max(np.abs(sol.u)) <= 0.5 + 1e-7
+        # The applied (sampled) control is saturated at the bound ...
+        s = sol.samples(3001)
+        assert np.max(np.abs(np.asarray(s["u"]))) <= 0.5 + 1e-12, sol.solver
+        # ... and the raw polynomial, bounded at dense check times (exchange: at every
+        # fine-grid stage time), overshoots between them by little.
+        raw = interpolate(sol.t, sol.u, np.asarray(s["t"]))
+        assert np.max(np.abs(raw)) <= 0.5 + 1e-2, sol.solver
+    # The bound is active for some solution from a large initial state.
+    prob = get_system("toy2d").problem(nodes=15)
+    big = make_solver("nominal", certify=False).build(prob).solve([1.5, 1.5])
+    dense = big.samples(3001)["u"]
+    assert np.max(np.abs(big.u)) <= 0.5 + 1e-7
+    assert np.isclose(np.max(np.abs(dense)), 0.5, atol=1e-4)
+
+
+def test_certify_recomputes_a_solutions_worst_case(toy, solved):
+    nom = solved["nominal"]
+    wc, gap = certify(toy, nom)
+    assert np.isclose(wc, nom.worst_case_cost, rtol=1e-6)
+
+
+def test_multi_model_shares_u_and_resimulates():
+    prob = get_system("toy2d").problem("mm_theta", nodes=20)
+    sol = make_solver("nominal", certify=False).build(prob).solve(X0)
+    assert sol.status == "optimal" and len(sol.x) == 3
+    for a, model in enumerate(prob.models):
+        def rhs(t, x, model=model):
+            s = sol.at(t)
+            return np.asarray(model.f(x, s["u"][0], s["w"][0], s["theta"][0], t)).ravel()
+
+        r = solve_ivp(rhs, (0, 3), X0, t_eval=sol.t, rtol=1e-10, atol=1e-10)
+        assert np.max(np.abs(r.y.T - sol.x[a])) < 1e-3, model.name
+    # Different fixed θ signals give different trajectories under the one shared u.
+    assert np.max(np.abs(sol.x[1] - sol.x[2])) > 1e-2
+
+
+def test_sensitivity_matches_finite_differences(toy):
+    solver = make_solver("nominal", certify=False).build(toy)
+    sol = solver.solve(X0, sensitivity=True)
+    eps = 1e-4
+    for j in range(2):
+        d = np.zeros(2); d[j] = eps
+        fd = (solver.solve(X0 + d).u - solver.solve(X0 - d).u) / (2 * eps)
+        assert np.max(np.abs(fd)) > 0.1  # u really depends on x0 ...
+        assert np.max(np.abs(sol.sensitivity[:, :, j] - fd)) < 1e-3  # ... and the KKT sensitivity says how
+
+
+def test_warm_start_from_neighbour_saves_work(toy, solved):
+    solver = make_solver("exchange").build(toy)
+    cold = solver.solve(X0 + [0.1, 0.0])
+    warm = solver.solve(X0 + [0.1, 0.0], warm_start=solved["exchange"])
+    assert warm.status == cold.status == "certified"
+    assert warm.extras["rounds"] < cold.extras["rounds"]
+    assert abs(warm.worst_case_cost - cold.worst_case_cost) < 2e-3 * cold.worst_case_cost
+
+
+@pytest.mark.parametrize(
+    ("x0", "field"), [([1.0], "x0"), ([1.0, float("nan")], "x0"), ("1,1", "x0"), ([1.0, float("inf")], "x0")]
+)
+def test_bad_x0_names_the_field(toy, x0, field):
+    solver = make_solver("nominal", certify=False).build(toy)
+    with pytest.raises(ValueError, match=field):
+        solver.solve(x0)
+
+
+def test_bad_solver_names_and_options():
+    with pytest.raises(SpecError, match="solver.*known: nominal"):
+        make_solver("simplex")
+    with pytest.raises(SpecError, match="gap_tol"):
+        make_solver("exchange", gap_tol=-1.0)
+    with pytest.raises(SpecError, match="epsilon.*allowed"):
+        make_solver("mcp", epsilon=1e-3)
