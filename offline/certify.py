@@ -136,7 +136,7 @@ class BestResponse:
                                       scenario.w, scenario.theta)
         return self.problem.combine(costs), costs, states
 
-    def _start_scenarios(self, extra: list[Scenario]) -> list[Scenario]:
+    def _start_scenarios(self, extra: list[Scenario], full: bool = True) -> list[Scenario]:
         M, p = self.grid.intervals, self.problem.nw
         th_nom = self.problem.theta_nominal
         w0 = np.zeros((M, p))
@@ -147,6 +147,8 @@ class BestResponse:
             if np.all(np.isfinite(th)) and not any(np.allclose(th, s) for s in seen):
                 seen.append(th)
                 out.append(Scenario(w0.copy(), np.tile(th, (M, 1))))
+        if not full:
+            return out[:1] + list(extra)
         for _ in range(self.random_starts):
             lo = np.where(np.isfinite(self.th_lb), self.th_lb, th_nom - 1)
             hi = np.where(np.isfinite(self.th_ub), self.th_ub, th_nom + 1)
@@ -155,8 +157,13 @@ class BestResponse:
             out.append(Scenario(self.rng.uniform(wlo, whi, (M, p)), self.rng.uniform(lo, hi, (M, len(th_nom)))))
         return out + list(extra)
 
-    def solve(self, x0, t_nodes, u_nodes, extra_starts: list[Scenario] | None = None) -> BestResponseResult:
-        """Worst (w, θ) against the control u(t) interpolated from (t_nodes, u_nodes)."""
+    def solve(self, x0, t_nodes, u_nodes, extra_starts: list[Scenario] | None = None,
+              full: bool = True) -> BestResponseResult:
+        """Worst (w, θ) against the control u(t) interpolated from (t_nodes, u_nodes).
+
+        ``full=False`` runs only the w = 0, θ-nominal start and ``extra_starts`` (a cheap
+        screen used between exchange rounds); a certificate always uses ``full=True``.
+        """
         start = time.perf_counter()
         x0 = np.asarray(x0, float)
         ustage = self.controls(np.asarray(t_nodes, float), np.asarray(u_nodes, float))
@@ -165,7 +172,7 @@ class BestResponse:
         best: BestResponseResult | None = None
         iters, per_start, n_starts = 0, [], 0
         for built in self._solvers:
-            for sc in self._start_scenarios(extra_starts or []):
+            for sc in self._start_scenarios(extra_starts or [], full):
                 n_starts += 1
                 th_init = sc.theta if built["uses_theta"] else th_nom_grid
                 _, _, states = self.evaluate(x0, ustage, Scenario(sc.w, th_init))

@@ -169,9 +169,14 @@ class ExchangeSolver:
                 break
             v = built["X"].unpack(res["x"])
             U, tau = v["U"], float(v["tau"][0, 0])
-            best = self.br.solve(x0, self.t, U.T, extra_starts=scenarios[1:])
+            # Screen cheaply from the known scenarios; certify only with the full multi-start.
+            best = self.br.solve(x0, self.t, U.T, extra_starts=scenarios[-1:], full=False)
             br_iters += best.iterations
             gap = relative_gap(best.cost, tau)
+            if gap <= self.spec.gap_tol:
+                best = self.br.solve(x0, self.t, U.T, extra_starts=scenarios[1:], full=True)
+                br_iters += best.iterations
+                gap = relative_gap(best.cost, tau)
             if gap <= self.spec.gap_tol:
                 status, message = "certified", f"certified in {rounds} rounds (gap {gap:.2e})"
                 break
