@@ -67,3 +67,5 @@ def _toy2d() -> System:
 
 
 register("toy2d", _toy2d)
+
+import offline.systems.robots  # noqa: E402,F401  (registers biped3 and kr5 lazily)
