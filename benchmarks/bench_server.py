@@ -123,6 +123,15 @@ def write_http_library(path: Path, n_side: int) -> None:
     engine.dispose()
 
 
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process (Linux /proc): load-independent cost per request."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
 def _client_worker(base: str, route: str, payloads: list, barrier, out) -> None:
     import httpx
 
@@ -170,14 +179,18 @@ def bench_http(n_side: int, clients_list, requests_per_client: int, methods) -> 
                     payloads = [[{"state": s.tolist(), "method": method} for s in rng.uniform(-1.5, 1.5, (requests_per_client, 2))] for _ in range(clients)]
                     barrier, out = ctx.Barrier(clients), ctx.Queue()
                     procs = [ctx.Process(target=_client_worker, args=(base, "/libraries/bench/query", payloads[i], barrier, out)) for i in range(clients)]
+                    cpu0 = cpu_seconds(proc.pid)
                     for p in procs:
                         p.start()
                     results = [out.get(timeout=600) for _ in procs]
+                    cpu1 = cpu_seconds(proc.pid)
                     for p in procs:
                         p.join()
                     lat = [x for r in results for x in r[0]]
                     wall = max(r[2] for r in results) - min(r[1] for r in results)
-                    rows.append({"trajectories": n_side * n_side, "method": method, "clients": clients, "requests": len(lat), "throughput_qps": len(lat) / wall, **percentiles(lat)})
+                    # includes the 20 warm-up requests per client
+                    cpu_us = 1e6 * (cpu1 - cpu0) / (len(lat) + 20 * clients)
+                    rows.append({"trajectories": n_side * n_side, "method": method, "clients": clients, "requests": len(lat), "throughput_qps": len(lat) / wall, "server_cpu_us_per_req": cpu_us, **percentiles(lat)})
         finally:
             proc.terminate()
             proc.wait(timeout=20)
@@ -250,11 +263,12 @@ def main() -> None:
     methods = ["nearest", "idw", "tangent"]
 
     print(f"# bench_server on {platform.node()} ({os.cpu_count()} CPUs), load average {os.getloadavg()[0]:.2f}")
+    print("# latencies are wall-clock: on a machine shared with other jobs they include scheduling delays")
     inproc = bench_inprocess(sizes, [(2, 1), (6, 2)], algorithms, methods, queries)
     print(table(inproc, ["n", "dim", "algorithm", "method", "k", "p50_us", "p99_us", "build_s"], "\n(a) in-process LibraryIndex.query latency [µs]"))
     http = [] if args.skip_http else bench_http(100, [1, 8], 300 if args.quick else 2000, ["nearest", "tangent"])
     if http:
-        print(table(http, ["trajectories", "method", "clients", "requests", "p50_us", "p99_us", "throughput_qps"], "\n(b) HTTP /query against uvicorn on 127.0.0.1 (latency at the client) [µs, queries/s]"))
+        print(table(http, ["trajectories", "method", "clients", "requests", "p50_us", "p99_us", "throughput_qps", "server_cpu_us_per_req"], "\n(b) HTTP /query against uvicorn on 127.0.0.1 (latency at the client) [µs, queries/s]"))
     online = [] if args.skip_solve else bench_online_vs_library(args.systems.split(","), args.solves, inproc, http)
     if online:
         print("\n(c) one online Exchange solve vs one library query")
@@ -270,7 +284,7 @@ def main() -> None:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"host": platform.node(), "cpus": os.cpu_count(), "inprocess": inproc, "http": http, "online_vs_library": online}, indent=2))
-    print(f"\nwrote {out}")
+    print(f"\nload average at the end {os.getloadavg()[0]:.2f}; wrote {out}")
 
 
 if __name__ == "__main__":

@@ -66,7 +66,8 @@ RegistryDep = Annotated[Registry, Depends(get_registry)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 
 
-async def get_entry(name: Annotated[str, Path(description="Library name.")], registry: RegistryDep) -> Entry:
+def _lookup(request: Request, name: str) -> Entry:
+    registry: Registry = request.app.state.registry
     entry = registry.get(name)
     if entry is None:
         known = ", ".join(sorted(registry.snapshot.entries)) or "(none)"
@@ -74,10 +75,17 @@ async def get_entry(name: Annotated[str, Path(description="Library name.")], reg
     return entry
 
 
+# one level each (not entry → registry → request): every level of FastAPI's dependency
+# resolution costs tens of microseconds per request
+async def get_entry(name: Annotated[str, Path(description="Library name.")], request: Request) -> Entry:
+    return _lookup(request, name)
+
+
 EntryDep = Annotated[Entry, Depends(get_entry)]
 
 
-async def get_index(entry: EntryDep) -> LibraryIndex:
+async def get_index(name: Annotated[str, Path(description="Library name.")], request: Request) -> LibraryIndex:
+    entry = _lookup(request, name)
     if entry.index is None:
         raise HTTPException(
             404, detail=f"name: library {entry.info.name!r} has no usable trajectories yet ({entry.info.n_failed} failed)"
@@ -206,7 +214,7 @@ def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
         return result.to_dict()
 
     @app.post("/libraries/{name}/query/batch", response_model=BatchQueryResponse, responses=ERRORS)
-    async def query_batch(body: BatchQueryRequest, index: IndexDep, settings: SettingsDep):
+    async def query_batch(body: BatchQueryRequest, index: IndexDep):
         n = len(body.states)
         if n > settings.max_batch:
             raise HTTPException(422, detail=f"states: at most {settings.max_batch} states per batch, got {n}")
