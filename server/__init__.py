@@ -1,1 +1,11 @@
-"""rtlib server package."""
+"""rtlib server package: the online half of the trajectory library (thesis §6.5).
+
+* :mod:`server.neighbors` — domain-scaled k-nearest-neighbour search (scikit-learn
+  KDTree, scipy cKDTree, or brute force; one scikit-learn-style contract);
+* :mod:`server.index` — one library in memory and the nearest/idw/tangent blending;
+* :mod:`server.options` — index options and library metadata;
+* :mod:`server.registry` — all served libraries, rebuilt and swapped atomically (hot reload);
+* :mod:`server.schemas`, :mod:`server.app` — the HTTP contract (FastAPI);
+* :mod:`server.middleware` — Prometheus metrics and the body-size limit;
+* :mod:`server.settings`, :mod:`server.cli` — configuration (``RTLIB_*``) and ``rtlib serve``.
+"""
