@@ -9,7 +9,9 @@ four times into fresh SQLite files:
 * local process pool, 2 workers, warm start off  — IPOPT iterations without neighbours
 
 and prints wall time, trajectories per second, speed-up and mean IPOPT iterations with
-and without the neighbour warm start; the numbers also go to
+and without the neighbour warm start, plus the worker CPU seconds per point and the
+share of a core each worker really got while solving (CPU time / wall time inside the
+task: 1.0 on idle cores); the numbers also go to
 ``benchmarks/results/bench_precompute.json``. Wall times include starting the worker
 processes (and the dask cluster), as a user would see them. The machine's load average
 is printed too: on shared cores the speed-up says as much about the neighbours as
@@ -56,6 +58,10 @@ def run_case(label: str, spec, solver, grid: str, workers: int, backend: str, wa
         "mean_iterations_warm_started": float(np.mean(rep.iterations_warm)) if rep.iterations_warm else float("nan"),
         "warm_started": rep.warm_started,
         "solver_time_s": rep.solve_time_s,
+        "worker_cpu_s": rep.worker_cpu_s,
+        "worker_wall_s": rep.worker_wall_s,
+        # fraction of a core a worker got while solving: 1.0 on idle cores, less when time-sliced
+        "cpu_share": rep.worker_cpu_s / rep.worker_wall_s if rep.worker_wall_s > 0 else float("nan"),
         "load_avg_start": load0,
         "load_avg_end": os.getloadavg()[0],
     }
@@ -110,13 +116,14 @@ def main(argv=None) -> dict:
 
     code = _code_state()
     print(f"\ntoy2d {args.grid}, solver {args.solver}, N = {args.nodes} nodes, {os.cpu_count()} CPUs, code {code}")
-    head = f"{'case':8} {'backend':7} {'wk':>2} {'warm':>4} {'points':>6} {'failed':>6} {'wall s':>8} {'traj/s':>7} {'speed-up':>8} {'mean it':>7} {'load':>9}"
+    head = f"{'case':8} {'backend':7} {'wk':>2} {'warm':>4} {'points':>6} {'failed':>6} {'wall s':>8} {'traj/s':>7} {'speed-up':>8} {'mean it':>7} {'cpu/pt':>6} {'share':>5} {'load':>9}"
     print(head)
     print("-" * len(head))
     for r in results:
         print(
             f"{r['case']:8} {r['backend']:7} {r['workers']:>2} {'on' if r['warm_start'] else 'off':>4} {r['points']:>6} {r['failed']:>6} "
             f"{r['wall_s']:>8.1f} {r['traj_per_s']:>7.2f} {r['speedup_vs_local1']:>8.2f} {r['mean_iterations']:>7.1f} "
+            f"{r['worker_cpu_s'] / max(r['points'], 1):>6.2f} {r['cpu_share']:>5.2f} "
             f"{r['load_avg_start']:>4.1f}→{r['load_avg_end']:<4.1f}"
         )
     warm = [r for r in results if r["warm_start"]]

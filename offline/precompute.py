@@ -85,6 +85,8 @@ class PrecomputeReport:
     iterations_warm: list[int] = field(default_factory=list)
     iterations_cold: list[int] = field(default_factory=list)
     solve_time_s: float = 0.0
+    worker_cpu_s: float = 0.0
+    worker_wall_s: float = 0.0
 
     @property
     def rate(self) -> float:
@@ -134,6 +136,8 @@ class TaskResult:
     error: str | None
     pid: int
     build_time_s: float
+    cpu_time_s: float = 0.0  # worker CPU time of this task …
+    wall_time_s: float = 0.0  # … and its wall time: wall ≫ CPU means the cores are shared
 
 
 _BUILT: dict[str, object] = {}
@@ -153,16 +157,16 @@ def _built_solver(cfg: WorkerConfig):
 
 def solve_task(cfg: WorkerConfig, task: Task) -> TaskResult:
     """Solve one grid point (the task function of both backends)."""
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     fresh = cfg.key not in _BUILT
     try:
         built = _built_solver(cfg)
         build = time.perf_counter() - t0 if fresh else 0.0
         sol = built.solve(task.x0, warm_start=task.warm, sensitivity=cfg.sensitivity)
-        return TaskResult(task.grid_index, task.attempt, task.guess, sol, None, os.getpid(), build)
+        return TaskResult(task.grid_index, task.attempt, task.guess, sol, None, os.getpid(), build, time.process_time() - c0, time.perf_counter() - t0)
     except Exception as exc:  # stored as a failed point with this text, never dropped
         tb = traceback.format_exception_only(type(exc), exc)[-1].strip()
-        return TaskResult(task.grid_index, task.attempt, task.guess, None, tb, os.getpid(), 0.0)
+        return TaskResult(task.grid_index, task.attempt, task.guess, None, tb, os.getpid(), 0.0, time.process_time() - c0, time.perf_counter() - t0)
 
 
 # --------------------------------------------------------------------------- backends
@@ -460,6 +464,8 @@ def _drive(engine, lib_id, problem, problem_spec, solver_spec, settings, pending
                 if res.attempt == 1 and sol is not None:
                     (report.iterations_warm if res.guess == "neighbour" else report.iterations_cold).append(sol.iterations)
                     report.warm_started += res.guess == "neighbour"
+                report.worker_cpu_s += res.cpu_time_s
+                report.worker_wall_s += res.wall_time_s
                 if sol is not None:
                     report.solve_time_s += sol.solve_time_s
                 if (sol is None or not sol.success) and res.attempt == 1:

@@ -345,3 +345,41 @@ def test_run_file_with_flag_overrides(tmp_path):
         resolve({**data, "solver": {"name": "nominal", "max_iterations": 3}}, {}, {}, None, False)
     with pytest.raises(SpecError, match="workers"):
         resolve(data, {"workers": 0}, {}, None, False)
+
+
+@pytest.mark.slow
+def test_dask_with_a_real_scheduler_address(tmp_path):
+    """`dask scheduler` + `dask worker` processes, as on a cluster; the coordinator only gets the address."""
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    dask = os.path.join(os.path.dirname(sys.executable), "dask")
+    env = dict(os.environ, PYTHONPATH=REPO)
+    logs = open(tmp_path / "dask.log", "w")
+    addr = f"tcp://127.0.0.1:{port}"
+    sched = subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                             stdout=logs, stderr=subprocess.STDOUT, env=env, cwd=str(tmp_path), start_new_session=True)
+    worker = subprocess.Popen([dask, "worker", addr, "--nworkers", "2", "--nthreads", "1", "--no-dashboard"],
+                              stdout=logs, stderr=subprocess.STDOUT, env=env, cwd=str(tmp_path), start_new_session=True)
+    try:
+        from dask.distributed import Client
+
+        deadline = time.monotonic() + 120
+        while True:  # wait for both worker processes to register
+            try:
+                with Client(addr, timeout=5) as c:
+                    if len(c.nthreads()) >= 2:
+                        break
+            except OSError:
+                pass
+            assert time.monotonic() < deadline, (tmp_path / "dask.log").read_text()
+            time.sleep(1)
+        st = settings(tmp_path, backend="dask", scheduler=addr, workers=1)  # slots come from the cluster
+        report = run_precompute(spec(), nominal(), st, progress=False)
+        assert (report.done, report.failed) == (9, 0)
+        assert_each_point_once(st.db, "tensor:3")
+    finally:
+        for p in (worker, sched):
+            _reap(p)
