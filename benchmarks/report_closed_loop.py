@@ -32,8 +32,15 @@ THESIS = {
     ("toy2d-mm-true", "mm-theta-rhc"): "FAILS (Fig. 5.5b)",
     ("toy2d-mm-true", "mm-filter-rhc"): "stable (Fig. 5.5b)",
 }
+# Table 6.2 / Fig. 6.6: LQR fails S1–S4; standard (nominal) RHC fails S3 and S4; single-model
+# robust RHC fails S4; only multi-model RHC survives S4.
+for _s, _ok in (("biped3-s1", (0, 1, 1, 1)), ("biped3-s2", (0, 1, 1, 1)), ("biped3-s3", (0, 0, 1, 1)),
+                ("biped3-s4", (0, 0, 0, 1))):
+    for _c, _v in zip(("lqr", "nominal-rhc", "robust-rhc", "mm-filter-rhc"), _ok):
+        THESIS[(_s, _c)] = ("stable" if _v else "FAILS") + f" ({'Fig. 6.6' + 'abcd'[int(_s[-1]) - 1]})"
 LIBRARY_SCENARIOS = ("toy2d-optimal-w", "toy2d-sine-w")
 ONLINE_ONLY = ("toy2d-mm-nominal", "toy2d-mm-true")
+ROBOT = ("biped3-s1", "biped3-s2", "biped3-s3", "biped3-s4")
 
 
 def main(argv=None) -> int:
@@ -70,7 +77,9 @@ def main(argv=None) -> int:
         info = client.library(cfg.library)
         ctx = Context(client=client, library=cfg.library)
         for name in args.scenarios:
-            sc = match_library(get_scenario(name), info)
+            sc = get_scenario(name)
+            if sc.system == "toy2d":  # online toy2d controllers solve the library's problem
+                sc = match_library(sc, info)
             if args.duration or args.smoke:
                 sc = sc.with_(duration=args.duration or cfg.duration)
             if cfg.x0 is not None:
@@ -148,9 +157,11 @@ def write_markdown(path: Path, rows, work: Path, info, report, cfg, args, wall: 
                 shutil.copy(src, plots_dir / src.name)
                 lines += ["", f"![{name} {kind}](results/{src.name})"]
         lines.append("")
-    lines += ["## Not covered", "",
-              "biped3 S1–S4 (Table 6.2) and kr5 S1–S3 (Table 6.4) have no plants in the harness yet; "
-              "see the closing notes of issue 6.", ""]
+    missing = [s for s in ROBOT if s not in by]
+    lines += ["## Not covered", ""]
+    if missing:
+        lines.append(f"Not run in this report: {', '.join(missing)} (online robot solves too slow for the time budget).")
+    lines += ["kr5 S1–S3 (Table 6.4) and the Fig. 6.11 sweeps: no kr5 scenarios or operational-space controller yet.", ""]
     path.write_text("\n".join(lines))
 
 

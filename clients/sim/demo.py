@@ -43,14 +43,17 @@ class DemoConfig:
 
 # Exchange settings for both the library and the online baseline: a 1 % certified gap
 # and one RK4 step per fine-grid piece keep an online solve around a second on toy2d.
-_EXCHANGE = {"max_rounds": 3, "substeps": 1, "gap_tol": 1e-2}
+# The extra multi-start certification (certify=True) is skipped: exchange's own best
+# response already certifies each stored trajectory to gap_tol, and the independent
+# check multiplies the precompute time several-fold.
+_EXCHANGE = {"max_rounds": 3, "substeps": 1, "gap_tol": 1e-2, "certify": False}
 
 FULL = DemoConfig(
     library="toy2d-demo", grid="tensor:11", solver="exchange", solver_options=_EXCHANGE, problem={"nodes": 12},
     workers=2, duration=10.0,
 )
 SMOKE = DemoConfig(
-    library="toy2d-demo-smoke", grid="tensor:3", solver="exchange", solver_options={**_EXCHANGE, "certify": False},
+    library="toy2d-demo-smoke", grid="tensor:3", solver="exchange", solver_options=_EXCHANGE,
     problem={"nodes": 6}, workers=2, duration=0.3, low=[-0.5, -0.5], high=[0.5, 0.5], x0=[0.3, 0.3],
 )
 

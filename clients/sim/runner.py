@@ -26,8 +26,10 @@ from clients.sim.scenarios import CONTROLLERS, Scenario
 
 def controller_problem(scenario: Scenario, variant: str = "single"):
     """The RobustProblem the scenario's controllers use (system defaults + overrides)."""
-    from offline.systems import get_system
+    from offline.systems import get_system, known_systems
 
+    if scenario.system not in known_systems():
+        import offline.systems.robots  # noqa: F401 - registers biped3/kr5 lazily (no pinocchio import)
     return get_system(scenario.system).problem(variant, **scenario.problem)
 
 

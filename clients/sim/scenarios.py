@@ -178,6 +178,35 @@ _ALL: list[Scenario] = [
     ),
 ]
 
+# biped3 (thesis §6.2, Table 6.2): 3 s runs, replan every 0.1 s. The thesis gives no
+# numbers for its initial state, disturbance amplitude or mass variation; ours: S1 starts
+# at 3× the library domain's corner (LQR with |u| ≤ 500 N·m loses it within 0.2 s in our
+# plant), S2–S4 start upright at rest; the sinusoidal joint disturbance is 30 sin(2πt)
+# N·m; S3/S4 add the open-loop worst-case w of an exchange solve from x0 and a torso-mass
+# variation of 10 sin(πt) kg; S4 adds the 10 Hz input low-pass filter. Success: the
+# solver's state bounds are never left (|q| ≤ (0.8, 1.2, 1.0) rad, |q̇| ≤ 10 rad/s) and
+# the run ends within 0.1 of upright.
+_BIPED_OK = SuccessSpec(state_limit=[0.8, 1.2, 1.0, 10.0, 10.0, 10.0], final_tol=0.1)
+_BIPED_MASS = SinusoidSignal(amplitude=[10.0], omega=[3.141592653589793])
+_BIPED_CTRLS = ["lqr", "nominal-rhc", "robust-rhc", "mm-filter-rhc"]
+_ALL += [
+    Scenario(name="biped3-s1", description="biped3 S1: no disturbance, initial state outside LQR's region of attraction",
+             thesis_ref="Table 6.2 / Fig. 6.6(a)", system="biped3", x0=[0.3, 0.3, 0.3, 1.5, 1.5, 1.5], duration=3.0,
+             success=_BIPED_OK, default_controllers=_BIPED_CTRLS),
+    Scenario(name="biped3-s2", description="biped3 S2: sinusoidal joint disturbance from upright rest",
+             thesis_ref="Table 6.2 / Fig. 6.6(b)", system="biped3", x0=[0.0] * 6, duration=3.0,
+             disturbance=SinusoidSignal(amplitude=[30.0], omega=[6.283185307179586]),
+             success=_BIPED_OK, default_controllers=_BIPED_CTRLS),
+    Scenario(name="biped3-s3", description="biped3 S3: open-loop worst-case disturbance + sinusoidal torso-mass variation",
+             thesis_ref="Table 6.2 / Fig. 6.6(c)", system="biped3", x0=[0.05, 0.0, 0.0, 0.3, 0.0, 0.0], duration=3.0,
+             disturbance={"kind": "worst_case", "solver": "exchange", "after": "repeat"}, theta=_BIPED_MASS,
+             success=_BIPED_OK, default_controllers=_BIPED_CTRLS),
+    Scenario(name="biped3-s4", description="biped3 S4: S3 + 10 Hz input low-pass filter (unmodelled dynamics)",
+             thesis_ref="Table 6.2 / Fig. 6.6(d)", system="biped3", x0=[0.05, 0.0, 0.0, 0.3, 0.0, 0.0], duration=3.0,
+             disturbance={"kind": "worst_case", "solver": "exchange", "after": "repeat"}, theta=_BIPED_MASS,
+             actuator=ActuatorSpec(lowpass_hz=10.0), success=_BIPED_OK, default_controllers=_BIPED_CTRLS),
+]
+
 SCENARIOS: dict[str, dict[int, Scenario]] = {}
 for _s in _ALL:
     SCENARIOS.setdefault(_s.name, {})[_s.version] = _s
