@@ -46,9 +46,14 @@ ROBOT = ("biped3-s1", "biped3-s2", "biped3-s3", "biped3-s4")
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--work", type=Path, default=ROOT / "benchmarks" / "results" / "closed_loop")
+    ap.add_argument("--db", type=Path, default=ROOT / "demo" / "library.db",
+                    help="Library database (shared with `rtlib demo`, which reuses it).")
+    ap.add_argument("--mm-duration", type=float, default=5.0, help="Simulated time of the multi-model runs.")
+    ap.add_argument("--robot-controllers", nargs="*", default=["lqr", "nominal-rhc"],
+                    help="Controllers for biped3 (online robust biped3 solves take minutes each).")
     ap.add_argument("--doc", type=Path, default=ROOT / "docs" / "results.md")
     ap.add_argument("--duration", type=float, default=None, help="Simulated time per run (default: the scenario's).")
-    ap.add_argument("--scenarios", nargs="*", default=list(LIBRARY_SCENARIOS + ONLINE_ONLY))
+    ap.add_argument("--scenarios", nargs="*", default=list(LIBRARY_SCENARIOS + ONLINE_ONLY + ROBOT))
     ap.add_argument("--controllers", nargs="*", default=None, help="Controllers for the library scenarios.")
     ap.add_argument("--smoke", action="store_true", help="Tiny library and runs (pipeline check, numbers meaningless).")
     ap.add_argument("--workers", type=int, default=2)
@@ -65,7 +70,8 @@ def main(argv=None) -> int:
     cfg = SMOKE if args.smoke else FULL
     work = args.work
     work.mkdir(parents=True, exist_ok=True)
-    db = work / "library.db"
+    db = work / "library.db" if args.smoke else args.db
+    db.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     report = build_library(db, cfg.library, solver=cfg.solver, solver_options=cfg.solver_options, problem=cfg.problem,
                            grid=cfg.grid, workers=args.workers, low=cfg.low, high=cfg.high,
@@ -80,11 +86,18 @@ def main(argv=None) -> int:
             sc = get_scenario(name)
             if sc.system == "toy2d":  # online toy2d controllers solve the library's problem
                 sc = match_library(sc, info)
+            if name in ONLINE_ONLY and args.mm_duration:
+                sc = sc.with_(duration=args.mm_duration)
             if args.duration or args.smoke:
                 sc = sc.with_(duration=args.duration or cfg.duration)
-            if cfg.x0 is not None:
+            if cfg.x0 is not None and sc.system == "toy2d":
                 sc = sc.with_(x0=cfg.x0)
-            ctrls = lib_controllers if name in LIBRARY_SCENARIOS else list(sc.default_controllers)
+            if name in LIBRARY_SCENARIOS:
+                ctrls = lib_controllers
+            elif sc.system == "toy2d":
+                ctrls = list(sc.default_controllers)
+            else:
+                ctrls = args.robot_controllers
             recs = run_controllers(sc, ctrls, ctx, out_dir=work, echo=lambda s: print(s, flush=True))
             rows.extend(Row.of(r) for r in recs)
     print(format_table(rows))
@@ -119,7 +132,9 @@ def write_markdown(path: Path, rows, work: Path, info, report, cfg, args, wall: 
         f"Precompute: {report.summary()}",
         "",
         "Cost J = ½∫(‖h(x)‖²_Q + ‖u‖²_R)dt + ½x(T)ᵀPx(T) over the run (the controller's share of the "
-        "thesis objective). Success = all states within ±5 and max|x(T)| ≤ 0.05. "
+        "thesis objective). Success (toy2d, scenario v2) = all states within ±5 and max|x(T)| ≤ 0.1; "
+        "(biped3) the solver's state bounds are never left and max|x(T)| ≤ 0.1. "
+        f"toy2d runs last 10 s (multi-model runs {args.mm_duration:g} s), biped3 runs 3 s. "
         "p50/p99 = wall time of one controller call (one call per 10 ms control step; RHC replans every 0.1 s). "
         "Online controllers solve the library's own problem (same spec and solver).",
         "",

@@ -30,7 +30,14 @@ def controller_problem(scenario: Scenario, variant: str = "single"):
 
     if scenario.system not in known_systems():
         import offline.systems.robots  # noqa: F401 - registers biped3/kr5 lazily (no pinocchio import)
-    return get_system(scenario.system).problem(variant, **scenario.problem)
+    overrides = dict(scenario.problem)
+    if variant != "single":
+        # How models combine and the variant's own options (filter cutoff, θ signals) belong
+        # to the multi-model variant; overrides copied from a single-model library must not
+        # replace them (a single library stores aggregate="max" and no options).
+        overrides.pop("aggregate", None)
+        overrides.pop("options", None)
+    return get_system(scenario.system).problem(variant, **overrides)
 
 
 @dataclass
@@ -68,9 +75,13 @@ def build_controller(name: str, scenario: Scenario, ctx: Context | None = None) 
     if name == "library-rhc-step":
         return LibraryRHC(ctx.client, ctx.library, ctx.problem(scenario).nu, rp, per_step=True,
                           k=cs.library_k, method=cs.library_method, name=name, control_period=cp)
+    from offline.solvers import SOLVERS
+
     opts = dict(cs.solver_options)
     if name == "nominal-rhc":
-        return OnlineRHC(name, ctx.problem(scenario), make_solver("nominal", **opts), rp, control_period=cp)
+        # the shared settings (iteration cap, tolerance) carry over; exchange/mcp-only ones do not
+        nominal_opts = {k: v for k, v in opts.items() if k in SOLVERS["nominal"].model_fields}
+        return OnlineRHC(name, ctx.problem(scenario), make_solver("nominal", **nominal_opts), rp, control_period=cp)
     if name in ("robust-rhc", "robust-rhc-cold", "warm-rhc"):
         warm = {"robust-rhc": "previous", "robust-rhc-cold": "none", "warm-rhc": "library"}[name]
         return OnlineRHC(name, ctx.problem(scenario), make_solver(cs.robust_solver, **opts), rp, warm=warm,

@@ -123,3 +123,12 @@ def test_plots_are_written(tmp_path):
     paths = plot_scenario(recs, tmp_path, "toy2d-nodist") + [plot_phase(recs, tmp_path / "phase.png")]
     for p in paths:
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_nominal_rhc_ignores_robust_only_solver_options():
+    sc = _short(duration=0.2, controllers={"robust_solver": "exchange",
+                                           "solver_options": {"certify": False, "gap_tol": 0.01, "max_iter": 50}})
+    ctrl = build_controller("nominal-rhc", sc)
+    assert ctrl.built.spec.max_iter == 50
+    rec = simulate(sc, ctrl, Context())
+    assert rec.controller_stats["replans"] == 2
