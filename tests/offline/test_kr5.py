@@ -85,4 +85,12 @@ def test_small_tracking_solve_tracks_and_resimulates():
     assert err.max() < 0.01  # within 1 cm of the circle at every node
     lo, hi = pr.nominal.x_lb, pr.nominal.x_ub
     assert np.all(sol.x[0] >= lo - 1e-6) and np.all(sol.x[0] <= hi + 1e-6)
-    assert resimulate_pin(pr, sol)[2] < 5e-3  # measured 2.7e-3 at N = 16 (2.0e-2 at N = 12)
+    # Re-simulated with pin.aba: measured at N = 16 — joints ≤ 9e-5 rad, end effector ≤ 2e-5 m,
+    # joint velocities ≤ 1.3e-2 rad/s (A5; collocation error, it shrinks with N).
+    _, xs, _ = resimulate_pin(pr, sol)
+    assert np.abs(xs[:, :6] - sol.x[0][:, :6]).max() < 5e-4
+    ee = pr.extras["ee"]
+    drift = max(np.linalg.norm(np.asarray(ee(a[:6], a[6:12])[0] - ee(b[:6], b[6:12])[0]).ravel())
+                for a, b in zip(xs, sol.x[0]))
+    assert drift < 1e-4
+    assert np.abs(xs[:, 6:12] - sol.x[0][:, 6:12]).max() < 5e-2
