@@ -17,7 +17,8 @@ from offline.solution import Solution
 
 def resimulate_pin(problem: RobustProblem, sol: Solution, model_index: int = 0, rtol: float = 1e-10,
                    t_eval: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, float]:
-    """Integrate model ``model_index`` under the solution's (u, w, θ) interpolants.
+    """Integrate model ``model_index`` under the solution's (u, w, θ) interpolants
+    (u saturated at its bounds, as applied).
 
     Returns ``(t, x, defect)``: the node times (or ``t_eval``), the re-simulated states
     and the max-norm difference to the solution's collocated states at the nodes.
@@ -28,9 +29,10 @@ def resimulate_pin(problem: RobustProblem, sol: Solution, model_index: int = 0, 
         raise SpecError(f"model_index: model {model.name!r} has no Pinocchio right-hand side")
 
     k = problem.spec.intervals
+    u_lo, u_hi = problem.bounds("u")  # the applied control is saturated, as in Solution.at
 
     def rhs(tt, xx):
-        u = interpolate(sol.t, sol.u, tt, intervals=k)
+        u = np.clip(interpolate(sol.t, sol.u, tt, intervals=k), u_lo, u_hi)
         w = interpolate(sol.t, sol.w, tt, intervals=k)
         th = interpolate(sol.t, sol.theta, tt, intervals=k)
         return numeric(xx, u.ravel(), w.ravel(), th.ravel(), tt)
