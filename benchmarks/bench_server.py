@@ -217,15 +217,21 @@ def bench_online_vs_library(systems, solves: int, inprocess_rows, http_rows) -> 
         build_s = time.perf_counter() - t0
         rng = np.random.default_rng(3)
         lo, hi = problem.domain_low, problem.domain_high
-        times, statuses = [], []
+        times, statuses, messages = [], [], []
         for _ in range(solves):
             x0 = lo + (hi - lo) * (0.25 + 0.5 * rng.random(lo.size))  # inner half of the domain
             t0 = time.perf_counter()
             sol = built.solve(x0)
             times.append(time.perf_counter() - t0)
             statuses.append(sol.status)
-        solve_s = float(np.median(times))
-        row = {"system": name, "solver": "exchange", "build_s": build_s, "solve_median_s": solve_s, "solves": solves, "statuses": statuses}
+            messages.append(sol.message[:120])
+        ok = [t for t, st in zip(times, statuses) if st != "failed"]
+        # a failed solve's time says nothing about what a usable online answer costs
+        solve_s = float(np.median(ok)) if ok else float("nan")
+        row = {"system": name, "solver": "exchange", "build_s": build_s, "solve_median_s": solve_s, "all_solve_times_s": times, "solves": solves, "statuses": statuses, "messages": messages}
+        if not ok:
+            rows.append(row)
+            continue
         if q_in:
             row["inprocess_query_p50_us"] = q_in["p50_us"]
             row["ratio_vs_inprocess"] = solve_s / (q_in["p50_us"] * 1e-6)
@@ -275,6 +281,9 @@ def main() -> None:
         for r in online:
             if "error" in r:
                 print(f"  {r['system']}: not measured ({r['error']})")
+                continue
+            if not np.isfinite(r["solve_median_s"]):
+                print(f"  {r['system']}: no successful solve (times {[round(t, 1) for t in r['all_solve_times_s']]} s, statuses {r['statuses']}, {r['messages']}); no ratio")
                 continue
             print(
                 f"  {r['system']}: solve median {r['solve_median_s'] * 1e3:.1f} ms (build {r['build_s']:.1f} s, statuses {r['statuses']}); "
