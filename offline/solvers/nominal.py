@@ -37,36 +37,26 @@ class CollocatedSolver:
         self.x = Layout("x")
         self.x0 = ca.MX.sym("x0", problem.nominal.nx)
         f, g, lbg, ubg = self._define()
-        self._add_u_checks(g, lbg, ubg)
         self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
         self.nlp = {"x": self.x.vec(), "p": self.x0, "f": f, "g": ca.vertcat(*g)}
         self.solver = ca.nlpsol(self.name, "ipopt", self.nlp, ipopt_options(spec, self._ipopt_extra()))
         self._sens: KKTSensitivity | None = None
 
     def _ipopt_extra(self) -> dict:
-        return {}
+        return {"expand": True}
 
     # Pieces shared by the subclasses -------------------------------------------------
     def _controls(self) -> ca.MX:
-        """Node controls, bounded at the nodes and — since the LGL polynomial can overshoot
-        between nodes — at 20N uniform times and seven points inside every gap between
-        nodes (the gaps shrink towards the ends), as linear constraints."""
-        lo, hi = self.problem.bounds("u")
-        U = self.x.add("U", self.problem.nu, self.col.n, lo, hi)
-        if np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)):
-            t = self.col.t
-            gaps = (t[:-1, None] + np.diff(t)[:, None] * (np.arange(1, 8) / 8.0)[None, :]).ravel()
-            tc = np.union1d(np.linspace(0.0, self.problem.horizon, 20 * self.col.n + 1), gaps)
-            lmat = self.problem.transcription.interpolation(self.problem.horizon, tc)
-            self._u_checks = (ca.vec(ca.mtimes(U, ca.DM(lmat).T)), np.tile(lo, len(tc)), np.tile(hi, len(tc)))
-        return U
+        """Node controls, bounded at the nodes as in the thesis's direct method (§4.4).
 
-    def _add_u_checks(self, g: list, lbg: list, ubg: list) -> None:
-        checks = getattr(self, "_u_checks", None)
-        if checks is not None:
-            g.append(checks[0])
-            lbg.append(checks[1])
-            ubg.append(checks[2])
+        Between nodes the LGL polynomial may overshoot a bound; the applied control is
+        saturated (:meth:`Solution.at`) and the certificate integrates that saturated
+        control. (Bounding it also at check points between nodes made IPOPT's linear
+        algebra several times slower at N = 50 and broke the KKT sensitivities where
+        those constraints were weakly active, so it is not done.)
+        """
+        lo, hi = self.problem.bounds("u")
+        return self.x.add("U", self.problem.nu, self.col.n, lo, hi)
 
     def _model_states(self, a: int, suffix: str = "") -> ca.MX:
         m = self.problem.models[a]

@@ -91,10 +91,12 @@ def test_control_bounds_respected(solved):
         # The applied (sampled) control is saturated at the bound ...
         s = sol.samples(3001)
         assert np.max(np.abs(np.asarray(s["u"]))) <= 0.5 + 1e-12, sol.solver
-        # ... and the raw polynomial, bounded at dense check times (exchange: at every
-        # fine-grid stage time), overshoots between them by little.
-        raw = interpolate(sol.t, sol.u, np.asarray(s["t"]))
-        assert np.max(np.abs(raw)) <= 0.5 + 1e-2, sol.solver
+        # ... and for the smooth nominal control and the exchange control (bounded at every
+        # fine-grid stage time) the raw polynomial hardly overshoots. MCP's node values
+        # can jump from node to node, so its polynomial is only bounded at the nodes.
+        if sol.solver != "mcp":
+            raw = interpolate(sol.t, sol.u, np.asarray(s["t"]))
+            assert np.max(np.abs(raw)) <= 0.5 + 1e-3, sol.solver
     # The bound is active for some solution from a large initial state.
     prob = get_system("toy2d").problem(nodes=15)
     big = make_solver("nominal", certify=False).build(prob).solve([1.5, 1.5])
