@@ -43,6 +43,8 @@ class MCP(SolverSpec):
 class MCPSolver(CollocatedSolver):
     name = "mcp"
 
+    _nominal = None
+
     def _groups(self) -> list[list[int]]:
         n = len(self.problem.models)
         return [[a] for a in range(n)] if self.problem.spec.aggregate == "max" else [list(range(n))]
@@ -122,6 +124,15 @@ class MCPSolver(CollocatedSolver):
         return {"expand": True}
 
     def _guess(self, warm, x0):
+        if warm is None:
+            # Cold start from the nominal optimum (w = 0, θ nominal, multipliers 0): from a
+            # constant guess IPOPT failed at N = 50 on toy2d; from here it converges.
+            if self._nominal is None:
+                from offline.solvers.nominal import Nominal
+
+                self._nominal = Nominal(certify=False, max_iter=self.spec.max_iter, tol=self.spec.tol).build(self.problem)
+            nominal = self._nominal.solve(x0)
+            warm = nominal if nominal.success else None
         g = super()._guess(warm, x0)
         for gi in range(len(self.groups)):
             g.setdefault(f"W{gi}", g["W"])
