@@ -23,7 +23,7 @@ from offline.finegrid import FineGrid, FineModel, fine_models, simulate_cost, st
 from offline.problem import RobustProblem
 from offline.solution import Solution, relative_gap
 
-IPOPT_QUIET = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes"}
+IPOPT_QUIET = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.mumps_pivot_order": 6}
 
 
 @dataclass

@@ -32,7 +32,7 @@ class Solution:
     worst_case_cost:
         Fine-grid best response of (w, θ) to this u (:func:`offline.certify.certify`).
     gap:
-        Relative certification gap (worst_case_cost − cost) / max(|worst_case_cost|, 1e-9).
+        Relative certification gap (worst_case_cost − cost) / max(|worst_case_cost|, 1e-6).
     status:
         ``optimal`` (solver converged, not a certificate), ``certified`` (exchange gap
         ≤ tol), ``not_certified`` (exchange stopped at its round cap) or ``failed``.
@@ -133,8 +133,10 @@ def _clean(obj):
     return obj
 
 
-def relative_gap(worst_case: float, claimed: float) -> float:
-    return (worst_case - claimed) / max(abs(worst_case), 1e-9)
+def relative_gap(worst_case: float, claimed: float, floor: float = 1e-6) -> float:
+    """(worst − claimed) / max(|worst|, floor); the floor keeps states next to the
+    equilibrium, where both costs vanish, from reporting rounding noise as a gap."""
+    return (worst_case - claimed) / max(abs(worst_case), floor)
 
 
 __all__ = ["Solution", "Status", "relative_gap", "asdict"]
