@@ -71,8 +71,8 @@ def simulate(
     stage = np.stack([t0 + nudge, t0 + h / 2, t0 + h - nudge], axis=1).ravel()  # (3·n,)
 
     def arrange(sig: Signal) -> np.ndarray:
-        vals = np.asarray(sig(stage), dtype=float).reshape(len(t0), 3, -1)  # (n, 3, dim)
-        return vals.transpose(0, 2, 1).reshape(len(t0), -1).T  # column k = vec(dim × 3)
+        vals = np.asarray(sig(stage), dtype=float).reshape(len(t0), 3, -1)  # (n, stage, dim)
+        return vals.reshape(len(t0), -1).T  # column k = vec(dim × 3): stage-major, dim fastest
 
     key = id(model.f)
     if key not in _CACHE:

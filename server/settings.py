@@ -23,7 +23,11 @@ class Settings(BaseSettings):
     max_body_bytes: int = Field(4 * 1024 * 1024, ge=1024, description="Largest request body; larger ones get 413.")
     max_samples: int = Field(100_000, ge=2, description="Largest `samples` of the trajectory route.")
     reload_interval_s: float = Field(2.0, ge=0, description="Seconds between database polls for hot reload; 0 disables.")
-    algorithm: Literal["kd_tree", "ckdtree", "brute"] = Field("kd_tree", description="Neighbour backend (see server.neighbors).")
+    algorithm: Literal["kd_tree", "ckdtree", "brute"] = Field(
+        "ckdtree",
+        description="Neighbour backend (see server.neighbors): scipy cKDTree by default, since scikit-learn's "
+        "per-query input validation alone costs 50–100 µs; kd_tree (scikit-learn) and brute give the same answers.",
+    )
     metric: Literal["euclidean", "manhattan", "chebyshev"] = Field("euclidean", description="Distance in domain-scaled units.")
     leaf_size: int = Field(40, ge=1, description="Tree leaf size.")
     default_method: Literal["nearest", "idw", "tangent"] = Field("tangent", description="Method when a request names none.")

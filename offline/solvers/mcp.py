@@ -26,11 +26,10 @@ import numpy as np
 from pydantic import Field
 
 from offline.problem import RobustProblem
-from offline.solvers.base import SolverSpec
-from offline.solvers.nominal import CollocatedSolver
+from offline.solvers.nominal import CollocatedSolver, CollocatedSpec
 
 
-class MCP(SolverSpec):
+class MCP(CollocatedSpec):
     """First-order (complementarity) robust solver of thesis §4.3."""
 
     kind: Literal["mcp"] = "mcp"

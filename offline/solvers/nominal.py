@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Literal
 
+from pydantic import Field
+
 import casadi as ca
 import numpy as np
 
@@ -16,7 +18,17 @@ from offline.solvers.base import (
 )
 
 
-class Nominal(SolverSpec):
+class CollocatedSpec(SolverSpec):
+    """Settings of the solvers that collocate the control on the LGL nodes."""
+
+    bound_checks: int = Field(
+        0, ge=0, le=16,
+        description="Points inside every gap between nodes where the control polynomial is bounded too "
+        "(0: at the nodes only, as in thesis §4.4; overshoot is then saturated when applied).",
+    )
+
+
+class Nominal(CollocatedSpec):
     """Optimal control of every model with w = 0 and θ at its nominal value."""
 
     kind: Literal["nominal"] = "nominal"
@@ -36,7 +48,12 @@ class CollocatedSolver:
         self.col = Collocation(problem)
         self.x = Layout("x")
         self.x0 = ca.MX.sym("x0", problem.nominal.nx)
+        self._checks = None
         f, g, lbg, ubg = self._define()
+        if self._checks is not None:
+            g.append(self._checks[0])
+            lbg.append(self._checks[1])
+            ubg.append(self._checks[2])
         self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
         self.nlp = {"x": self.x.vec(), "p": self.x0, "f": f, "g": ca.vertcat(*g)}
         self.solver = ca.nlpsol(self.name, "ipopt", self.nlp, ipopt_options(spec, self._ipopt_extra()))
@@ -47,16 +64,25 @@ class CollocatedSolver:
 
     # Pieces shared by the subclasses -------------------------------------------------
     def _controls(self) -> ca.MX:
-        """Node controls, bounded at the nodes as in the thesis's direct method (§4.4).
+        """Node controls, bounded at the nodes (thesis §4.4) and, with ``bound_checks`` = k,
+        at k evenly spaced points inside every gap between nodes (linear constraints).
 
-        Between nodes the LGL polynomial may overshoot a bound; the applied control is
-        saturated (:meth:`Solution.at`) and the certificate integrates that saturated
-        control. (Bounding it also at check points between nodes made IPOPT's linear
-        algebra several times slower at N = 50 and broke the KKT sensitivities where
-        those constraints were weakly active, so it is not done.)
+        The LGL polynomial can overshoot between nodes; the applied control is saturated
+        (:meth:`Solution.at`) and the certificate integrates that saturated control, so a
+        bang-bang control re-simulates closer to its collocated states with checks. They
+        are off by default: at N = 50 dense checks made IPOPT's linear algebra several
+        times slower, and weakly active checks spoil the KKT sensitivities.
         """
         lo, hi = self.problem.bounds("u")
-        return self.x.add("U", self.problem.nu, self.col.n, lo, hi)
+        U = self.x.add("U", self.problem.nu, self.col.n, lo, hi)
+        k = getattr(self.spec, "bound_checks", 0)
+        if k and (np.any(np.isfinite(lo)) or np.any(np.isfinite(hi))):
+            t = self.col.t
+            frac = np.arange(1, k + 1) / (k + 1)
+            tc = (t[:-1, None] + np.diff(t)[:, None] * frac[None, :]).ravel()
+            lmat = self.problem.transcription.interpolation(self.problem.horizon, tc)
+            self._checks = (ca.vec(ca.mtimes(U, ca.DM(lmat).T)), np.tile(lo, len(tc)), np.tile(hi, len(tc)))
+        return U
 
     def _model_states(self, a: int, suffix: str = "") -> ca.MX:
         m = self.problem.models[a]

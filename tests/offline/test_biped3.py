@@ -103,7 +103,8 @@ def test_nominal_solves_resimulate_with_pinocchio(single, k):
 
 def test_torque_bound_is_active_and_respected():
     pr = biped3.SYSTEM.problem("single", u_lb=[-150.0] * 3, u_ub=[150.0] * 3)
-    sol = make_solver("nominal", certify=False).build(pr).solve(X0S[1])
+    # Bounded between nodes too, so the saturated control re-simulates onto the plan.
+    sol = make_solver("nominal", certify=False, bound_checks=7).build(pr).solve(X0S[1])
     assert sol.status == "optimal", sol.message
     assert np.abs(sol.u).max() <= 150 + 1e-6
     assert np.abs(sol.u).max() >= 150 - 1e-3  # the bound binds, so the check means something
