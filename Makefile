@@ -23,6 +23,10 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_optimizer.py
+	$(PY) benchmarks/bench_robots.py
+	$(PY) benchmarks/bench_precompute.py
+	$(PY) benchmarks/bench_server.py
+	$(PY) benchmarks/bench_interpolation.py
 
 clean:
 	rm -rf $(VENV) demo .pytest_cache

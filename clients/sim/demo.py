@@ -41,12 +41,11 @@ class DemoConfig:
     sensitivity: bool = False  # store ∂u/∂x₀ (enables the server's tangent blend)
 
 
-# Exchange settings for both the library and the online baseline: a 1 % certified gap
-# and one RK4 step per fine-grid piece keep an online solve around a second on toy2d.
-# The extra multi-start certification (certify=True) is skipped: exchange's own best
-# response already certifies each stored trajectory to gap_tol, and the independent
-# check multiplies the precompute time several-fold.
-_EXCHANGE = {"max_rounds": 3, "substeps": 1, "gap_tol": 1e-2, "certify": False}
+# Exchange settings for both the library and the online baseline: a 1 % certified gap,
+# at most 3 rounds and one RK4 step per fine-grid piece keep an online solve around a
+# second on toy2d. Exchange always ends with its full multi-start best response, so
+# every stored trajectory still carries its certificate (or says not_certified).
+_EXCHANGE = {"max_rounds": 3, "substeps": 1, "gap_tol": 1e-2}
 
 FULL = DemoConfig(
     library="toy2d-demo", grid="tensor:11", solver="exchange", solver_options=_EXCHANGE, problem={"nodes": 12},

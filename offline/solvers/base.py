@@ -148,7 +148,7 @@ class KKTSensitivity:
 
     def __init__(self, nlp: dict, active_tol: float = 1e-7) -> None:
         x, p, f, g = nlp["x"], nlp["p"], nlp["f"], nlp["g"]
-        lam = ca.MX.sym("lam", g.size1())
+        lam = type(x).sym("lam", g.size1())  # SX or MX, as the NLP was built
         lag = f + ca.dot(lam, g)
         grad = ca.gradient(lag, x)
         self.fn = ca.Function(

@@ -26,7 +26,7 @@ from offline.collocation import interpolate
 from offline.problem import RobustProblem
 from offline.resim import simulate
 from offline.solution import Solution, relative_gap
-from offline.solvers.base import KKTSensitivity, Layout, SolverSpec, ipopt_options, run_ipopt, succeeded
+from offline.solvers.base import Layout, SolverSpec, ipopt_options, run_ipopt, succeeded
 
 
 class Exchange(SolverSpec):
@@ -193,12 +193,30 @@ class ExchangeSolver:
         sol = self._solution(x0, U, tau, best, status, message, iters, elapsed)
         sol.extras.update({"rounds": rounds, "best_response_iterations": br_iters, "scenarios": len(scenarios)})
         if sensitivity:
-            sens = KKTSensitivity(built["nlp"])
-            jac = sens(res["x"], args["p"], res["lam_g"], res["lam_x"], built["lbg"], built["ubg"])
-            o, r, c = built["X"].blocks["U"]
-            nx = pr.nominal.nx
-            sol.sensitivity = jac[o : o + r * c, :nx].reshape(c, r, nx)
+            sol.sensitivity = self._sensitivity(built, args, res, x0)
         return sol
+
+    def _sensitivity(self, built: dict, args: dict, res: dict, x0: np.ndarray, eps: float = 1e-4) -> np.ndarray:
+        """∂u/∂x₀ at the nodes for the final epigraph NLP with its scenarios held fixed, by
+        central differences of warm-started re-solves. (The KKT-system sensitivity used by
+        the collocated solvers disagreed with finite differences here: several scenario
+        bounds are active at a minimax point and the active set is degenerate.)"""
+        o, r, c = built["X"].blocks["U"]
+        nx = len(x0)
+        out = np.zeros((c, r, nx))
+        p0 = np.asarray(args["p"], float)
+        for j in range(nx):
+            cols = []
+            for sign in (1.0, -1.0):
+                p = p0.copy()
+                p[j] += sign * eps
+                kw = dict(args, p=p, x0=res["x"], lam_x0=res["lam_x"], lam_g0=res["lam_g"])
+                rr, stats, _ = run_ipopt(built["solver"], **kw)
+                if not succeeded(stats):
+                    return None
+                cols.append(rr["x"][o : o + r * c].reshape(c, r))
+            out[:, :, j] = (cols[0] - cols[1]) / (2 * eps)
+        return out
 
     def _solution(self, x0, U, tau, best, status, message, iters, elapsed) -> Solution:
         """Node values under the worst scenario from an independent fine RK4

@@ -162,3 +162,16 @@ def test_bad_solver_names_and_options():
         make_solver("exchange", gap_tol=-1.0)
     with pytest.raises(SpecError, match="epsilon.*allowed"):
         make_solver("mcp", epsilon=1e-3)
+
+
+def test_exchange_sensitivity_predicts_a_neighbouring_solution():
+    prob = get_system("toy2d").problem(nodes=12)
+    solver = make_solver("exchange").build(prob)
+    base = solver.solve([0.5, 0.5], sensitivity=True)
+    d = np.array([0.06, -0.04])
+    other = solver.solve(np.array([0.5, 0.5]) + d)
+    first_order = base.u + base.sensitivity @ d
+    assert base.sensitivity.shape == (len(base.t), 1, 2)
+    err_tangent = np.max(np.abs(first_order - other.u))
+    err_nearest = np.max(np.abs(base.u - other.u))
+    assert err_tangent < 0.5 * err_nearest, (err_tangent, err_nearest)
