@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -113,7 +113,7 @@ class Solution:
         return d
 
     def to_json(self, samples: int | None = 301) -> str:
-        return json.dumps(_clean(self.to_dict(samples)))
+        return json.dumps(json_safe(self.to_dict(samples)))
 
     def summary(self) -> str:
         return (
@@ -122,14 +122,14 @@ class Solution:
         )
 
 
-def _clean(obj):
-    """Replace non-finite floats by None so the JSON is standard."""
+def json_safe(obj):
+    """Replace non-finite floats by None (recursively) so the JSON is standard."""
     if isinstance(obj, float):
         return obj if np.isfinite(obj) else None
     if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
+        return {k: json_safe(v) for k, v in obj.items()}
     if isinstance(obj, list):
-        return [_clean(v) for v in obj]
+        return [json_safe(v) for v in obj]
     return obj
 
 
@@ -139,4 +139,4 @@ def relative_gap(worst_case: float, claimed: float, floor: float = 1e-6) -> floa
     return (worst_case - claimed) / max(abs(worst_case), floor)
 
 
-__all__ = ["Solution", "Status", "relative_gap", "asdict"]
+__all__ = ["Solution", "Status", "json_safe", "relative_gap"]

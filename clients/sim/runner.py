@@ -22,6 +22,7 @@ import numpy as np
 from clients.sim.controllers import LQR, Controller, LibraryRHC, OnlineRHC
 from clients.sim.plants import Actuator, TrueSystem, make_plant
 from clients.sim.scenarios import CONTROLLERS, Scenario
+from offline.solution import json_safe
 
 
 def controller_problem(scenario: Scenario, variant: str = "single"):
@@ -156,7 +157,7 @@ class RunRecord:
     def save(self, path: Path) -> Path:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(_clean(self.to_dict())))
+        path.write_text(json.dumps(json_safe(self.to_dict())))
         return path
 
     @classmethod
@@ -165,16 +166,6 @@ class RunRecord:
         arr = {k: np.asarray(d[k], float) for k in ("t", "x", "u", "w", "theta", "step_time_s")}
         return cls(scenario=d["scenario"], controller=d["controller"], metrics=d["metrics"],
                    controller_stats=d["controller_stats"], wall_time_s=d["wall_time_s"], **arr)
-
-
-def _clean(obj):
-    if isinstance(obj, float):
-        return obj if np.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_clean(v) for v in obj]
-    return obj
 
 
 def simulate(scenario: Scenario, controller: Controller, ctx: Context | None = None,
