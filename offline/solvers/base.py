@@ -23,7 +23,11 @@ class SolverSpec(BaseModel):
 
     max_iter: int = Field(500, ge=1, le=100000, description="IPOPT iteration cap per NLP solve.")
     tol: float = Field(1e-8, gt=0, lt=1, description="IPOPT convergence tolerance.")
-    certify: bool = Field(True, description="Run the fine-grid best response and fill worst_case_cost/gap.")
+    certify: bool = Field(
+        True,
+        description="Run the fine-grid best response after the solve and fill worst_case_cost/gap "
+        "(nominal, mcp). Exchange certifies as part of its loop and ignores this flag.",
+    )
     certify_starts: int = Field(1, ge=0, le=20, description="Random starts of the best response besides the deterministic ones.")
 
     def canonical(self) -> dict:
