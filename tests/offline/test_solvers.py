@@ -175,3 +175,14 @@ def test_exchange_sensitivity_predicts_a_neighbouring_solution():
     err_tangent = np.max(np.abs(first_order - other.u))
     err_nearest = np.max(np.abs(base.u - other.u))
     assert err_tangent < 0.5 * err_nearest, (err_tangent, err_nearest)
+
+
+def test_exchange_graph_kinds_agree():
+    prob = get_system("toy2d").problem(nodes=10)
+    sx = make_solver("exchange", graph="sx").build(prob)
+    mx = make_solver("exchange", graph="mx").build(prob)
+    assert make_solver("exchange").build(prob).graph == "sx"  # auto: toy2d is small
+    a, b = sx.solve(X0), mx.solve(X0)
+    assert a.status == b.status == "certified"
+    assert abs(a.worst_case_cost - b.worst_case_cost) < 1e-6
+    assert np.max(np.abs(a.u - b.u)) < 1e-4
