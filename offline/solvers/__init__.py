@@ -11,22 +11,11 @@ from pydantic import ValidationError
 
 from offline.problem import SpecError
 from offline.solvers.base import SolverSpec
+from offline.solvers.exchange import Exchange
+from offline.solvers.mcp import MCP
 from offline.solvers.nominal import Nominal
 
-SOLVERS: dict[str, type[SolverSpec]] = {"nominal": Nominal}
-
-try:  # the robust solvers live in their own modules
-    from offline.solvers.mcp import MCP
-
-    SOLVERS["mcp"] = MCP
-except ImportError:  # pragma: no cover - during development only
-    pass
-try:
-    from offline.solvers.exchange import Exchange
-
-    SOLVERS["exchange"] = Exchange
-except ImportError:  # pragma: no cover
-    pass
+SOLVERS: dict[str, type[SolverSpec]] = {"nominal": Nominal, "mcp": MCP, "exchange": Exchange}
 
 
 def make_solver(name: str, **options) -> SolverSpec:
@@ -51,4 +40,4 @@ def solver_from_dict(d: dict) -> SolverSpec:
     return make_solver(d.pop("kind"), **d)
 
 
-__all__ = ["make_solver", "solver_from_dict", "SolverSpec", "SOLVERS", "Nominal"]
+__all__ = ["make_solver", "solver_from_dict", "SolverSpec", "SOLVERS", "Nominal", "MCP", "Exchange"]

@@ -38,7 +38,7 @@ class Layout:
     """Named blocks of a decision (or parameter) vector, each a (rows × cols) matrix."""
 
     def __init__(self, kind: str = "x", sym=ca.MX) -> None:
-        self.kind = kind
+        self.kind = kind  # "x" (decisions) or "p" (parameters), for reading a dump
         self.sym = sym
         self.blocks: dict[str, tuple[int, int, int]] = {}
         self.syms: list[ca.MX] = []
