@@ -51,7 +51,7 @@ class ControllerSettings(_Spec):
     """How the scenario's controllers are configured."""
 
     robust_solver: Literal["mcp", "exchange"] = Field("exchange", description="Online robust solver.")
-    solver_options: dict[str, float | int | bool] = Field(
+    solver_options: dict[str, float | int | bool | str] = Field(
         default_factory=lambda: {"certify": False, "max_iter": 300},
         description="Options of the online solvers (certification is off: a controller needs u, not a certificate).",
     )
