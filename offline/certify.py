@@ -206,20 +206,22 @@ class BestResponse:
         return best
 
 
-def best_response_for(problem: RobustProblem) -> BestResponse:
-    """The problem's cached best-response workspace (built on first use)."""
-    br = problem.extras.get("_best_response")
-    if br is None:
-        br = BestResponse(problem)
-        problem.extras["_best_response"] = br
-    return br
+def best_response_for(problem: RobustProblem, *, intervals: int = 150, substeps: int = 2,
+                      random_starts: int = 1) -> BestResponse:
+    """The problem's best-response workspace for these grid settings, built on first use
+    and cached on the problem (one per distinct setting)."""
+    cache = problem.extras.setdefault("_best_response", {})
+    key = (intervals, substeps, random_starts)
+    if key not in cache:
+        cache[key] = BestResponse(problem, intervals=intervals, substeps=substeps, random_starts=random_starts)
+    return cache[key]
 
 
-def certify(problem: RobustProblem, solution: Solution) -> tuple[float, float]:
+def certify(problem: RobustProblem, solution: Solution, *, random_starts: int = 1) -> tuple[float, float]:
     """Fill ``solution.worst_case_cost`` and ``solution.gap``; return both."""
     if solution.status == "failed":
         return float("nan"), float("nan")
-    res = best_response_for(problem).solve(solution.x0, solution.t, solution.u)
+    res = best_response_for(problem, random_starts=random_starts).solve(solution.x0, solution.t, solution.u)
     solution.worst_case_cost = res.cost
     solution.gap = relative_gap(res.cost, solution.cost)
     solution.extras["certify_time_s"] = res.solve_time_s

@@ -21,7 +21,7 @@ import casadi as ca
 import numpy as np
 from pydantic import Field
 
-from offline.certify import BestResponse, Scenario, best_response_for
+from offline.certify import Scenario, best_response_for
 from offline.collocation import interpolate
 from offline.problem import RobustProblem
 from offline.resim import simulate
@@ -54,11 +54,9 @@ class ExchangeSolver:
     def __init__(self, spec: Exchange, problem: RobustProblem) -> None:
         self.spec = spec
         self.problem = problem
-        br = best_response_for(problem)
-        if br.grid.intervals != spec.intervals or br.grid.substeps != spec.substeps or br.random_starts != spec.certify_starts:
-            br = BestResponse(problem, intervals=spec.intervals, substeps=spec.substeps, random_starts=spec.certify_starts)
-        self.br = br
-        self.grid = br.grid
+        self.br = best_response_for(problem, intervals=spec.intervals, substeps=spec.substeps,
+                                    random_starts=spec.certify_starts)
+        self.grid = self.br.grid
         lgl = problem.transcription
         self.t = lgl.times(problem.horizon)
         self.L = lgl.interpolation(problem.horizon, self.grid.stage_times.ravel())  # (M·ns, N)
@@ -137,10 +135,15 @@ class ExchangeSolver:
         th = np.clip(interpolate(sol.t, sol.theta, mid), *self.problem.bounds("theta"))
         return Scenario(w, th)
 
-    def _guess(self, built, U, tau, scenarios, x0) -> np.ndarray:
-        ust = self.br.controls(self.t, U.T)
-        vals = {"U": U, "tau": np.array([[tau]]), "US": ust}
+    def _guess(self, built, U, tau, scenarios, x0, prev: dict | None = None) -> np.ndarray:
+        """Initial point: the previous round's solution where it has the block (same U,
+        so its scenario states stand), a forward simulation for each new scenario."""
+        vals = dict(prev or {})
+        vals.update({"U": U, "tau": np.array([[tau]])})
+        ust = vals.setdefault("US", self.br.controls(self.t, U.T))
         for s, sc in enumerate(scenarios):
+            if f"Z{s}_0" in vals:
+                continue
             _, _, states = self.br.evaluate(x0, ust, sc)
             for a, xs in enumerate(states):
                 vals[f"Z{s}_{a}"] = xs[1:].T
@@ -166,7 +169,7 @@ class ExchangeSolver:
         tau = 0.0
         iters, br_iters, rounds = 0, 0, 0
         status, message, best = "failed", "", None
-        res = args = built = None
+        res = args = built = prev = None
         for rounds in range(1, self.spec.max_rounds + 1):
             built = self._outer_nlp(len(scenarios))
             pvals = {"x0": x0[:, None]}
@@ -174,7 +177,7 @@ class ExchangeSolver:
                 pvals[f"W{s}"] = sc.w.T
                 pvals[f"TH{s}"] = sc.theta.T
             args = {
-                "x0": self._guess(built, U, tau, scenarios, x0), "p": built["P"].pack(pvals),
+                "x0": self._guess(built, U, tau, scenarios, x0, prev), "p": built["P"].pack(pvals),
                 "lbx": built["X"].lb, "ubx": built["X"].ub, "lbg": built["lbg"], "ubg": built["ubg"],
             }
             res, stats, _ = run_ipopt(built["solver"], **args)
@@ -183,7 +186,7 @@ class ExchangeSolver:
                 message = f"epigraph NLP failed in round {rounds}: {stats.get('return_status')}"
                 status = "failed"
                 break
-            v = built["X"].unpack(res["x"])
+            v = prev = built["X"].unpack(res["x"])
             U, tau = v["U"], float(v["tau"][0, 0])
             # Screen cheaply from the known scenarios; certify only with the full multi-start.
             best = self.br.solve(x0, self.t, U.T, extra_starts=scenarios[-1:], full=False)

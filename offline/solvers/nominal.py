@@ -120,7 +120,7 @@ class CollocatedSolver:
         if ok:
             sol.defect = resimulate_defect(self.problem, sol)
             if self.spec.certify:
-                certify(self.problem, sol)
+                certify(self.problem, sol, random_starts=self.spec.certify_starts)
         return sol
 
     def _guess(self, warm: Solution | None, x0: np.ndarray) -> dict:

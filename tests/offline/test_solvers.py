@@ -5,7 +5,7 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.optimize import minimize
 
-from offline.certify import certify
+from offline.certify import Scenario, best_response_for
 from offline.collocation import interpolate
 from offline.problem import SpecError
 from offline.solvers import make_solver
@@ -76,13 +76,17 @@ def test_exchange_is_certified_and_beats_nominal_and_mcp(solved):
     assert ex.defect < 1e-6
 
 
-def test_mcp_gap_is_computed(solved):
+def test_mcp_gap_is_computed(solved, toy):
     mcp = solved["mcp"]
     assert mcp.status == "optimal", mcp.message
     assert np.isfinite(mcp.worst_case_cost) and np.isfinite(mcp.gap)
-    # The certificate is the cost of a concrete admissible adversary, so it is at least
-    # what the adversary reaches with w = 0, θ = 0 against the same control.
-    assert mcp.worst_case_cost >= mcp.cost - 1e-6 or mcp.gap < 0
+    # No disturbance and θ at its nominal value is an admissible adversary, so the
+    # certified worst case of MCP's control is at least what that adversary gets.
+    br = best_response_for(toy)
+    ust = br.controls(mcp.t, mcp.u)
+    M = br.grid.intervals
+    calm = Scenario(np.zeros((M, 1)), np.zeros((M, 1)))
+    assert mcp.worst_case_cost >= br.evaluate(X0, ust, calm)[0] - 1e-9
 
 
 def test_control_bounds_respected(solved):
@@ -105,10 +109,29 @@ def test_control_bounds_respected(solved):
     assert np.isclose(np.max(np.abs(dense)), 0.5, atol=1e-4)
 
 
-def test_certify_recomputes_a_solutions_worst_case(toy, solved):
+def test_certified_worst_case_is_the_cost_of_a_concrete_adversary(toy, solved):
+    """Re-integrate the best response's (w, θ) against the nominal control with scipy,
+    independently of the fine-grid RK4: the cost must be the reported worst case."""
     nom = solved["nominal"]
-    wc, gap = certify(toy, nom)
-    assert np.isclose(wc, nom.worst_case_cost, rtol=1e-6)
+    br = best_response_for(toy)
+    res = br.solve(nom.x0, nom.t, nom.u)
+    assert np.isclose(res.cost, nom.worst_case_cost, rtol=1e-4)
+    dt = br.grid.dt
+
+    def rhs(t, z):
+        k = min(int(t / dt), br.grid.intervals - 1)
+        u = float(np.clip(interpolate(nom.t, nom.u, t)[0, 0], -0.5, 0.5))
+        w, th = res.scenario.w[k, 0], res.scenario.theta[k, 0]
+        dx = _toy_rhs(z[:2], u, w, th)
+        return [dx[0], dx[1], 0.5 * (z[1] ** 2 + u**2 - w**2)]
+
+    z = np.array([*X0, 0.0])
+    for k in range(br.grid.intervals):  # piece by piece: no step across a jump of (w, θ)
+        z = solve_ivp(rhs, (k * dt, (k + 1) * dt), z, rtol=1e-10, atol=1e-12).y[:, -1]
+    cost = z[2] + 0.5 * (z[0] ** 2 + z[1] ** 2)
+    assert abs(cost - res.cost) < 1e-6 * abs(res.cost)
+    # The adversary really acts: its disturbance is not zero.
+    assert np.max(np.abs(res.scenario.w)) > 0.1
 
 
 def test_multi_model_shares_u_and_resimulates():
