@@ -1,0 +1,167 @@
+"""kr5 in closed loop: the operational-space baseline (thesis §6.3), the true plant,
+scenarios S1–S3 (Table 6.4) and their tracking metrics."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from scipy.linalg import sqrtm
+
+from clients.sim.kr5_scenarios import (
+    KR5_X0, TRACK_TOL, Kr5TruePlant, build_kr5_system, run_kr5, tracking_metrics,
+)
+from clients.sim.osc import OperationalSpaceController, OSCGains, reference_acceleration
+from clients.sim.scenarios import Scenario, get_scenario
+from offline.systems import kr5
+
+
+def _states_near_reference(n: int, seed: int = 0) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    x0 = np.asarray(KR5_X0)
+    out = []
+    for _ in range(n):
+        x = x0.copy()
+        x[:6] += rng.uniform(-0.1, 0.1, 6)
+        x[6:12] = rng.normal(scale=0.5, size=6)
+        x[12] = rng.uniform(0, 2 * np.pi)
+        out.append(x)
+    return out
+
+
+def test_x0_is_the_reference_state():
+    np.testing.assert_allclose(KR5_X0, kr5.reference_state(0.0), atol=1e-9)
+    assert np.linalg.norm(Kr5TruePlant().h(np.asarray(KR5_X0))) < 1e-9
+
+
+def test_true_plant_equals_the_system_pinocchio_rhs():
+    from clients.sim.robots import PinPlant
+
+    mass, grav = PinPlant("kr5"), PinPlant("kr5", "gravity")
+    rng = np.random.default_rng(1)
+    for x in _states_near_reference(5):
+        u, w = rng.normal(scale=50, size=6), rng.normal(scale=5, size=6)
+        th = rng.uniform(-0.2, 0.2)
+        np.testing.assert_allclose(Kr5TruePlant().f(x, u, w, [th], 0.0), mass.f(x, u, w, [th], 0.0),
+                                   rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(Kr5TruePlant(gravity_scale=2.5).f(x, u, w, [0.0], 0.0),
+                                   grav.f(x, u, w, [1.5], 0.0), rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(Kr5TruePlant().h(x), mass.h(x), atol=1e-12)
+
+
+def test_frame_jacobian_time_variation_is_the_classical_acceleration():
+    """J̇q̇ from Pinocchio (LOCAL_WORLD_ALIGNED) against a central difference of J along q̇."""
+    osc = OperationalSpaceController()
+    for x in _states_near_reference(4, seed=2):
+        k = osc.terms(x)
+        q, v = x[:6], x[6:12]
+        eps = 1e-6
+        Jp = osc.terms(np.concatenate([q + eps * v, v, x[12:]]))["J"]
+        Jm = osc.terms(np.concatenate([q - eps * v, v, x[12:]]))["J"]
+        np.testing.assert_allclose(k["dJv"], (Jp - Jm) / (2 * eps) @ v, atol=1e-6)
+
+
+def test_osc_law_is_peters_formula_with_n_equal_m_minus_2():
+    """u = N^{-½}(A M⁻¹ N^{-½})⁺(b − A M⁻¹ F) + N^{-½}(I − B⁺B)N^{½}u₀ with general matrix
+    square roots, N = M⁻², F = −nle, u₀ = nle + M q̈_null (the module's null-space term)."""
+    osc = OperationalSpaceController(OSCGains(kp=100.0, null_kp=3.0, null_kd=4.0))
+    x0 = _states_near_reference(1, seed=3)[0]
+    osc.reset(0.0, x0)
+    for x in _states_near_reference(4, seed=4):
+        k = osc.terms(x)
+        M, A, F = k["M"], k["J"], -k["nle"]
+        b = osc.task_rhs(x, k)
+        Minv = np.linalg.inv(M)
+        N = Minv @ Minv
+        Nmh = np.real(sqrtm(np.linalg.inv(N)))
+        Nh = np.real(sqrtm(N))
+        B = A @ Minv @ Nmh
+        Bp = np.linalg.pinv(B)
+        qdd_null = -3.0 * (x[:6] - x0[:6]) - 4.0 * x[6:12]
+        u0 = k["nle"] + M @ qdd_null
+        u = Nmh @ Bp @ (b - A @ Minv @ F) + Nmh @ (np.eye(6) - Bp @ B) @ Nh @ u0
+        np.testing.assert_allclose(osc.control(0.0, x), u, rtol=1e-7, atol=1e-6)
+
+
+def test_commanded_acceleration_satisfies_the_task_equation():
+    """With the true model, q̈ = ABA(u_osc) solves J q̈ + J̇ q̇ = ẍ_d − K_D ė − K_P e (eq. 6.20)."""
+    g = OSCGains(kp=400.0)
+    osc = OperationalSpaceController(g)
+    model = kr5.dynamics().model
+    data = model.createData()
+    for x in _states_near_reference(5, seed=5):
+        osc.reset(0.0, x)
+        u = osc.control(0.0, x)
+        qdd = pin.aba(model, data, x[:6], x[6:12], u)
+        k = osc.terms(x)
+        xd, vd, ad = reference_acceleration(x[12])
+        lhs = k["J"] @ qdd + k["dJv"]
+        rhs = ad - g.kd_value * (k["v"] - vd) - g.kp * (k["p"] - xd)
+        np.testing.assert_allclose(lhs, rhs, atol=1e-7 * max(1.0, np.abs(rhs).max()))
+        # a wrong assumed gravity breaks it (the test can fail)
+        u2 = OperationalSpaceController(g, gravity_scale=2.0).control(0.0, x)
+        qdd2 = pin.aba(model, data, x[:6], x[6:12], u2)
+        assert np.abs(k["J"] @ qdd2 + k["dJv"] - rhs).max() > 0.1
+
+
+def test_bad_input_names_the_field():
+    with pytest.raises(ValueError, match="gravity_scale"):
+        OperationalSpaceController(gravity_scale=-1.0)
+    with pytest.raises(ValueError, match="mass_scale"):
+        OperationalSpaceController(mass_scale=0.0)
+    with pytest.raises(ValueError, match="kp"):
+        OSCGains(kp=-1.0)
+    with pytest.raises(ValueError, match="scenario"):
+        run_kr5(get_scenario("toy2d-nodist"), "lqr")
+
+
+def test_scenarios_registered_and_round_trip():
+    s1, s2, s3 = (get_scenario(f"kr5-s{i}") for i in (1, 2, 3))
+    assert s1.theta.kind == "none" and s1.actuator.delay_s == 0.0
+    assert s2.theta.kind == "sinusoid" and s2.actuator.delay_s == 0.0
+    assert s3.theta == s2.theta and s3.actuator.delay_s == 0.01
+    for s in (s1, s2, s3):
+        assert Scenario.from_json(s.to_json()) == s
+
+
+def test_tracking_metrics_judge_tracking_and_joint_limits():
+    sc = get_scenario("kr5-s1")
+    t = np.linspace(0, 1, 11)
+    X = np.stack([kr5.reference_state(tt) for tt in t])
+    ok = tracking_metrics(sc, t, X, None, {"success": True, "reason": "ok"})
+    assert ok["success"] and ok["max_error"] < 1e-6 and ok["samples"] == 11
+    off = X.copy()
+    off[5:, 1] += 0.2  # shoulder off by 0.2 rad: tens of centimetres at the flange
+    bad = tracking_metrics(sc, t, off, None, {"success": True, "reason": "ok"})
+    assert not bad["success"] and "end-effector error" in bad["reason"] and bad["max_error"] > TRACK_TOL
+    assert bad["sse"] == pytest.approx(np.sum((np.linalg.norm(
+        np.stack([Kr5TruePlant().h(x) for x in off]), axis=1)) ** 2), rel=1e-9)
+    lim = X.copy()
+    lim[3:, 4] = kr5.Q_HIGH[4] + 0.01
+    res = tracking_metrics(sc, t, lim, None, {"success": True, "reason": "ok"})
+    assert not res["success"] and "a5" in res["reason"]
+
+
+def test_osc_tracks_the_circle_in_closed_loop_and_degrades_with_mismatch():
+    sc = get_scenario("kr5-s1").with_(duration=1.0)
+    rec = run_kr5(sc, "osc")
+    m = rec.metrics
+    assert m["success"], m["reason"]
+    # measured 1.8e-5 m RMS (the 5 ms zero-order hold); the circle's radius is 0.15 m
+    assert m["rms_error"] < 1e-4
+    assert m["samples"] == 201
+    osc2 = OperationalSpaceController(gravity_scale=2.0)
+    m2 = run_kr5(sc, osc2).metrics
+    assert m2["sse"] > 100 * m["sse"]
+
+
+def test_s3_delay_and_s2_mass_variation_reach_the_plant():
+    s2 = get_scenario("kr5-s2").with_(duration=0.5)
+    s3 = get_scenario("kr5-s3").with_(duration=0.5)
+    sys3 = build_kr5_system(s3)
+    assert sys3.actuator.delay_s == 0.01
+    assert sys3.theta.value(0.5, None)[0] == pytest.approx(0.2 * np.sin(np.pi * 0.5))
+    e1 = run_kr5(get_scenario("kr5-s1").with_(duration=0.5), "osc").metrics["sse"]
+    e2 = run_kr5(s2, "osc").metrics["sse"]
+    e3 = run_kr5(s3, "osc").metrics["sse"]
+    assert e1 < e2 < e3
