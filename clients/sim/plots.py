@@ -85,15 +85,52 @@ def plot_step_times(records, path: Path, title: str = "") -> Path:
     return _save(fig, path)
 
 
+def com_trajectory(rec) -> np.ndarray:
+    """Horizontal COM position and velocity of a biped3 run, shape (len(t), 2).
+
+    Uses the true torso mass of the run (θ(t) as applied; the last sample repeats the
+    last applied value), so the COM is the plant's, not the controller's model's.
+    """
+    from offline.systems.biped3 import com_function
+
+    com = com_function()
+    th = np.asarray(rec.theta, float).reshape(len(rec.theta), -1)
+    th = np.vstack([th, th[-1:]]) if len(th) else np.zeros((len(rec.x), 1))
+    return np.array([[float(v) for v in com(x, th[min(k, len(th) - 1)])] for k, x in enumerate(rec.x)])
+
+
+def plot_com_phase(records, path: Path, title: str = "") -> Path:
+    """biped3: horizontal COM position vs velocity, one line per controller (thesis Fig. 6.2, 6.7)."""
+    fig, ax = plt.subplots(figsize=(5, 5))
+    for rec in records:
+        c = com_trajectory(rec)
+        ax.plot(c[:, 0], c[:, 1], label=_label(rec))
+        ax.plot(c[0, 0], c[0, 1], "ko", ms=3)
+        if not rec.metrics["success"]:
+            ax.plot(c[-1, 0], c[-1, 1], "rx", ms=6)
+    ax.set_xlabel("x_com [m]")
+    ax.set_ylabel("v_com [m/s]")
+    ax.axhline(0.0, color="k", lw=0.5)
+    ax.axvline(0.0, color="k", lw=0.5)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.suptitle(title or "COM phase plot")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
 def plot_scenario(records, out_dir: Path, stem: str, state_names=None) -> list[Path]:
-    """The standard set of figures for one scenario's runs."""
+    """The standard set of figures for one scenario's runs (plus the COM phase plot for biped3)."""
     out_dir = Path(out_dir)
     title = stem
-    return [
+    paths = [
         plot_states(records, out_dir / f"{stem}_states.png", title, state_names),
         plot_inputs(records, out_dir / f"{stem}_inputs.png", title),
         plot_step_times(records, out_dir / f"{stem}_times.png", title),
     ]
+    if records and records[0].scenario.get("system") == "biped3":
+        paths.append(plot_com_phase(records, out_dir / f"{stem}_com.png", title))
+    return paths
 
 
 def _save(fig, path: Path) -> Path:

@@ -2,8 +2,9 @@
 
 Metrics (per run):
 
-* ``success`` — all plant states stay within ``±state_limit`` and end within
-  ``final_tol`` of the equilibrium (the run stops early once a state leaves the limit);
+* ``success`` — all plant states stay within ``±state_limit`` and, when the scenario sets
+  ``final_tol``, end within it of the equilibrium (the run stops early once a state
+  leaves the limit);
 * ``cost`` — J = ½∫(‖h(x)‖²_Q + ‖u‖²_R) dt + ½ x(T)ᵀ P x(T), the part of the thesis's
   objective a controller is responsible for (the −γ²‖w‖² term is in ``cost_game``);
 * ``max_deviation`` (max ‖x‖∞), ``final_error``, ``control_effort`` (∫‖u‖² dt);
@@ -16,6 +17,7 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -48,6 +50,9 @@ class Context:
     client: object | None = None  # LibraryClient
     library: str | None = None
     problems: dict = field(default_factory=dict)  # cache of built problems by variant
+    #: where open-loop worst-case solves are stored and reused (None: solve every time)
+    worst_case_dir: Path | None = None
+    worst_cases: dict = field(default_factory=dict)  # in-memory cache by key
 
     def problem(self, scenario: Scenario, variant: str = "single"):
         key = (scenario.system, variant, json.dumps(scenario.problem, sort_keys=True))
@@ -56,11 +61,20 @@ class Context:
         return self.problems[key]
 
 
+#: controllers other modules add by name (kr5's operational-space law): name -> factory(scenario, ctx)
+EXTRA_CONTROLLERS: dict[str, Callable[[Scenario, "Context"], Controller]] = {}
+#: per-system metrics run at the end of :func:`simulate`; they may set success/reason
+#: (kr5 tracks a circle, so x(T) → 0 is not its test)
+SYSTEM_METRICS: dict[str, Callable] = {}
+
+
 def build_controller(name: str, scenario: Scenario, ctx: Context | None = None) -> Controller:
     """A controller by name (see :data:`clients.sim.scenarios.CONTROLLERS`)."""
     from offline.solvers import make_solver
 
     ctx = ctx or Context()
+    if name in EXTRA_CONTROLLERS:
+        return EXTRA_CONTROLLERS[name](scenario, ctx)
     cs = scenario.controllers
     rp = scenario.replan_period
     cp = scenario.control_period
@@ -102,25 +116,72 @@ def build_true_system(scenario: Scenario, ctx: Context | None = None) -> TrueSys
     solution = None
     if "worst_case" in (scenario.disturbance.kind, scenario.theta.kind):
         solution = worst_case_solution(scenario, ctx)
-    w = scenario.disturbance.build(plant.nw, solution=solution, field="w")
+    w = scenario.disturbance.build(plant.nw, solution=solution, field="w", bounds=pr.bounds("w"))
     if scenario.theta.kind == "none":
         from clients.sim.signals import ConstantSignal
 
         th = ConstantSignal(value=list(pr.theta_nominal)).build(plant.ntheta)
     else:
-        th = scenario.theta.build(plant.ntheta, solution=solution, field="theta")
+        th = scenario.theta.build(plant.ntheta, solution=solution, field="theta", bounds=pr.bounds("theta"))
     return TrueSystem(plant, act, w, th, pr.Q, pr.R, max_step=scenario.max_step)
 
 
-def worst_case_solution(scenario: Scenario, ctx: Context):
-    """The open-loop worst-case (w, θ) of a robust solve from the scenario's x0."""
+def worst_case_key(scenario: Scenario, ctx: Context) -> tuple[str, dict]:
+    """Cache key of a scenario's worst-case solve: hash of (problem spec, solver spec, x0)."""
+    import hashlib
+
     from offline.solvers import make_solver
 
     spec = scenario.disturbance if scenario.disturbance.kind == "worst_case" else scenario.theta
-    sol = make_solver(spec.solver, certify=False).build(ctx.problem(scenario)).solve(scenario.x0)
-    if not sol.success:
-        raise RuntimeError(f"disturbance: the robust solve for the worst-case signal failed: {sol.message}")
+    solver = make_solver(spec.solver, **{"certify": False, **spec.solver_options})
+    payload = {"problem": ctx.problem(scenario).spec.canonical_json(), "solver": solver.canonical(),
+               "x0": [float(v) for v in scenario.x0]}
+    digest = hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
+    return f"{scenario.system}-{digest}", payload
+
+
+def worst_case_solution(scenario: Scenario, ctx: Context):
+    """The open-loop worst-case (w, θ) of a robust solve from the scenario's x0.
+
+    Solved once per (problem, solver, x0): kept in ``ctx.worst_cases`` and, when
+    ``ctx.worst_case_dir`` is set, stored there as JSON and read back on later runs (a
+    biped3 exchange solve takes minutes). A failed solve raises and is not stored.
+    """
+    from offline.solution import Solution
+    from offline.solvers import make_solver
+
+    key, payload = worst_case_key(scenario, ctx)
+    if key in ctx.worst_cases:
+        return ctx.worst_cases[key]
+    path = None if ctx.worst_case_dir is None else Path(ctx.worst_case_dir) / f"{key}.json"
+    if path is not None and path.exists():
+        d = json.loads(path.read_text())
+        num = lambda v: float("nan") if v is None else float(v)  # noqa: E731 - JSON null = NaN
+        sol = Solution(solver=d["solver"], x0=np.asarray(d["x0"], float), t=np.asarray(d["t"], float),
+                       x=[np.asarray(a, float) for a in d["x"]], u=np.asarray(d["u"], float),
+                       w=np.asarray(d["w"], float), theta=np.asarray(d["theta"], float), cost=num(d["cost"]),
+                       worst_case_cost=num(d["worst_case_cost"]), gap=num(d["gap"]), status=d["status"],
+                       iterations=d["iterations"], solve_time_s=d["solve_time_s"], message=d["message"],
+                       extras={"cache": str(path), "stored": True})
+    else:
+        spec = scenario.disturbance if scenario.disturbance.kind == "worst_case" else scenario.theta
+        solver = make_solver(spec.solver, **{"certify": False, **spec.solver_options})
+        sol = solver.build(ctx.problem(scenario)).solve(scenario.x0)
+        if not sol.success:
+            raise RuntimeError(f"disturbance: the robust solve for the worst-case signal failed: {sol.message}")
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            d = {**json.loads(sol.to_json(samples=None)), "key": payload}
+            path.write_text(json.dumps(d, indent=1))
+            sol.extras.update({"cache": str(path), "stored": False})
+    ctx.worst_cases[key] = sol
     return sol
+
+
+def worst_case_summary(sol) -> dict:
+    """What a record says about the worst-case signal it was driven by."""
+    return {"solver": sol.solver, "status": sol.status, "message": sol.message, "cost": sol.cost,
+            "gap": sol.gap, "solve_time_s": sol.solve_time_s, "cache": sol.extras.get("cache")}
 
 
 @dataclass
@@ -217,7 +278,8 @@ def simulate(scenario: Scenario, controller: Controller, ctx: Context | None = N
     X = np.asarray(xs)
     finite = np.all(np.isfinite(x_end))
     final_error = float(np.max(np.abs(x_end))) if finite else float("inf")
-    if not reason and final_error > scenario.success.final_tol:
+    tol = scenario.success.final_tol
+    if not reason and tol is not None and final_error > tol:
         reason = f"final error {final_error:.3g} > final_tol {scenario.success.final_tol:g}"
     P = pr.spec.P_scale * pr.nominal.P
     terminal = 0.5 * float(x_end @ P @ x_end) if finite else float("inf")
@@ -239,6 +301,12 @@ def simulate(scenario: Scenario, controller: Controller, ctx: Context | None = N
         "step_time_max_ms": float(st.max() * 1e3),
         "steps": len(st),
     }
+    if scenario.system in SYSTEM_METRICS:
+        metrics.update(SYSTEM_METRICS[scenario.system](scenario, np.asarray(ts), X, np.asarray(us), metrics))
+    if "worst_case" in (scenario.disturbance.kind, scenario.theta.kind):
+        key, _ = worst_case_key(scenario, ctx)
+        if key in ctx.worst_cases:
+            metrics["worst_case"] = worst_case_summary(ctx.worst_cases[key])
     return RunRecord(
         scenario=scenario.model_dump(mode="json"),
         controller=controller.name,

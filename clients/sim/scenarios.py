@@ -22,7 +22,7 @@ from clients.sim.signals import ConstantSignal, NoSignal, SignalSpec, SinusoidSi
 
 ControllerName = Literal[
     "lqr", "nominal-rhc", "robust-rhc", "robust-rhc-cold", "mm-theta-rhc", "mm-filter-rhc",
-    "library-rhc", "library-rhc-step", "warm-rhc",
+    "library-rhc", "library-rhc-step", "warm-rhc", "osc",
 ]
 CONTROLLERS: tuple[str, ...] = ControllerName.__args__  # type: ignore[attr-defined]
 
@@ -41,10 +41,19 @@ class ActuatorSpec(_Spec):
 
 
 class SuccessSpec(_Spec):
-    """A run succeeds if every state stays within ±state_limit and ends within final_tol of 0."""
+    """A run succeeds if every state stays within ±state_limit and (if final_tol is set)
+    ends within final_tol of 0."""
 
     state_limit: list[float] = Field(description="Bound on |x_i| over the whole run (one value broadcasts).")
-    final_tol: float = Field(gt=0, description="Bound on max_i |x_i(T)| at the end of the run.")
+    final_tol: float | None = Field(
+        description="Bound on max_i |x_i(T)| at the end of the run; None = no end test (for scenarios whose "
+        "disturbance still acts at T, where the end state measures the disturbance, not the controller).")
+
+    @model_validator(mode="after")
+    def _positive(self) -> "SuccessSpec":
+        if self.final_tol is not None and not self.final_tol > 0:
+            raise ValueError(f"final_tol: must be > 0 or None, got {self.final_tol}")
+        return self
 
 
 class ControllerSettings(_Spec):
@@ -207,6 +216,45 @@ _ALL += [
              actuator=ActuatorSpec(lowpass_hz=10.0), success=_BIPED_OK, default_controllers=_BIPED_CTRLS),
 ]
 
+# biped3 v2 (all four): the controllers' problems use N = 15 nodes (thesis: 30) so that the
+# online robust solves are affordable; the online solvers get an iteration cap and exchange
+# a coarse round budget. Success is "did not fall": the solver's state bounds are never left
+# (the thesis's failure in S3 is that "the states of the system violated the constraints of
+# the solver"). Only S1, where nothing acts on the robot after t = 0, also asks that the run
+# ends within 0.1 of upright; in S2-S4 the disturbance still acts at T = 3 s, so the end state
+# measures the disturbance rather than the controller and is reported, not judged.
+#
+# S1 v2 starts upright with joint velocities (1.8, 1.8, 1.8) rad/s (thesis: "standing,
+# upright position with initial velocities"). v1's x0 = (0.3, 0.3, 0.3, 1.5, 1.5, 1.5) is
+# not recoverable at all: a 2 s nominal trajectory optimisation (N = 40) from there finds no
+# trajectory that keeps the state bounds with |u| <= 500 N·m (IPOPT: infeasible), and from
+# 0.8 of it only one that touches q2's bound. Along v = (0, 0, 0, 1, 1, 1) (measured on our
+# plant, scale s of x0 = s·v): saturated LQR stabilises s <= 1.69 and fails from s = 1.75
+# (q1 leaves ±0.8 at 0.78 s); nominal RHC (N = 10 or 15) stabilises s = 1.8 and fails at
+# 1.85; the 2 s trajectory optimisation recovers s = 1.75 (max |q1| 0.5) and s = 2.0 (on
+# the bounds) but not 2.5. tests/clients/test_harness.py checks both facts at s = 1.8.
+_BIPED_PROBLEM = {"nodes": 15}
+_BIPED_SOLVERS = ControllerSettings(
+    robust_solver="exchange",
+    solver_options={"certify": False, "max_iter": 300, "max_rounds": 3, "gap_tol": 0.02, "substeps": 1},
+)
+_BIPED_STANDS = SuccessSpec(state_limit=[0.8, 1.2, 1.0, 10.0, 10.0, 10.0], final_tol=None)
+_BIPED_WORST = {"kind": "worst_case", "solver": "exchange", "after": "repeat",
+                "solver_options": {"max_rounds": 6, "gap_tol": 0.01, "substeps": 1, "max_iter": 500}}
+BIPED3_S1_DIRECTION = (0.0, 0.0, 0.0, 1.0, 1.0, 1.0)
+BIPED3_S1_SCALE = 1.8
+_biped = {s.name: s for s in _ALL if s.system == "biped3"}
+_ALL += [
+    _biped["biped3-s1"].with_(version=2, x0=[BIPED3_S1_SCALE * v for v in BIPED3_S1_DIRECTION],
+                              problem=_BIPED_PROBLEM, controllers=_BIPED_SOLVERS.model_dump()),
+    _biped["biped3-s2"].with_(version=2, success=_BIPED_STANDS.model_dump(), problem=_BIPED_PROBLEM,
+                              controllers=_BIPED_SOLVERS.model_dump()),
+    _biped["biped3-s3"].with_(version=2, success=_BIPED_STANDS.model_dump(), problem=_BIPED_PROBLEM,
+                              controllers=_BIPED_SOLVERS.model_dump(), disturbance=_BIPED_WORST),
+    _biped["biped3-s4"].with_(version=2, success=_BIPED_STANDS.model_dump(), problem=_BIPED_PROBLEM,
+                              controllers=_BIPED_SOLVERS.model_dump(), disturbance=_BIPED_WORST),
+]
+
 # v2 of the toy2d scenarios: final_tol 0.05 → 0.1 (10 % of |x0|∞). With |u| ≤ 0.5 and
 # h = x2 only, every controller we have settles slowly, and under w = sin t all of them
 # (LQR, online robust RHC, library RHC) ended at 0.053–0.059 after 10 s with v1 — a
@@ -245,3 +293,6 @@ def get_scenario(name: str) -> Scenario:
     if v not in versions:
         raise ValueError(f"scenario: {base} has no version {v}; known: {', '.join(f'v{k}' for k in sorted(versions))}")
     return versions[v]
+
+
+import clients.sim.kr5_scenarios  # noqa: E402,F401 - registers the kr5 scenarios (helper D)

@@ -97,7 +97,7 @@ class _StateFeedback(Signal):
 class _Table(Signal):
     """Node values of an open-loop trajectory, evaluated with its LGL interpolant."""
 
-    def __init__(self, t_nodes, values, after):
+    def __init__(self, t_nodes, values, after, clip=None):
         self.t = np.asarray(t_nodes, float)
         self.v = np.asarray(values, float)
         if self.v.ndim == 1:
@@ -105,6 +105,9 @@ class _Table(Signal):
         self.dim = self.v.shape[1]
         self.after = after
         self.T = float(self.t[-1] - self.t[0])
+        # The polynomial through bang-bang node values overshoots between nodes; a
+        # disturbance taken from a bounded solve must stay inside the same bounds.
+        self.clip = None if clip is None else (np.asarray(clip[0], float), np.asarray(clip[1], float))
 
     def value(self, t, x):
         from offline.collocation import interpolate
@@ -115,7 +118,8 @@ class _Table(Signal):
             if self.after == "hold":
                 return self.v[-1]
             t = t % self.T
-        return interpolate(self.t, self.v, [t])[0]
+        v = interpolate(self.t, self.v, [t])[0]
+        return v if self.clip is None else np.clip(v, *self.clip)
 
     def breakpoints(self, t0, t1):
         if self.after == "repeat":
@@ -185,17 +189,21 @@ class WorstCaseSignal(_Spec):
     """The open-loop worst-case w (or θ) of a robust solution from the scenario's x0.
 
     Solved once when the scenario is set up (offline solver ``solver``), played
-    open-loop from t = 0; after the horizon it is ``after`` (zero, hold, repeat).
+    open-loop from t = 0, clipped to the problem's bounds; after the horizon it is
+    ``after`` (zero, hold, repeat). The solve can be stored and reused
+    (:func:`clients.sim.runner.worst_case_solution`), keyed by problem, solver and x0.
     """
 
     kind: Literal["worst_case"] = "worst_case"
     solver: Literal["mcp", "exchange"] = Field("exchange", description="Offline robust solver that provides w.")
     after: Literal["zero", "hold", "repeat"] = Field("repeat", description="What the signal does after the horizon.")
+    solver_options: dict[str, float | int | bool | str] = Field(
+        default_factory=dict, description="Options of that solve (part of the cache key of the stored solve).")
 
-    def build(self, dim: int, *, solution=None, field: str = "w", **_) -> Signal:
+    def build(self, dim: int, *, solution=None, field: str = "w", bounds=None, **_) -> Signal:
         if solution is None:
             raise ValueError("disturbance.kind: 'worst_case' needs a robust solution (none was provided)")
-        return _Table(solution.t, getattr(solution, field), self.after)
+        return _Table(solution.t, getattr(solution, field), self.after, clip=bounds)
 
 
 class TableSignal(_Spec):

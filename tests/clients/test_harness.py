@@ -132,3 +132,80 @@ def test_nominal_rhc_ignores_robust_only_solver_options():
     assert ctrl.built.spec.max_iter == 50
     rec = simulate(sc, ctrl, Context())
     assert rec.controller_stats["replans"] == 2
+
+
+def test_final_tol_none_judges_only_the_state_limits():
+    sc = _short(x0=[0.5, 0.5], duration=0.5)
+    judged = run(sc.with_(success={"state_limit": [5.0], "final_tol": 0.1}), "lqr")
+    assert not judged.metrics["success"] and "final error" in judged.metrics["reason"]
+    free = run(sc.with_(success={"state_limit": [5.0], "final_tol": None}), "lqr")
+    assert free.metrics["success"], free.metrics["reason"]
+    assert free.metrics["final_error"] == pytest.approx(judged.metrics["final_error"])
+    with pytest.raises(ValidationError, match="final_tol"):
+        _short(success={"state_limit": [5.0], "final_tol": 0.0})
+
+
+def test_worst_case_disturbance_is_stored_and_reused(tmp_path):
+    from clients.sim.runner import build_true_system, worst_case_key, worst_case_solution
+
+    sc = _short("toy2d-nodist", x0=[0.8, 0.4], duration=0.3, problem={"nodes": 8, "horizon": 1.0},
+                disturbance={"kind": "worst_case", "solver": "exchange", "after": "zero",
+                             "solver_options": {"max_rounds": 3, "gap_tol": 0.05}})
+    first = worst_case_solution(sc, Context(worst_case_dir=tmp_path))
+    files = list(tmp_path.glob("*.json"))
+    assert len(files) == 1 and first.extras["stored"] is False
+    again = worst_case_solution(sc, Context(worst_case_dir=tmp_path))  # a new context: read from disk
+    assert again.extras["stored"] is True
+    np.testing.assert_allclose(again.w, first.w)
+    assert again.status == first.status
+    # the key names the problem, the solver and x0: a different start is a different solve
+    assert worst_case_key(sc, Context())[0] != worst_case_key(sc.with_(x0=[0.7, 0.4]), Context())[0]
+    # the played signal is the solve's w, clipped to the problem's bounds, zero after the horizon
+    ctx = Context(worst_case_dir=tmp_path)
+    system = build_true_system(sc, ctx)
+    lo, hi = ctx.problem(sc).bounds("w")
+    vals = np.array([system.disturbance.value(t, None) for t in np.linspace(0, 1.0, 101)])
+    assert np.all(vals >= lo - 1e-12) and np.all(vals <= hi + 1e-12)
+    assert np.allclose(system.disturbance.value(0.0, None), np.clip(first.w[0], lo, hi))
+    assert np.all(system.disturbance.value(1.5, None) == 0.0)
+    rec = simulate(sc, LQR(ctx.problem(sc)), ctx, system)
+    assert rec.metrics["worst_case"]["status"] == first.status
+
+
+@pytest.mark.slow
+def test_biped3_s1_start_is_outside_lqr_but_recoverable():
+    """S1 (v2): saturated LQR loses x0, a trajectory optimiser and nominal RHC recover it;
+    from 0.9·x0 LQR still balances (so the LQR check can pass and x0 sits just outside)."""
+    from offline.solvers import make_solver
+    from offline.systems import biped3
+
+    sc = get_scenario("biped3-s1")
+    x0 = np.asarray(sc.x0)
+    ctx = Context()
+    lqr_out = run(sc, "lqr", ctx)
+    assert not lqr_out.metrics["success"] and "left" in lqr_out.metrics["reason"]
+    assert run(sc.with_(x0=list(0.9 * x0)), "lqr", ctx).metrics["success"]
+    # A 2 s trajectory optimisation (nominal, N = 40) keeps every bound and ends near upright.
+    pr = biped3.SYSTEM.problem("single", horizon=2.0, nodes=40)
+    sol = make_solver("nominal", certify=False, max_iter=300).build(pr).solve(x0)
+    assert sol.status == "optimal", sol.message
+    assert np.all(np.abs(sol.x[0]) <= 0.9 * biped3.X_UB)
+    assert np.abs(sol.x[0][-1]).max() < 0.15 * np.abs(x0).max()
+    # and the 3 s closed loop of nominal RHC (N = 10 to keep the test short) stands up
+    rhc = run(sc.with_(problem={"nodes": 10}), "nominal-rhc", ctx)
+    assert rhc.metrics["success"], rhc.metrics["reason"]
+    assert rhc.controller_stats["failures"] == 0
+
+
+def test_biped3_runs_get_a_com_phase_plot(tmp_path):
+    from clients.sim.plots import com_trajectory, plot_scenario
+    from offline.systems.biped3 import com_function
+
+    sc = get_scenario("biped3-s2").with_(duration=0.2)
+    rec = run(sc, "lqr")
+    paths = plot_scenario([rec], tmp_path, sc.name)
+    assert any(p.name == "biped3-s2_com.png" for p in paths)
+    c = com_trajectory(rec)
+    assert c.shape == (len(rec.t), 2)
+    k = len(rec.t) // 2
+    np.testing.assert_allclose(c[k], [float(v) for v in com_function()(rec.x[k], rec.theta[k])], atol=1e-12)
