@@ -165,3 +165,51 @@ def test_s3_delay_and_s2_mass_variation_reach_the_plant():
     e2 = run_kr5(s2, "osc").metrics["sse"]
     e3 = run_kr5(s3, "osc").metrics["sse"]
     assert e1 < e2 < e3
+
+
+def test_sweep_points_are_reproducible_and_checked():
+    from clients.sim.sweeps import SweepSettings, point_scenario
+
+    st = SweepSettings(runs=2, duration=0.5)
+    a = point_scenario("delay", 0.01, 1, st)
+    b = point_scenario("true_gravity", 2.0, 1, st)
+    assert a.x0 == b.x0 and a.x0 != point_scenario("delay", 0.01, 0, st).x0  # same batch for every point
+    assert a.actuator.delay_s == 0.01 and b.actuator.delay_s == 0.0
+    m = point_scenario("mass", 0.3, 0, st)
+    assert m.theta.kind == "sinusoid" and m.theta.amplitude == [0.3]
+    g = point_scenario("assumed_gravity", 2.5, 0, st)
+    assert g.problem["theta_nominal"] == [1.5] and g.theta.kind == "constant" and g.theta.value == [0.0]
+    with pytest.raises(ValueError, match="kind"):
+        point_scenario("friction", 0.1, 0, st)
+    with pytest.raises(ValueError, match="value"):
+        point_scenario("mass", 1.5, 0, st)
+    with pytest.raises(ValueError, match="runs"):
+        SweepSettings(runs=0)
+
+
+def test_osc_sweep_points_degrade_with_delay_and_gravity_mismatch():
+    from clients.sim.sweeps import SweepSettings, run_point
+
+    st = SweepSettings(runs=1, duration=0.5)
+    cache: dict = {}
+    base = run_point("delay", 0.0, "osc", st, cache=cache)
+    assert base["success_rate"] == 1.0 and base["completed"] == 1
+    assert run_point("delay", 0.02, "osc", st, cache=cache)["sse_mean"] > 2 * base["sse_mean"]
+    for kind in ("assumed_gravity", "true_gravity"):
+        assert run_point(kind, 2.0, "osc", st, cache=cache)["sse_mean"] > 100 * base["sse_mean"]
+    # the true plant really has the swept gravity
+    from clients.sim.sweeps import point_scenario
+
+    sysg = build_kr5_system(point_scenario("true_gravity", 2.0, 0, st), gravity_scale=2.0)
+    np.testing.assert_allclose(sysg.plant.model.gravity.linear, [0, 0, -2 * 9.81])
+
+
+def test_nominal_rhc_replans_and_tracks_one_period():
+    """One real online kr5 solve (N = 8, 0.5 s horizon) in closed loop."""
+    sc = get_scenario("kr5-s1").with_(duration=0.1)
+    rec = run_kr5(sc, "nominal-rhc")
+    s = rec.controller_stats
+    assert s["replans"] == 1 and s["failures"] == 0, s
+    m = rec.metrics
+    assert m["success"], m["reason"]
+    assert m["max_error"] < 0.01

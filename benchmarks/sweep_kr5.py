@@ -1,0 +1,131 @@
+"""kr5 in closed loop: the Fig. 6.11 sweeps and the S1–S3 table (thesis §6.3).
+
+    .venv/bin/python benchmarks/sweep_kr5.py sweep [--kinds delay,mass,assumed_gravity,true_gravity]
+        [--controllers osc,nominal-rhc] [--runs 20] [--rhc-runs 1] [--values-<kind> a,b,c]
+        [--duration 6.283] [--json out.json] [--png out.png]
+    .venv/bin/python benchmarks/sweep_kr5.py table [--controllers osc,nominal-rhc,mm-filter-nominal-rhc]
+        [--duration 15] [--rhc-duration 2] [--out docs/results] [--json out.json]
+
+``sweep`` prints one row per (sweep, value, controller) — mean/std of the end-effector SSE
+over the completed runs, the success rate — and writes JSON and a Fig. 6.11-like PNG.
+``table`` runs kr5-s1..s3 with each controller, prints success/SSE/RMS/max error and
+per-step controller time, and writes the end-effector path plots ``kr5-sN_ee.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from clients.sim.sweeps import (  # noqa: E402
+    DEFAULT_VALUES, SWEEP_KINDS, SweepSettings, format_sweep_table, plot_sweeps, run_sweep,
+)
+from offline.solution import json_safe  # noqa: E402
+
+
+def _floats(text: str) -> list[float]:
+    try:
+        return [float(v) for v in text.split(",") if v]
+    except ValueError:
+        raise SystemExit(f"error: expected comma-separated numbers, got {text!r}") from None
+
+
+def cmd_sweep(a) -> None:
+    kinds = [k for k in a.kinds.split(",") if k]
+    for k in kinds:
+        if k not in SWEEP_KINDS:
+            raise SystemExit(f"error: --kinds: unknown sweep {k!r}; known: {', '.join(SWEEP_KINDS)}")
+    ctrls = [c for c in a.controllers.split(",") if c]
+    settings = SweepSettings(runs=a.runs, duration=a.duration, seed=a.seed)
+    runs_for = {c: a.rhc_runs for c in ctrls if c != "osc"}
+    results = []
+    t0 = time.perf_counter()
+    for k in kinds:
+        values = _floats(getattr(a, f"values_{k}")) if getattr(a, f"values_{k}") else DEFAULT_VALUES[k]
+        cs = [c for c in ctrls if not (c == "mm-filter-nominal-rhc" and k in ("assumed_gravity", "true_gravity"))]
+        results += run_sweep(k, cs, values, settings, runs_for)
+        _write(a, settings, results, time.perf_counter() - t0)  # keep partial results
+    print(format_sweep_table(results))
+    print(f"total wall time {time.perf_counter() - t0:.0f} s")
+
+
+def _write(a, settings, results, wall) -> None:
+    if a.json:
+        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.json).write_text(json.dumps(json_safe({"settings": settings.__dict__, "rhc_runs": a.rhc_runs,
+                                                      "wall_s": wall, "results": results}), indent=1))
+    if a.png:
+        plot_sweeps(results, a.png)
+
+
+def cmd_table(a) -> None:
+    from clients.sim.kr5_scenarios import plot_ee_path, run_kr5
+    from clients.sim.runner import Context
+    from clients.sim.scenarios import get_scenario
+
+    ctrls = [c for c in a.controllers.split(",") if c]
+    out = Path(a.out)
+    rows, recs_all = [], {}
+    ctx = Context()
+    for name in ("kr5-s1", "kr5-s2", "kr5-s3"):
+        recs = []
+        for c in ctrls:
+            dur = a.duration if c == "osc" else a.rhc_duration
+            sc = get_scenario(name).with_(duration=dur)
+            rec = run_kr5(sc, c, ctx)
+            m, s = rec.metrics, rec.controller_stats
+            row = {"scenario": sc.key, "controller": c, "duration": dur, "success": m["success"], "reason": m["reason"],
+                   "sse": m["sse"], "rms_error": m["rms_error"], "max_error": m["max_error"],
+                   "p50_ms": m["step_time_p50_ms"], "p99_ms": m["step_time_p99_ms"], "replans": s.get("replans", 0),
+                   "solve_failures": s.get("failures", 0), "solve_time_mean_s": s.get("solve_time_mean_s"),
+                   "iterations_mean": s.get("iterations_mean"), "wall_s": rec.wall_time_s}
+            print(f"  {sc.key} {c:22s} {dur:5.1f} s  {'ok  ' if m['success'] else 'FAIL'} SSE={m['sse']:.4g} "
+                  f"rms={m['rms_error']:.3g} m max={m['max_error']:.3g} m ({m['reason']}) wall={rec.wall_time_s:.0f} s",
+                  flush=True)
+            rows.append(row)
+            recs.append(rec)
+        recs_all[name] = recs
+        plot_ee_path(recs, out / f"{name}_ee.png", f"{name} ({get_scenario(name).description})")
+        if a.json:
+            Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+            Path(a.json).write_text(json.dumps(json_safe({"rows": rows}), indent=1))
+    head = ("scenario", "controller", "T s", "success", "SSE m²", "RMS m", "max m", "p50 ms", "p99 ms", "mean solve s")
+    body = [(r["scenario"], r["controller"], f"{r['duration']:g}", "yes" if r["success"] else "NO", f"{r['sse']:.4g}",
+             f"{r['rms_error']:.3g}", f"{r['max_error']:.3g}", f"{r['p50_ms']:.3g}", f"{r['p99_ms']:.3g}",
+             "-" if r["solve_time_mean_s"] is None else f"{r['solve_time_mean_s']:.2f}") for r in rows]
+    widths = [max(len(h), *(len(b[i]) for b in body)) for i, h in enumerate(head)]
+    for cells in [head, ["-" * w for w in widths], *body]:
+        print("  ".join(c.ljust(w) for c, w in zip(cells, widths)))
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    s = sub.add_parser("sweep", help="Fig. 6.11 sweeps")
+    s.add_argument("--kinds", default=",".join(SWEEP_KINDS))
+    s.add_argument("--controllers", default="osc")
+    s.add_argument("--runs", type=int, default=20, help="runs per point (thesis: 20)")
+    s.add_argument("--rhc-runs", type=int, default=1, help="runs per point for the online RHC controllers")
+    s.add_argument("--duration", type=float, default=SweepSettings().duration)
+    s.add_argument("--seed", type=int, default=0)
+    for k in SWEEP_KINDS:
+        s.add_argument(f"--values-{k.replace('_', '-')}", dest=f"values_{k}", default="")
+    s.add_argument("--json", default="")
+    s.add_argument("--png", default="")
+    t = sub.add_parser("table", help="kr5-s1..s3 with each controller")
+    t.add_argument("--controllers", default="osc,nominal-rhc,mm-filter-nominal-rhc")
+    t.add_argument("--duration", type=float, default=15.0, help="run length for osc [s]")
+    t.add_argument("--rhc-duration", type=float, default=2.0, help="run length for the online RHCs [s]")
+    t.add_argument("--out", default="docs/results")
+    t.add_argument("--json", default="")
+    a = ap.parse_args(argv)
+    (cmd_sweep if a.cmd == "sweep" else cmd_table)(a)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,258 @@
+"""The kr5 robustness sweeps of thesis Fig. 6.11, and the S1–S3 comparison table.
+
+Each sweep varies one kind of structural uncertainty and records the sum of squared
+end-effector tracking errors (SSE, :func:`clients.sim.kr5_scenarios.tracking_metrics`)
+averaged over a batch of runs per point (thesis: 20):
+
+* ``delay`` — input delay in seconds (Fig. 6.11a: 0–20 ms), otherwise S1;
+* ``mass`` — amplitude a of the true mass-matrix variation M(q)(1 + a sin(πt + φ))
+  (Fig. 6.11b);
+* ``assumed_gravity`` — the controllers' gravity in g, the plant's 1 g (Fig. 6.11c);
+* ``true_gravity`` — the plant's gravity in g, the controllers' 1 g (Fig. 6.11d).
+
+The thesis does not say what differs between the 20 runs of a batch. Here run i of a
+point starts off the circle by a random joint offset (±0.005 rad, ±0.05 rad/s, uniform) and,
+in the mass sweep, has a random phase φ of the variation; the draws depend only on the
+seed and i, so every controller and every point of a sweep sees the same batch.
+
+Controllers: ``osc`` (:mod:`clients.sim.osc`), ``nominal-rhc`` (online nominal RHC on the
+single model; in the gravity sweeps its model has the assumed gravity) and
+``mm-filter-nominal-rhc`` (the two-model design of §6.3 — nominal + 10 Hz input
+low-pass on every joint — solved by the nominal solver, i.e. without the w/θ adversary,
+because a robust exchange solve of kr5 takes minutes; not run in the gravity sweeps, the
+mm_filter variant's θ is the mass scale). Robust (exchange) RHC is available as
+``robust-rhc`` but far too slow for closed loop here.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from clients.sim.kr5_scenarios import KR5_PROBLEM, build_kr5_system, run_kr5
+from clients.sim.scenarios import ActuatorSpec, Scenario, get_scenario
+from clients.sim.signals import ConstantSignal, SinusoidSignal
+
+SweepKind = Literal["delay", "mass", "assumed_gravity", "true_gravity"]
+SWEEP_KINDS: tuple[str, ...] = SweepKind.__args__  # type: ignore[attr-defined]
+#: Default points of each sweep (delay in s, mass amplitude, gravity in g).
+DEFAULT_VALUES: dict[str, list[float]] = {
+    "delay": [0.0, 0.005, 0.01, 0.015, 0.02],
+    "mass": [0.0, 0.1, 0.2, 0.3, 0.4],
+    "assumed_gravity": [1.0, 1.5, 2.0, 2.5, 3.0],
+    "true_gravity": [1.0, 1.5, 2.0, 2.5, 3.0],
+}
+SWEEP_CONTROLLERS = ("osc", "nominal-rhc", "mm-filter-nominal-rhc", "robust-rhc")
+AXIS_LABEL = {"delay": "input delay [ms]", "mass": "mass-matrix variation amplitude",
+              "assumed_gravity": "assumed gravity [g] (true 1 g)", "true_gravity": "true gravity [g] (assumed 1 g)"}
+
+
+@dataclass(frozen=True)
+class SweepSettings:
+    """How each run of a sweep is set up.
+
+    Attributes
+    ----------
+    runs:
+        Runs per point (thesis: 20).
+    duration:
+        Simulated seconds per run (default one revolution of the circle, 2π s).
+    control_period, max_step:
+        Zero-order-hold period of the commands and the plant's largest RK4 step.
+    seed:
+        Seed of the per-run initial offsets and phases.
+    q_offset, dq_offset:
+        Half-widths of the uniform initial joint offsets [rad, rad/s].
+    mass_omega:
+        Angular frequency of the mass-matrix variation [rad/s].
+    problem:
+        ProblemSpec overrides of the RHC controllers (small N: kr5 solves take seconds).
+    """
+
+    runs: int = 20
+    duration: float = 2 * np.pi
+    control_period: float = 0.005
+    max_step: float = 0.005
+    seed: int = 0
+    q_offset: float = 0.005
+    dq_offset: float = 0.05
+    mass_omega: float = np.pi
+    problem: dict = field(default_factory=lambda: dict(KR5_PROBLEM))
+
+    def __post_init__(self):
+        if self.runs < 1:
+            raise ValueError(f"runs: must be >= 1, got {self.runs}")
+        if not self.duration > 0:
+            raise ValueError(f"duration: must be > 0, got {self.duration}")
+
+
+def _check(kind: str, value: float) -> None:
+    if kind not in SWEEP_KINDS:
+        raise ValueError(f"kind: unknown sweep {kind!r}; known: {', '.join(SWEEP_KINDS)}")
+    if kind == "delay" and value < 0:
+        raise ValueError(f"value: a delay must be >= 0 s, got {value}")
+    if kind == "mass" and not 0 <= value < 1:
+        raise ValueError(f"value: a mass-matrix variation amplitude must be in [0, 1), got {value}")
+    if kind in ("assumed_gravity", "true_gravity") and not value >= 0:
+        raise ValueError(f"value: gravity must be >= 0 g, got {value}")
+
+
+def point_scenario(kind: str, value: float, run: int, settings: SweepSettings) -> Scenario:
+    """The scenario of run ``run`` at one sweep point (based on kr5-s1)."""
+    _check(kind, value)
+    rng = np.random.default_rng([settings.seed, run])
+    x0 = np.asarray(get_scenario("kr5-s1").x0, float)
+    dx = np.concatenate([rng.uniform(-settings.q_offset, settings.q_offset, 6),
+                         rng.uniform(-settings.dq_offset, settings.dq_offset, 6), [0.0]])
+    phase = float(rng.uniform(0, 2 * np.pi))
+    changes: dict = {
+        "name": f"kr5-sweep-{kind}", "description": f"Fig. 6.11 sweep {kind} = {value:g}, run {run}",
+        "thesis_ref": "Fig. 6.11", "x0": (x0 + dx).tolist(), "duration": settings.duration,
+        "control_period": settings.control_period, "max_step": settings.max_step,
+        "problem": dict(settings.problem),
+    }
+    if kind == "delay":
+        changes["actuator"] = ActuatorSpec(delay_s=value).model_dump()
+    if kind == "mass":
+        changes["theta"] = SinusoidSignal(amplitude=[value], omega=[settings.mass_omega], phase=[phase]).model_dump()
+    else:
+        # explicit: the runner would otherwise take the (here gravity) problem's θ_nominal
+        # as the plant's mass-matrix offset
+        changes["theta"] = ConstantSignal(value=[0.0]).model_dump()
+    if kind == "assumed_gravity":
+        # the controllers' model: gravity variant, θ = g_assumed/g − 1 at its nominal value
+        changes["problem"] = {**changes["problem"], "theta_lb": [0.0], "theta_ub": [2.0],
+                              "theta_nominal": [value - 1.0]}
+    return get_scenario("kr5-s1").with_(**changes)
+
+
+def _controller(name: str, kind: str, value: float, sc: Scenario, ctx):
+    from clients.sim.controllers import OnlineRHC
+    from clients.sim.kr5_scenarios import build_kr5_controller
+    from offline.solvers import make_solver
+
+    g_assumed = value if kind == "assumed_gravity" else 1.0
+    if name == "osc":
+        return build_kr5_controller("osc", sc, ctx, gravity_scale=g_assumed)
+    opts = {"certify": False, "max_iter": int(sc.controllers.solver_options.get("max_iter", 200))}
+    variant = "gravity" if kind == "assumed_gravity" else "single"
+    if name == "nominal-rhc":
+        return OnlineRHC(name, ctx.problem(sc, variant), make_solver("nominal", **opts), sc.replan_period,
+                         control_period=sc.control_period)
+    if name == "mm-filter-nominal-rhc":
+        if kind in ("assumed_gravity", "true_gravity"):
+            raise ValueError(f"controller: {name} is not defined for the {kind} sweep (its θ is the mass scale)")
+        return OnlineRHC(name, ctx.problem(sc, "mm_filter"), make_solver("nominal", **opts), sc.replan_period,
+                         control_period=sc.control_period)
+    if name == "robust-rhc":
+        return OnlineRHC(name, ctx.problem(sc, variant), make_solver("exchange", **opts), sc.replan_period,
+                         control_period=sc.control_period)
+    raise ValueError(f"controller: unknown sweep controller {name!r}; known: {', '.join(SWEEP_CONTROLLERS)}")
+
+
+def run_point(kind: str, value: float, controller: str, settings: SweepSettings | None = None,
+              runs: list[int] | None = None, cache: dict | None = None) -> dict:
+    """All runs of one sweep point with one controller: per-run metrics and their summary.
+
+    ``cache`` keeps built controllers (an online RHC builds its NLP in seconds) between
+    points whose controller model is the same; controllers are reset before every run.
+    """
+    import json
+
+    from clients.sim.runner import Context
+
+    settings = settings or SweepSettings()
+    cache = {} if cache is None else cache
+    ctx = cache.setdefault("_ctx", Context())
+    rows = []
+    t0 = time.perf_counter()
+    for i in (range(settings.runs) if runs is None else runs):
+        sc = point_scenario(kind, value, i, settings)
+        g_true = value if kind == "true_gravity" else 1.0
+        g_assumed = value if kind == "assumed_gravity" else 1.0
+        key = (controller, kind == "assumed_gravity", g_assumed, json.dumps(sc.problem, sort_keys=True))
+        if key not in cache:
+            cache[key] = _controller(controller, kind, value, sc, ctx)
+        ctrl = cache[key]
+        rec = run_kr5(sc, ctrl, ctx, system=build_kr5_system(sc, ctx, gravity_scale=g_true))
+        m = rec.metrics
+        rows.append({"run": i, "success": m["success"], "reason": m["reason"], "sse": m["sse"],
+                     "rms_error": m["rms_error"], "max_error": m["max_error"], "t_end": m["t_end"],
+                     "replans": rec.controller_stats.get("replans", 0),
+                     "solve_failures": rec.controller_stats.get("failures", 0),
+                     "solve_time_mean_s": rec.controller_stats.get("solve_time_mean_s")})
+    sse = np.array([r["sse"] for r in rows])
+    done = np.array([r["t_end"] >= settings.duration - 1e-6 for r in rows])
+    return {
+        "kind": kind, "value": value, "controller": controller, "runs": len(rows),
+        "success_rate": float(np.mean([r["success"] for r in rows])),
+        # runs stopped early (a joint left its limits) have a truncated SSE; the mean is
+        # over completed runs and the count says how many there were
+        "completed": int(done.sum()),
+        "sse_mean": float(sse[done].mean()) if done.any() else float("nan"),
+        "sse_std": float(sse[done].std()) if done.any() else float("nan"),
+        "sse_median": float(np.median(sse[done])) if done.any() else float("nan"),
+        "wall_s": time.perf_counter() - t0, "per_run": rows,
+    }
+
+
+def run_sweep(kind: str, controllers: list[str], values: list[float] | None = None,
+              settings: SweepSettings | None = None, runs_for: dict[str, int] | None = None, echo=print) -> list[dict]:
+    """Every point of one sweep for each controller. ``runs_for`` caps the runs per point
+    of named controllers (the online RHCs are expensive)."""
+    settings = settings or SweepSettings()
+    values = DEFAULT_VALUES[kind] if values is None else values
+    out = []
+    cache: dict = {}
+    for c in controllers:
+        n = min(settings.runs, (runs_for or {}).get(c, settings.runs))
+        for v in values:
+            r = run_point(kind, v, c, settings, runs=list(range(n)), cache=cache)
+            echo(f"  {kind:16s} {v:7.3g} {c:22s} runs={r['runs']:2d} ok={r['success_rate']:.2f} "
+                 f"SSE={r['sse_mean']:.4g}±{r['sse_std']:.2g} ({r['wall_s']:.0f} s)")
+            out.append(r)
+    return out
+
+
+def format_sweep_table(results: list[dict]) -> str:
+    head = ("sweep", "value", "controller", "runs", "completed", "success", "SSE mean", "SSE std", "wall s")
+    body = [(r["kind"], f"{r['value']:g}", r["controller"], str(r["runs"]), str(r["completed"]),
+             f"{r['success_rate']:.2f}", f"{r['sse_mean']:.4g}", f"{r['sse_std']:.2g}", f"{r['wall_s']:.0f}")
+            for r in results]
+    widths = [max(len(h), *(len(b[i]) for b in body)) if body else len(h) for i, h in enumerate(head)]
+    line = lambda cells: "  ".join(c.ljust(w) for c, w in zip(cells, widths))  # noqa: E731
+    return "\n".join([line(head), line(["-" * w for w in widths])] + [line(b) for b in body])
+
+
+def plot_sweeps(results: list[dict], path) -> None:
+    """Fig. 6.11-style panels: mean SSE (± std) against the swept value, one line per controller."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from pathlib import Path
+
+    import matplotlib.pyplot as plt
+
+    kinds = [k for k in SWEEP_KINDS if any(r["kind"] == k for r in results)]
+    fig, axes = plt.subplots(1, len(kinds), figsize=(4.2 * len(kinds), 3.6), squeeze=False)
+    for ax, k in zip(axes[0], kinds):
+        for c in dict.fromkeys(r["controller"] for r in results if r["kind"] == k):
+            rs = sorted((r for r in results if r["kind"] == k and r["controller"] == c), key=lambda r: r["value"])
+            x = np.array([r["value"] for r in rs]) * (1e3 if k == "delay" else 1.0)
+            y = np.array([r["sse_mean"] for r in rs])
+            s = np.array([r["sse_std"] for r in rs])
+            n = min(r["runs"] for r in rs)
+            ax.errorbar(x, y, yerr=s, marker="o", ms=3, capsize=2, label=f"{c} ({n} runs/pt)")
+        ax.set_yscale("log")
+        ax.set_xlabel(AXIS_LABEL[k])
+        ax.set_ylabel("SSE of the end effector [m²]")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7)
+    fig.suptitle("kr5 tracking error under structural uncertainty (cf. thesis Fig. 6.11)")
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
