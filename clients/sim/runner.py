@@ -326,3 +326,7 @@ def run(scenario: Scenario, controller_name: str, ctx: Context | None = None) ->
     ctx = ctx or Context()
     ctrl = build_controller(controller_name, scenario, ctx)
     return simulate(scenario, ctrl, ctx)
+
+from clients.sim.kr5_scenarios import install_runner_hooks  # noqa: E402 - kr5: osc controller, tracking metrics (helper D)
+
+install_runner_hooks()
