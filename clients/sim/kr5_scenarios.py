@@ -16,9 +16,10 @@ scaled into the reach). The thesis gives the scenario *kinds* only; our numbers:
 * success: every joint stays within Table 6.3's ranges and speeds for the whole run and the
   end effector never leaves a :data:`TRACK_TOL` = 5 cm tube around the circle.
 
-The shared runner judges success by x(T) → 0, which cannot hold here (the arm tracks a
-circle and the state carries a clock), so its final-state test is switched off
-(``final_tol`` = 10⁶) and :func:`tracking_metrics` sets ``success``/``reason``.
+The shared runner's end test x(T) → 0 cannot hold here (the arm tracks a circle and the
+state carries a clock), so it is off (``final_tol`` None) and :func:`tracking_metrics`,
+installed as the runner's kr5 system metrics, sets ``success``/``reason``; the runner's
+state limits (symmetric, max(|low|, |high|)) only stop a run early.
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ TRACK_TOL = 0.05  # m
 _DEG = np.pi / 180.0
 _Q_LIM = np.array([170, 190, 165, 190, 120, 358]) * _DEG  # max(|low|, |high|) of Table 6.3
 _V_LIM = np.array([375, 300, 375, 410, 410, 660]) * _DEG
-KR5_OK = SuccessSpec(state_limit=[*_Q_LIM.tolist(), *_V_LIM.tolist(), 1e6], final_tol=1e6)
+KR5_OK = SuccessSpec(state_limit=[*_Q_LIM.tolist(), *_V_LIM.tolist(), 1e6], final_tol=None)
 MASS_VARIATION = SinusoidSignal(amplitude=[0.2], omega=[np.pi])
 KR5_CONTROLLERS = ["osc", "nominal-rhc", "robust-rhc", "mm-filter-rhc"]
 #: Online RHC settings used for kr5 (a kr5 solve is seconds, so small N and a short horizon).
@@ -98,7 +99,7 @@ def tracking_metrics(scenario: Scenario, t: np.ndarray, X: np.ndarray, U: np.nda
     out_q = (q < kr5.Q_LOW - 1e-9) | (q > kr5.Q_HIGH + 1e-9)
     out_v = np.abs(dq) > kr5.V_MAX + 1e-9
     # the runner's own verdict counts only when it stopped the run (a state left its limit
-    # or became non-finite); its final-state test is off for kr5 (final_tol = 1e6)
+    # or became non-finite); its final-state test is off for kr5 (final_tol None)
     reason = "ok" if metrics.get("success", True) else metrics.get("reason", "runner failure")
     if reason == "ok":
         if not np.all(finite):
@@ -272,3 +273,14 @@ def plot_ee_path(records, path: Path, title: str = "") -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def install_runner_hooks() -> None:
+    """Make the shared runner (``rtlib simulate``) know ``osc``, ``mm-filter-nominal-rhc``
+    and kr5's tracking metrics. Called at the end of :mod:`clients.sim.runner`, so it works
+    whichever of runner/scenarios is imported first."""
+    from clients.sim import runner
+
+    for name in ("osc", "mm-filter-nominal-rhc"):
+        runner.EXTRA_CONTROLLERS.setdefault(name, lambda sc, ctx, _n=name: build_kr5_controller(_n, sc, ctx))
+    runner.SYSTEM_METRICS.setdefault("kr5", tracking_metrics)
