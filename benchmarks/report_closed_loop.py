@@ -8,11 +8,20 @@ and the raw rows in ``benchmarks/results/closed_loop.json``.
     .venv/bin/python benchmarks/report_closed_loop.py                 # full (slow: online solves)
     .venv/bin/python benchmarks/report_closed_loop.py --duration 3    # shorter runs
     .venv/bin/python benchmarks/report_closed_loop.py --smoke         # seconds; pipeline check only
+    .venv/bin/python benchmarks/report_closed_loop.py --scenarios biped3-s1 biped3-s2 biped3-s3 biped3-s4 --update
+        # re-run biped3 only; the other sections of docs/results.md are kept as they are
+
+biped3 runs are cheap controllers first (LQR, nominal RHC in every scenario), then the
+online robust ones, each run capped at ``--run-budget-s`` of wall time and all robot runs
+together at ``--robot-budget-s``; a capped run is reported as "not finished", a run that
+did not start for lack of budget is listed under "Not covered". The S3/S4 worst-case
+disturbance is one exchange solve, stored in ``docs/results/worst_case/`` and reused.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import platform
 import shutil
@@ -49,8 +58,13 @@ def main(argv=None) -> int:
     ap.add_argument("--db", type=Path, default=ROOT / "demo" / "library.db",
                     help="Library database (shared with `rtlib demo`, which reuses it).")
     ap.add_argument("--mm-duration", type=float, default=5.0, help="Simulated time of the multi-model runs.")
-    ap.add_argument("--robot-controllers", nargs="*", default=["lqr", "nominal-rhc"],
-                    help="Controllers for biped3 (online robust biped3 solves take minutes each).")
+    ap.add_argument("--robot-controllers", nargs="*", default=["lqr", "nominal-rhc", "robust-rhc", "mm-filter-rhc"],
+                    help="Controllers for biped3, run in this order of tiers across the scenarios.")
+    ap.add_argument("--run-budget-s", type=float, default=600.0, help="Wall-clock cap of one robot run.")
+    ap.add_argument("--robot-budget-s", type=float, default=2400.0,
+                    help="Wall-clock budget of all robot runs (worst-case solve included); later runs are skipped.")
+    ap.add_argument("--update", action="store_true",
+                    help="Keep the sections of the existing --doc for scenarios not run now.")
     ap.add_argument("--doc", type=Path, default=ROOT / "docs" / "results.md")
     ap.add_argument("--duration", type=float, default=None, help="Simulated time per run (default: the scenario's).")
     ap.add_argument("--scenarios", nargs="*", default=list(LIBRARY_SCENARIOS + ONLINE_ONLY + ROBOT))
@@ -75,16 +89,22 @@ def main(argv=None) -> int:
     db = work / "library.db" if args.smoke else args.db
     db.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    report = build_library(db, cfg.library, solver=cfg.solver, solver_options=cfg.solver_options, problem=cfg.problem,
-                           grid=cfg.grid, workers=args.workers, low=cfg.low, high=cfg.high,
-                           sensitivity=cfg.sensitivity, progress=False)
-    print(report.summary(), flush=True)
+    # The toy2d library and its server are needed only when a toy2d scenario runs.
+    need_library = not args.from_records and any(get_scenario(n).system == "toy2d" for n in args.scenarios)
+    report = info = None
+    if need_library:
+        report = build_library(db, cfg.library, solver=cfg.solver, solver_options=cfg.solver_options,
+                               problem=cfg.problem, grid=cfg.grid, workers=args.workers, low=cfg.low, high=cfg.high,
+                               sensitivity=cfg.sensitivity, progress=False)
+        print(report.summary(), flush=True)
     lib_controllers = args.controllers or ["lqr", "nominal-rhc", "robust-rhc", "library-rhc", "library-rhc-step", "warm-rhc"]
     rows: list[Row] = []
     errors: dict[str, str] = {}
-    with ServerProcess(db, log=work / "server.log", settings={"reload_interval_s": 0}) as srv, LibraryClient(srv.url) as client:
-        info = client.library(cfg.library)
-        ctx = Context(client=client, library=cfg.library)
+    server = ServerProcess(db, log=work / "server.log", settings={"reload_interval_s": 0}) if need_library else None
+    with server or contextlib.nullcontext() as srv, (LibraryClient(srv.url) if srv else contextlib.nullcontext()) as client:
+        info = client.library(cfg.library) if client else None
+        ctx = Context(client=client, library=cfg.library if client else None)
+        robot_jobs: list = []
         for name in args.scenarios if not args.from_records else []:
             try:
                 sc = get_scenario(name)
@@ -101,12 +121,15 @@ def main(argv=None) -> int:
                 elif sc.system == "toy2d":
                     ctrls = list(sc.default_controllers)
                 else:
-                    ctrls = args.robot_controllers
+                    robot_jobs.append(sc)
+                    continue
                 recs = run_controllers(sc, ctrls, ctx, out_dir=work, echo=lambda s: print(s, flush=True))
                 rows.extend(Row.of(r) for r in recs)
             except Exception as exc:  # one broken scenario must not lose the others' rows
                 errors[name] = f"{type(exc).__name__}: {exc}"
                 print(f"  {name}: not run: {errors[name]}", flush=True)
+        if robot_jobs:
+            rows.extend(run_robots(robot_jobs, args, ctx, work, errors))
         if args.from_records:
             from clients.sim.runner import RunRecord
 
@@ -121,6 +144,49 @@ def main(argv=None) -> int:
     write_markdown(args.doc, rows, work, info, report, cfg, args, time.perf_counter() - t0, errors)
     print(f"wrote {args.doc}")
     return 0
+
+
+def run_robots(scenarios, args, ctx, work: Path, errors: dict) -> list:
+    """Robot scenarios by controller tier (cheap first) within the wall-clock budgets."""
+    from clients.sim.experiment import Row, run_controllers
+    from clients.sim.plots import plot_scenario
+    from clients.sim.runner import worst_case_solution
+
+    t0 = time.perf_counter()
+    rows, records = [], {sc.name: [] for sc in scenarios}
+    ready = []
+    for sc in scenarios:
+        if "worst_case" in (sc.disturbance.kind, sc.theta.kind):
+            try:
+                t = time.perf_counter()
+                sol = worst_case_solution(sc, ctx)
+                print(f"  {sc.key}: worst-case disturbance {sol.summary()} ({sol.message}); "
+                      f"{'stored' if sol.extras.get('stored') else 'solved'} in {time.perf_counter() - t:.1f} s", flush=True)
+            except Exception as exc:
+                errors[sc.name] = f"{type(exc).__name__}: {exc}"
+                print(f"  {sc.name}: not run: {errors[sc.name]}", flush=True)
+                continue
+        ready.append(sc)
+    for ctrl in args.robot_controllers:
+        for sc in ready:
+            left = args.robot_budget_s - (time.perf_counter() - t0)
+            if left <= 0:
+                errors[f"{sc.name} / {ctrl}"] = f"skipped: the robot budget of {args.robot_budget_s:g} s was used up"
+                continue
+            try:
+                recs = run_controllers(sc, [ctrl], ctx, out_dir=work, plots=False, echo=lambda s: print(s, flush=True),
+                                       wall_budget_s=min(args.run_budget_s, left))
+            except Exception as exc:
+                errors[f"{sc.name} / {ctrl}"] = f"{type(exc).__name__}: {exc}"
+                print(f"  {sc.name} / {ctrl}: not run: {errors[f'{sc.name} / {ctrl}']}", flush=True)
+                continue
+            records[sc.name].extend(recs)
+            rows.extend(Row.of(r) for r in recs)
+    for name, recs in records.items():
+        if recs:
+            plot_scenario(recs, work, name)
+    print(f"  robot runs: {time.perf_counter() - t0:.0f} s of the {args.robot_budget_s:g} s budget", flush=True)
+    return rows
 
 
 def _ratio(a, b):
@@ -142,21 +208,35 @@ def write_markdown(path: Path, rows, work: Path, info, report, cfg, args, wall: 
         f"{platform.machine()} ({platform.python_version()}); the machine was shared with other jobs, "
         "so absolute times are inflated — the ratios are the result.",
         "",
-        f"Library `{info.name}`: toy2d, solver `{info.solver}`, grid `{cfg.grid}` over the domain "
-        f"{info.domain.low}–{info.domain.high}, {info.n_trajectories} trajectories, horizon {info.horizon} s, "
-        f"problem overrides `{json.dumps(cfg.problem)}`, solver options `{json.dumps(cfg.solver_options)}`. "
-        f"Precompute: {report.summary()}",
+        (f"Library `{info.name}`: toy2d, solver `{info.solver}`, grid `{cfg.grid}` over the domain "
+         f"{info.domain.low}–{info.domain.high}, {info.n_trajectories} trajectories, horizon {info.horizon} s, "
+         f"problem overrides `{json.dumps(cfg.problem)}`, solver options `{json.dumps(cfg.solver_options)}`. "
+         f"Precompute: {report.summary()}" if info is not None and report is not None else
+         "No toy2d scenario was simulated in this run (no library built); sections marked as kept come from the "
+         "previous report, whose library was: " + _old_library_line(path)),
         "",
         "Cost J = ½∫(‖h(x)‖²_Q + ‖u‖²_R)dt + ½x(T)ᵀPx(T) over the run (the controller's share of the "
         "thesis objective). Success (toy2d, scenario v2) = all states within ±5 and max|x(T)| ≤ 0.1; "
         "(biped3) the solver's state bounds are never left and max|x(T)| ≤ 0.1. "
         f"toy2d runs last 10 s (multi-model runs {args.mm_duration:g} s), biped3 runs 3 s. "
         "p50/p99 = wall time of one controller call (one call per 10 ms control step; RHC replans every 0.1 s). "
-        "Online controllers solve the library's own problem (same spec and solver).",
+        "Online toy2d controllers solve the library's own problem (same spec and solver).",
+        "",
+        "biped3 (scenarios v2, `clients/sim/scenarios.py`): the controllers' problems use N = 15 LGL nodes "
+        "(thesis: 30), horizon 0.5 s, |u| ≤ 500 N·m; the online robust solver is exchange with at most 3 rounds, "
+        "gap_tol 0.02, 300 IPOPT iterations. A run *fails* when a state leaves the solver's bounds "
+        "(|q| ≤ (0.8, 1.2, 1.0) rad, |q̇| ≤ 10 rad/s: the robot fell), the thesis's failure mode in S3; S1 (nothing "
+        "acts after t = 0) must also end within 0.1 of upright, S2–S4 are not judged on the end state because "
+        "their disturbance still acts at T = 3 s (the final error is in the note). "
+        f"Robot runs: cheap controllers first, each run capped at {args.run_budget_s:g} s of wall time and all "
+        f"robot runs at {args.robot_budget_s:g} s; a capped run shows \"not finished\" and how far it got.",
         "",
     ]
     for name, rs in by.items():
         lines += [f"## {name}", ""]
+        wc = _worst_case_note(work / name)
+        if wc:
+            lines += [wc, ""]
         if name in ONLINE_ONLY and args.mm_duration and args.mm_duration < 10:
             lines += [f"Runs last {args.mm_duration:g} s (time budget), too short for any controller here — LQR "
                       "included — to settle within the 10 s tolerance: read max‖x‖∞ and the final error, not the "
@@ -166,10 +246,13 @@ def write_markdown(path: Path, rows, work: Path, info, report, cfg, args, wall: 
         for r in rs:
             solve = "-" if r.solve_mean_s is None else f"{r.solve_mean_s:.3f}"
             note = "" if r.success else r.reason
+            if r.success and name.startswith("biped3") and name != "biped3-s1":
+                note = f"final error {r.final_error:.3g} (not judged)"
             if r.failures:
                 note = (note + "; " if note else "") + f"{r.failures} failed solves"
+            verdict = "not finished" if r.aborted else ("yes" if r.success else "**no**")
             lines.append(
-                f"| {r.controller} | {'yes' if r.success else '**no**'} | {THESIS.get((name, r.controller), '—')} | "
+                f"| {r.controller} | {verdict} | {THESIS.get((name, r.controller), '—')} | "
                 f"{r.cost:.4f} | {r.max_deviation:.3f} | {r.p50_ms:.3f} | {r.p99_ms:.1f} | {r.replans} | {solve} | {note} |"
             )
         ref = {r.controller: r for r in rs}
@@ -187,22 +270,59 @@ def write_markdown(path: Path, rows, work: Path, info, report, cfg, args, wall: 
             lines += ["", f"Warm start from the library (`warm-rhc`) vs the previous-plan warm start of `robust-rhc`: "
                           f"mean IPOPT iterations per replan {w.iterations_mean:.1f} vs {base.iterations_mean:.1f}, "
                           f"mean solve time {w.solve_mean_s:.3f} s vs {base.solve_mean_s:.3f} s."]
-        for kind in ("states", "inputs", "times"):
+        for kind in ("states", "inputs", "com", "times"):
             src = work / f"{name}_{kind}.png"
             if src.exists():
                 shutil.copy(src, plots_dir / src.name)
                 lines += ["", f"![{name} {kind}](results/{src.name})"]
         lines.append("")
+    kept = _old_sections(path, set(by)) if args.update else {}
+    for name, text in kept.items():
+        lines += [f"## {name}", "", f"*(kept from the previous report; not re-run by this one)*", "", text.strip(), ""]
     lines += ["## Not covered", ""]
     for name, err in (errors or {}).items():
         lines.append(f"- {name}: not run — {err}")
-    missing = [s for s in ROBOT if s not in by and s not in (errors or {})]
+    missing = [s for s in ROBOT if s not in by and s not in kept and s not in (errors or {})]
     if missing:
         lines.append(f"- Not run in this report: {', '.join(missing)}.")
-    lines.append("- biped3 online robust (`robust-rhc`, exchange) and multi-model RHC: one exchange solve of the "
-                 "6-state problem took minutes or failed (IPOPT iteration cap), so only LQR and nominal RHC ran.")
-    lines += ["- kr5 S1–S3 (Table 6.4) and the Fig. 6.11 sweeps: no kr5 scenarios or operational-space controller yet.", ""]
+    lines += ["- kr5 S1–S3 (Table 6.4) and the Fig. 6.11 sweeps: see [results_kr5.md](results_kr5.md) (helper D).", ""]
     path.write_text("\n".join(lines))
+
+
+def _old_library_line(path: Path) -> str:
+    if path.exists():
+        for line in path.read_text().splitlines():
+            if line.startswith("Library `") or line.startswith("No toy2d scenario was simulated"):
+                return line.split("whose library was: ")[-1]
+    return "(unknown)"
+
+
+def _old_sections(path: Path, skip: set) -> dict:
+    """Scenario sections ("## name") of an existing report, except those in ``skip``."""
+    if not path.exists():
+        return {}
+    out = {}
+    for chunk in path.read_text().split("\n## ")[1:]:
+        head, _, body = chunk.partition("\n")
+        head = head.strip()
+        if head in skip or head == "Not covered" or " " in head:
+            continue
+        out[head] = body.replace("*(kept from the previous report; not re-run by this one)*", "")
+    return out
+
+
+def _worst_case_note(folder: Path) -> str:
+    """What drove S3/S4: the stored worst-case solve named in the records."""
+    for rec in sorted(folder.glob("*.json")) if folder.exists() else []:
+        wc = json.loads(rec.read_text()).get("metrics", {}).get("worst_case")
+        if wc:
+            cache = Path(wc["cache"]).name if wc.get("cache") else "not stored"
+            gap = "n/a" if wc.get("gap") is None else f"{wc['gap']:.3g}"
+            return (f"Disturbance: the open-loop worst-case w of one {wc['solver']} solve of the single-model "
+                    f"problem from x0 (status {wc['status']}, {wc['message']}; claimed cost {wc['cost']:.4g}, gap {gap}; "
+                    f"solved in {wc['solve_time_s']:.0f} s, stored as `docs/results/worst_case/{cache}`), "
+                    "repeated every horizon, clipped to |w| ≤ 50 N·m.")
+    return ""
 
 
 if __name__ == "__main__":

@@ -44,6 +44,8 @@ class Row:
     solve_mean_s: float | None
     iterations_mean: float | None
     wall_s: float
+    aborted: bool = False
+    final_error: float = float("nan")
 
     @classmethod
     def of(cls, rec: RunRecord) -> "Row":
@@ -54,17 +56,20 @@ class Row:
             p50_ms=m["step_time_p50_ms"], p99_ms=m["step_time_p99_ms"], replans=s.get("replans", 0),
             failures=s.get("failures", 0), solve_mean_s=s.get("solve_time_mean_s"),
             iterations_mean=s.get("iterations_mean"), wall_s=rec.wall_time_s,
+            aborted=bool(m.get("aborted", False)), final_error=m.get("final_error", float("nan")),
         )
 
 
 def run_controllers(scenario: Scenario, controllers: list[str], ctx: Context, out_dir: Path | None = None,
-                    plots: bool = True, echo=print) -> list[RunRecord]:
-    """Run each controller on ``scenario``; save ``<out>/<scenario>/<controller>.json`` and plots."""
+                    plots: bool = True, echo=print, wall_budget_s: float | None = None) -> list[RunRecord]:
+    """Run each controller on ``scenario``; save ``<out>/<scenario>/<controller>.json`` and plots.
+
+    ``wall_budget_s`` caps each run's wall time (see :func:`clients.sim.runner.simulate`)."""
     records = []
     for name in controllers:
         echo(f"  {scenario.key}: {name} …")
         ctrl = build_controller(name, scenario, ctx)
-        rec = simulate(scenario, ctrl, ctx)
+        rec = simulate(scenario, ctrl, ctx, wall_budget_s=wall_budget_s)
         m = rec.metrics
         echo(f"    {'ok  ' if m['success'] else 'FAIL'} cost={m['cost']:.4g} p50={m['step_time_p50_ms']:.3g} ms "
              f"p99={m['step_time_p99_ms']:.3g} ms wall={rec.wall_time_s:.1f} s ({m['reason']})")

@@ -43,6 +43,9 @@ def controller_problem(scenario: Scenario, variant: str = "single"):
     return get_system(scenario.system).problem(variant, **overrides)
 
 
+WORST_CASE_DIR = Path(__file__).resolve().parents[2] / "docs" / "results" / "worst_case"
+
+
 @dataclass
 class Context:
     """What controllers may need besides the scenario: a library server."""
@@ -50,8 +53,9 @@ class Context:
     client: object | None = None  # LibraryClient
     library: str | None = None
     problems: dict = field(default_factory=dict)  # cache of built problems by variant
-    #: where open-loop worst-case solves are stored and reused (None: solve every time)
-    worst_case_dir: Path | None = None
+    #: where open-loop worst-case solves are stored and reused (None: solve every time); the
+    #: default is the repository's docs/results/worst_case, which holds the report's solves
+    worst_case_dir: Path | None = field(default_factory=lambda: WORST_CASE_DIR)
     worst_cases: dict = field(default_factory=dict)  # in-memory cache by key
 
     def problem(self, scenario: Scenario, variant: str = "single"):
@@ -230,8 +234,13 @@ class RunRecord:
 
 
 def simulate(scenario: Scenario, controller: Controller, ctx: Context | None = None,
-             system: TrueSystem | None = None) -> RunRecord:
-    """Run ``controller`` on the scenario's true system; returns the record with metrics."""
+             system: TrueSystem | None = None, wall_budget_s: float | None = None) -> RunRecord:
+    """Run ``controller`` on the scenario's true system; returns the record with metrics.
+
+    ``wall_budget_s`` stops a run whose wall time passes it (slow online solvers); the
+    record then says ``aborted`` and its success is False for lack of an answer, which
+    the report shows as "not finished", not as a fall.
+    """
     ctx = ctx or Context()
     system = system or build_true_system(scenario, ctx)
     pr = ctx.problem(scenario)
@@ -243,6 +252,7 @@ def simulate(scenario: Scenario, controller: Controller, ctx: Context | None = N
     ts, xs, us, ws, ths, times = [], [], [], [], [], []
     z_cost = u_cost = w_energy = 0.0
     reason = ""
+    aborted = False
     wall0 = time.perf_counter()
     t = 0.0
     for k in range(n_steps):
@@ -270,6 +280,10 @@ def simulate(scenario: Scenario, controller: Controller, ctx: Context | None = N
             i = int(np.argmax(np.abs(xn) / limit))
             reason = f"{system.plant.state_names[i]} left ±{limit[i]:g} at t = {t + dt:.3f} s"
             break
+        if wall_budget_s is not None and time.perf_counter() - wall0 > wall_budget_s and k + 1 < n_steps:
+            reason = f"aborted: wall-clock budget {wall_budget_s:g} s used up at t = {t + dt:.2f} s"
+            aborted = True
+            break
     t_end = t + dt
     x_end = system.observe(xfull)
     ts.append(t_end)
@@ -287,6 +301,7 @@ def simulate(scenario: Scenario, controller: Controller, ctx: Context | None = N
     metrics = {
         "success": not reason,
         "reason": reason or "ok",
+        "aborted": aborted,
         "t_end": t_end,
         "cost": z_cost + u_cost + terminal,
         "cost_game": z_cost + u_cost + terminal - 0.5 * pr.gamma**2 * w_energy,

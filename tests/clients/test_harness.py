@@ -209,3 +209,13 @@ def test_biped3_runs_get_a_com_phase_plot(tmp_path):
     assert c.shape == (len(rec.t), 2)
     k = len(rec.t) // 2
     np.testing.assert_allclose(c[k], [float(v) for v in com_function()(rec.x[k], rec.theta[k])], atol=1e-12)
+
+
+def test_wall_budget_stops_a_run_and_says_so():
+    sc = _short(duration=1.0)
+    rec = simulate(sc, LQR(Context().problem(sc)), Context(), wall_budget_s=0.0)
+    assert rec.metrics["aborted"] and not rec.metrics["success"]
+    assert rec.metrics["reason"].startswith("aborted: wall-clock budget")
+    assert rec.metrics["steps"] < 100
+    full = simulate(sc, LQR(Context().problem(sc)), Context())
+    assert not full.metrics["aborted"] and full.metrics["steps"] == 100
