@@ -8,8 +8,9 @@
 
 ``sweep`` prints one row per (sweep, value, controller) — mean/std of the end-effector SSE
 over the completed runs, the success rate — and writes JSON and a Fig. 6.11-like PNG.
-``table`` runs kr5-s1..s3 with each controller, prints success/SSE/RMS/max error and
-per-step controller time, and writes the end-effector path plots ``kr5-sN_ee.png``.
+``table`` runs kr5-s1..s3 with each controller (osc for both ``--rhc-duration`` and
+``--duration``), prints success/SSE/RMS/max error and per-step controller time, and writes
+the end-effector path plots ``kr5-sN_ee.png`` (every run of the scenario in one figure).
 """
 
 from __future__ import annotations
@@ -74,8 +75,9 @@ def cmd_table(a) -> None:
     ctx = Context()
     for name in ("kr5-s1", "kr5-s2", "kr5-s3"):
         recs = []
-        for c in ctrls:
-            dur = a.duration if c == "osc" else a.rhc_duration
+        # osc also runs for the RHCs' shorter time, so every controller has a row on equal terms
+        jobs = [(c, d) for c in ctrls for d in ((a.rhc_duration, a.duration) if c == "osc" else (a.rhc_duration,))]
+        for c, dur in dict.fromkeys(jobs):
             sc = get_scenario(name).with_(duration=dur)
             rec = run_kr5(sc, c, ctx)
             m, s = rec.metrics, rec.controller_stats
@@ -119,7 +121,7 @@ def main(argv=None) -> None:
     s.add_argument("--png", default="")
     t = sub.add_parser("table", help="kr5-s1..s3 with each controller")
     t.add_argument("--controllers", default="osc,nominal-rhc,mm-filter-nominal-rhc")
-    t.add_argument("--duration", type=float, default=15.0, help="run length for osc [s]")
+    t.add_argument("--duration", type=float, default=15.0, help="run length for osc (thesis: 15 s) [s]")
     t.add_argument("--rhc-duration", type=float, default=2.0, help="run length for the online RHCs [s]")
     t.add_argument("--out", default="docs/results")
     t.add_argument("--json", default="")

@@ -254,9 +254,10 @@ def plot_ee_path(records, path: Path, title: str = "") -> Path:
         p = end_effector_positions(rec.x[ok])
         pr = np.stack([kr5.reference(float(c), opts)[0] for c in rec.x[ok, 12]])
         m = rec.metrics
-        lab = f"{rec.controller} ({'ok' if m.get('success') else 'FAIL'}, SSE={m.get('sse', float('nan')):.3g})"
+        name = f"{rec.controller}, {rec.t[-1]:.3g} s"
+        lab = f"{name} ({'ok' if m.get('success') else 'FAIL'}, SSE={m.get('sse', float('nan')):.3g} m²)"
         ap.plot(p[:, 0], p[:, 2], lw=1, label=lab)
-        ae.semilogy(rec.t[ok], np.maximum(np.linalg.norm(p - pr, axis=1), 1e-9), lw=1, label=rec.controller)
+        ae.semilogy(rec.t[ok], np.maximum(np.linalg.norm(p - pr, axis=1), 1e-9), lw=1, label=name)
     ap.set_xlabel("x [m]")
     ap.set_ylabel("z [m]")
     ap.set_aspect("equal", adjustable="datalim")

@@ -242,10 +242,17 @@ def plot_sweeps(results: list[dict], path) -> None:
         for c in dict.fromkeys(r["controller"] for r in results if r["kind"] == k):
             rs = sorted((r for r in results if r["kind"] == k and r["controller"] == c), key=lambda r: r["value"])
             x = np.array([r["value"] for r in rs]) * (1e3 if k == "delay" else 1.0)
-            y = np.array([r["sse_mean"] for r in rs])
-            s = np.array([r["sse_std"] for r in rs])
+            num = lambda v: np.nan if v is None else v  # noqa: E731 - JSON stores NaN as null
+            y = np.array([num(r["sse_mean"]) for r in rs], float)
+            s = np.array([num(r["sse_std"]) for r in rs], float)
             n = min(r["runs"] for r in rs)
-            ax.errorbar(x, y, yerr=s, marker="o", ms=3, capsize=2, label=f"{c} ({n} runs/pt)")
+            line = ax.errorbar(x, y, yerr=s, marker="o", ms=3, capsize=2, label=f"{c} ({n} runs/pt)")
+            # points where no run completed (a joint left its limits) have no SSE: mark them
+            failed = np.array([r["completed"] == 0 for r in rs])
+            if failed.any():
+                ax.plot(x[failed], np.full(failed.sum(), 1.0), "x", ms=8, color=line[0].get_color(),
+                        transform=ax.get_xaxis_transform(), clip_on=False,
+                        label=f"{c}: every run left the joint limits")
         ax.set_yscale("log")
         ax.set_xlabel(AXIS_LABEL[k])
         ax.set_ylabel("SSE of the end effector [m²]")
