@@ -4,28 +4,58 @@ The inner maximisation over (w, θ) is replaced by its discrete first-order cond
 with the inner Lagrangian
 
     ℒ = J(X, U, W, Θ) + Σ_α ⟨Λ_α, Ẋ_α − f_α⟩ + ⟨ν_α, X_α(0) − x0_α⟩
-        + ⟨μ⁻, Θ − θ_lb⟩ + ⟨μ⁺, θ_ub − Θ⟩   (same for bounded w),
+        + ⟨μ⁻, W − w_lb⟩ + ⟨μ⁺, w_ub − W⟩   (same for a free Θ),
 
 the outer problem minimises J subject to the collocated dynamics, ∇_X ℒ = 0 (costate
-equations), ∇_W ℒ = 0 and ∇_Θ ℒ = 0 (stationarity), μ± ≥ 0 and the relaxed
-complementarity μ⁻·(Θ − θ_lb) ≤ ε, μ⁺·(θ_ub − Θ) ≤ ε. The conditions are necessary,
-not sufficient, so the claimed cost can lie below the true worst case of the control;
-``certify`` reports by how much.
+equations), ∇_W ℒ = 0 (and ∇_Θ ℒ = 0), μ± ≥ 0 and the relaxed complementarity
+μ⁻·(W − w_lb) ≤ ε, μ⁺·(w_ub − W) ≤ ε.
+
+First-order conditions are necessary, not sufficient: the outer minimisation is free to
+pick the inner problem's minima and saddle points, and it does. Three things keep the
+result a maximum, or say that it is not one:
+
+* **A square transcription** (:meth:`MCPSolver._defects`). Collocating every LGL node and
+  fixing x(0) over-determines the states; the disturbance then has to satisfy nx extra
+  conditions, w = 0 is infeasible in the inner problem, and the outer problem had found
+  bang-bang w cancelled by u (biped3) and claimed costs below zero (toy2d).
+* **θ at the vertices of its box** (``theta_mode="vertices"``, the default). θ has no
+  penalty in the cost and enters the dynamics non-affinely (biped3: the torso mass), so
+  the inner problem is not concave in θ and its stationary points include minima — on
+  biped3 the outer problem chose a light torso that its own control balanced. With w
+  entering affinely and −γ²‖w‖² in the cost, the Hamiltonian is concave in w (eq. 4.22's
+  arg max is the stationary point), so here each constant θ vertex (and θ nominal) gets
+  its own w adversary, defined by first-order conditions in w only, and the claimed
+  cost is the largest of them (an epigraph, like ``aggregate = "max"``). Time-varying
+  θ(t), which the certificate searches, can do more; ``gap`` reports it.
+  ``theta_mode="nodes"`` keeps the thesis's free Θ at the nodes.
+* **A smooth control** (``control_modes``, default N // 2 + 1 Legendre modes per
+  interval): with every mode free, the biped's control used node-to-node patterns that
+  the collocation cannot resolve, so its discrete game had nothing to do with the robot
+  (re-simulation defect 1.1 rad at N = 30).
+* **A saddle-point check after the solve** (:meth:`MCPSolver._saddle_check`): the
+  claimed cost must not lie below that of the calm adversary (w = 0, θ nominal, which
+  is admissible) in the solver's own discretisation, and the inner problem's reduced
+  Hessian in its free adversary variables must be negative semidefinite. A solve that
+  fails either check is reported ``failed`` with the reason, its certificate kept.
 
 With ``aggregate = "max"`` every model gets its own adversary (max_w max_α J_α =
-max_α max_w J_α) and the outer problem is an epigraph over models; with ``sum`` one
-adversary acts on the concatenated models (thesis eq. 5.36).
+max_α max_w J_α); with ``sum`` one adversary acts on the concatenated models (thesis
+eq. 5.36).
 """
 
 from __future__ import annotations
 
+import itertools
+from dataclasses import dataclass
 from typing import Literal
 
 import casadi as ca
 import numpy as np
 from pydantic import Field
 
-from offline.problem import RobustProblem
+from offline.collocation import interpolation_matrix
+from offline.problem import RobustProblem, SpecError
+from offline.solution import Solution
 from offline.solvers.nominal import CollocatedSolver, CollocatedSpec
 
 
@@ -34,32 +64,150 @@ class MCP(CollocatedSpec):
 
     kind: Literal["mcp"] = "mcp"
     eps: float = Field(1e-6, gt=0, le=1, description="Complementarity relaxation ε in Gᵢ·Hᵢ ≤ ε (thesis eq. 6.39).")
+    theta_mode: Literal["vertices", "nodes"] = Field(
+        "vertices",
+        description="'vertices': θ constant at each vertex of its box and at its nominal value, one w adversary "
+        "per value (the inner problem is then concave in its variables when γ exceeds the gain); 'nodes': θ free "
+        "at every node with first-order conditions only (thesis §4.3 as written; its stationary points can be minima).",
+    )
+    control_modes: int | None = Field(
+        None, ge=2, le=200,
+        description="Legendre modes of the control per interval (polynomial degree + 1); None: N // 2 + 1. "
+        "With all N − 1 modes the square transcription allows, the biped's robust control used node-to-node "
+        "patterns that the collocation does not resolve (re-simulation defect 1.1 at N = 30; 7e-5 with 16 modes).",
+    )
+    saddle_tol: float = Field(
+        1e-6, gt=0, lt=1,
+        description="Relative tolerance of the saddle-point check: claimed ≥ calm-adversary cost − tol·max(1, |cost|) "
+        "and reduced inner Hessian eigenvalues ≤ tol·max(1, max |eigenvalue|).",
+    )
 
     def build(self, problem: RobustProblem) -> "MCPSolver":
         return MCPSolver(self, problem)
+
+
+@dataclass
+class _Scenario:
+    """One inner maximisation: a group of models, its adversary W and its θ (fixed or free)."""
+
+    group: list[int]
+    theta: np.ndarray | None  # constant θ, or None when Θ is a free variable (theta_mode="nodes")
+    tag: str
+    cost: object = None
+    lag: object = None
+    dyn: object = None
+    z_blocks: tuple[str, ...] = ()  # layout blocks of the inner variables (X…, W, Θ)
+    free_blocks: tuple[str, ...] = ()  # bounded adversary blocks among them
+
+
+def theta_vertices(problem: RobustProblem) -> list[np.ndarray]:
+    """θ nominal, then every vertex of the box [θ_lb, θ_ub] (duplicates removed)."""
+    lo, hi = problem.bounds("theta")
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        raise SpecError(
+            f"theta_mode: 'vertices' needs finite theta bounds, got theta_lb={lo.tolist()}, theta_ub={hi.tolist()}; "
+            "use theta_mode='nodes'"
+        )
+    if len(lo) > 6:
+        raise SpecError(f"theta_mode: 'vertices' enumerates 2^q vertices, q = {len(lo)} is too many (≤ 6); use 'nodes'")
+    out = [problem.theta_nominal]
+    for corner in itertools.product(*zip(lo, hi)):
+        c = np.asarray(corner, float)
+        if not any(np.allclose(c, o) for o in out):
+            out.append(c)
+    return out
 
 
 class MCPSolver(CollocatedSolver):
     name = "mcp"
 
     _nominal = None
+    _check_fn = None
+    _calm_fn = None
+
+    # Transcription ---------------------------------------------------------------------
+    def _setup_nodes(self) -> None:
+        """Collocated rows and the node-0 extrapolation (see :meth:`_defects`)."""
+        lgl = self.problem.transcription
+        N = lgl.nodes
+        self.keep = np.array([r for r in range(lgl.intervals * N) if r % N != 0])
+        tau = np.array(lgl.tau, dtype=float)
+        # Value at t = 0 of the degree N − 2 polynomial through nodes 1 … N − 1 of the first
+        # interval: the disturbance and control values at the one node that is not
+        # collocated, so every trajectory stays one smooth polynomial.
+        self.extrap = interpolation_matrix(tau[1:].copy(), np.array([tau[0]]))[0]
+
+    def _high_modes(self) -> np.ndarray:
+        """Rows P with P @ v = the Legendre coefficients of v above the allowed degree, per interval.
+
+        The top mode (degree N − 1) is always among them: in the first interval that is
+        the node-0 extrapolation of :meth:`_full`.
+        """
+        lgl = self.problem.transcription
+        N, K = lgl.nodes, lgl.intervals
+        keep = N // 2 + 1 if self.spec.control_modes is None else self.spec.control_modes
+        keep = max(2, min(keep, N - 1))
+        V = np.polynomial.legendre.legvander(np.array(lgl.tau, float), N - 1)
+        top = np.linalg.inv(V)[keep:]
+        out = np.zeros((K * (N - keep), self.col.n))
+        for k in range(K):
+            out[k * (N - keep):(k + 1) * (N - keep), k * (N - 1):k * (N - 1) + N] = top
+        return out
+
+    def _full(self, V):
+        """Node values on all nodes from values on nodes 1 … n − 1 (CasADi or numpy)."""
+        N = self.problem.transcription.nodes
+        if isinstance(V, np.ndarray):
+            return np.hstack([V[:, : N - 1] @ self.extrap[:, None], V])
+        return ca.horzcat(ca.mtimes(V[:, : N - 1], ca.DM(self.extrap)), V)
+
+    def _defects(self, m, X, U, Wc, THc):
+        """ẋ − f at every node but the first of each interval (one row per unknown node).
+
+        Collocating all N LGL nodes of an interval and also fixing its first value gives
+        N + 1 conditions per state on a polynomial with N coefficients (D has rank N − 1):
+        each state's interpolated ẋ must lose its top Legendre mode. In a nominal solve the
+        control absorbs those nx extra conditions; in the inner problem (u fixed) the
+        disturbance has to, so w = 0 is not even feasible there and the first-order
+        conditions describe another game. Dropping the first row of every interval leaves
+        a square system: X is a function of (U, W, Θ), and the inner problem is a genuine
+        maximisation over the box of (W, Θ).
+        """
+        col = self.col
+        rows = col.rows[self.keep]  # = nodes 1 … n − 1
+        F = m.f.map(len(rows))(X[:, rows], U[:, rows], Wc, THc, ca.DM(col.t[rows]).T)
+        return ca.mtimes(X, ca.DM(col.D[self.keep]).T) - F
 
     def _groups(self) -> list[list[int]]:
         n = len(self.problem.models)
         return [[a] for a in range(n)] if self.problem.spec.aggregate == "max" else [list(range(n))]
 
-    def _bounded(self, name: str, g_idx: int, var, lo: np.ndarray, hi: np.ndarray, g, lbg, ubg):
+    def _scenarios(self) -> list[_Scenario]:
+        pr = self.problem
+        out = []
+        for group in self._groups():
+            uses_theta = any(pr.models[a].uses_theta for a in group)
+            if not uses_theta:
+                out.append(_Scenario(group, pr.theta_nominal, "theta=nominal"))
+            elif self.spec.theta_mode == "nodes":
+                out.append(_Scenario(group, None, "theta free"))
+            else:
+                for th in theta_vertices(pr):
+                    out.append(_Scenario(group, th, f"theta={np.round(th, 6).tolist()}"))
+        return out
+
+    def _bounded(self, name: str, var, lo: np.ndarray, hi: np.ndarray, g, lbg, ubg):
         """Multipliers and relaxed complementarity for a box-bounded adversary variable.
 
         Returns the term to add to the inner Lagrangian.
         """
-        n, eps = self.col.n, self.spec.eps
+        n, eps = var.size2(), self.spec.eps
         term = 0
         for side, bound in (("L", lo), ("U", hi)):
             finite = np.isfinite(bound)
             if not finite.any():
                 continue
-            mu = self.x.add(f"MU{side}{name}{g_idx}", len(bound), n, 0.0, np.where(finite, np.inf, 0.0)[:, None])
+            mu = self.x.add(f"MU{side}{name}", len(bound), n, 0.0, np.where(finite, np.inf, 0.0)[:, None])
             b = ca.DM(np.where(finite, bound, 0.0)).reshape((-1, 1))
             slack = (var - ca.repmat(b, 1, n)) if side == "L" else (ca.repmat(b, 1, n) - var)
             slack = slack * ca.DM(np.tile(finite[:, None].astype(float), (1, n)))
@@ -72,56 +220,66 @@ class MCPSolver(CollocatedSolver):
 
     def _define(self):
         pr, col = self.problem, self.col
+        self._setup_nodes()
+        n1 = col.n - 1
         U = self._controls()
         w_lo, w_hi = pr.bounds("w")
         th_lo, th_hi = pr.bounds("theta")
-        g, lbg, ubg, group_costs = [], [], [], []
-        self.groups = self._groups()
-        for gi, group in enumerate(self.groups):
-            W = self.x.add(f"W{gi}", pr.nw, col.n, w_lo, w_hi)
-            uses_theta = any(pr.models[a].uses_theta for a in group)
-            TH = self.x.add(f"TH{gi}", pr.ntheta, col.n, th_lo, th_hi) if uses_theta else ca.DM(
-                np.tile(pr.theta_nominal[:, None], (1, col.n)))
-            J, lag, xs = 0, 0, []
-            for a in group:
+        g, lbg, ubg = [], [], []
+        # The control at node 0 is not collocated either: its top Legendre mode is zero (the
+        # same extrapolation as w), and with ``control_modes`` a few more modes are.
+        P = self._high_modes()
+        c = ca.vec(ca.mtimes(U, ca.DM(P).T))
+        g.append(c)
+        lbg.append(np.zeros(c.size1()))
+        ubg.append(np.zeros(c.size1()))
+        self.scenarios = self._scenarios()
+        for k, sc in enumerate(self.scenarios):
+            W = self.x.add(f"W{k}", pr.nw, n1, w_lo, w_hi)
+            if sc.theta is None:
+                TH = self.x.add(f"TH{k}", pr.ntheta, n1, th_lo, th_hi)
+            else:
+                TH = ca.DM(np.tile(sc.theta[:, None], (1, n1)))
+            J, lag, xs, dyns = 0, 0, [], []
+            for a in sc.group:
                 m = pr.models[a]
-                X = self._model_states(a)
+                X = self._model_states(a, f"s{k}")
                 xs.append(X)
-                d = col.defects(m, X, U, W, TH)
+                d = self._defects(m, X, U, W, TH)
                 init = self._initial(a, X)
                 dyn = ca.vertcat(ca.vec(d), init)
+                dyns.append(dyn)
                 g.append(dyn)
                 lbg.append(np.zeros(dyn.size1()))
                 ubg.append(np.zeros(dyn.size1()))
-                lam = self.x.add(f"LAM{a}", m.nx, d.size2())
-                nu = self.x.add(f"NU{a}", m.nx, 1)
-                Ja = col.cost(m, X, U, W)
-                J = J + Ja
+                lam = self.x.add(f"LAM{a}s{k}", m.nx, d.size2())
+                nu = self.x.add(f"NU{a}s{k}", m.nx, 1)
+                J = J + col.cost(m, X, U, self._full(W))
                 lag = lag + ca.dot(ca.vec(lam), ca.vec(d)) + ca.dot(nu, init)
-            lag = lag + J
-            lag = lag + self._bounded("W", gi, W, w_lo, w_hi, g, lbg, ubg)
+            lag = lag + J + self._bounded(f"W{k}", W, w_lo, w_hi, g, lbg, ubg)
             stat = [ca.vec(ca.gradient(lag, X)) for X in xs] + [ca.vec(ca.gradient(lag, W))]
-            if uses_theta:
-                lag_th = lag + self._bounded("TH", gi, TH, th_lo, th_hi, g, lbg, ubg)
-                stat.append(ca.vec(ca.gradient(lag_th, TH)))
+            if sc.theta is None:
+                lag = lag + self._bounded(f"TH{k}", TH, th_lo, th_hi, g, lbg, ubg)
+                stat.append(ca.vec(ca.gradient(lag, TH)))
             s = ca.vertcat(*stat)
             g.append(s)
             lbg.append(np.zeros(s.size1()))
             ubg.append(np.zeros(s.size1()))
-            group_costs.append(J)
-        self.group_cost = ca.Function("group_cost", [self.x.vec(), self.x0], group_costs)
-        if len(group_costs) == 1:
-            return group_costs[0], g, lbg, ubg
-        tau = self.x.add("tau", 1, 1)
-        for c in group_costs:
-            g.append(tau - c)
-            lbg.append(np.zeros(1))
-            ubg.append(np.full(1, np.inf))
-        return tau, g, lbg, ubg
+            sc.cost, sc.lag, sc.dyn = J, lag, ca.vertcat(*dyns)
+            sc.z_blocks = tuple(f"X{a}s{k}" for a in sc.group) + (f"W{k}",) + ((f"TH{k}",) if sc.theta is None else ())
+            sc.free_blocks = (f"W{k}",) + ((f"TH{k}",) if sc.theta is None else ())
+        if len(self.scenarios) == 1:
+            f = self.scenarios[0].cost
+        else:
+            f = self.x.add("tau", 1, 1)
+            for sc in self.scenarios:
+                g.append(f - sc.cost)
+                lbg.append(np.zeros(1))
+                ubg.append(np.full(1, np.inf))
+        self.scenario_cost = ca.Function("scenario_cost", [self.x.vec(), self.x0], [sc.cost for sc in self.scenarios])
+        return f, g, lbg, ubg
 
-    def _ipopt_extra(self) -> dict:
-        return {"expand": True}
-
+    # Guess and result ------------------------------------------------------------------
     def _guess(self, warm, x0):
         if warm is None:
             # Cold start from the nominal optimum (w = 0, θ nominal, multipliers 0): from a
@@ -133,17 +291,138 @@ class MCPSolver(CollocatedSolver):
             nominal = self._nominal.solve(x0)
             warm = nominal if nominal.success else None
         g = super()._guess(warm, x0)
-        for gi in range(len(self.groups)):
-            g.setdefault(f"W{gi}", g["W"])
-            g.setdefault(f"TH{gi}", g["TH"])
+        for k, sc in enumerate(self.scenarios):
+            g.setdefault(f"W{k}", g["W"][:, 1:])
+            if sc.theta is None:
+                g.setdefault(f"TH{k}", g["TH"][:, 1:])
+            for a in sc.group:
+                g.setdefault(f"X{a}s{k}", g[f"X{a}"])
+        if "tau" in self.x.blocks and warm is not None:
+            g["tau"] = np.array([[max(warm.cost, warm.worst_case_cost if np.isfinite(warm.worst_case_cost) else warm.cost)]])
         return g
 
     def _solution(self, x0, res, stats, dt, ok):
         v = self.x.unpack(res["x"])
-        # Report the adversary of the costliest group (max) or the shared one (sum).
-        costs = [float(c) for c in self.group_cost.call([res["x"], x0])]
-        gi = int(np.argmax(costs))
-        v["W"] = v[f"W{gi}"]
-        if f"TH{gi}" in v:
-            v["TH"] = v[f"TH{gi}"]
-        return self._solution_from(v, x0, res, stats, dt, ok)
+        costs = [float(c) for c in self.scenario_cost.call([res["x"], x0])]
+        pr, n = self.problem, self.col.n
+        # Report the costliest scenario (under "sum", its group holds every model).
+        k = int(np.argmax(costs))
+        sc = self.scenarios[k]
+        v["W"] = self._full(v[f"W{k}"])
+        v["TH"] = self._full(v[f"TH{k}"]) if sc.theta is None else np.tile(sc.theta[:, None], (1, n))
+        for a in range(len(pr.models)):
+            # Models outside the reported group: their own costliest scenario's states.
+            kk = k if a in sc.group else max((j for j, s in enumerate(self.scenarios) if a in s.group), key=lambda j: costs[j])
+            v[f"X{a}"] = v[f"X{a}s{kk}"]
+        sol = self._solution_from(v, x0, res, stats, dt, ok)
+        sol.extras["scenario_costs"] = {s.tag + (f" models={s.group}" if len(self.scenarios) > 1 else ""): c
+                                        for s, c in zip(self.scenarios, costs)}
+        sol.extras["x_opt"] = np.asarray(res["x"], float).copy()  # the whole NLP point, for checks
+        if ok:
+            sol.extras["saddle_check"] = self._saddle_check(res["x"], x0, sol.cost, v["U"])
+        return sol
+
+    def solve(self, x0, warm_start: Solution | None = None, sensitivity: bool = False) -> Solution:
+        sol = super().solve(x0, warm_start=warm_start, sensitivity=sensitivity)
+        chk = sol.extras.get("saddle_check")
+        if sol.success and chk is not None and not chk["ok"]:
+            # Certified numbers stay: they say how far from a saddle point the answer is.
+            sol.status = "failed"
+            sol.message = f"not a saddle point ({sol.message}): " + "; ".join(chk["reasons"])
+        return sol
+
+    # Saddle-point check ----------------------------------------------------------------
+    def _block_index(self, names) -> np.ndarray:
+        idx = []
+        for nm in names:
+            o, r, c = self.x.blocks[nm]
+            idx.append(np.arange(o, o + r * c))
+        return np.concatenate(idx)
+
+    def _build_checks(self) -> None:
+        """CasADi functions for the reduced inner Hessian of every scenario and the calm cost."""
+        xs = ca.SX.sym("x", self.x.size)
+        p = ca.SX.sym("p", self.problem.nominal.nx)
+        outs = []
+        for sc in self.scenarios:
+            lag = ca.Function("lag", [self.x.vec(), self.x0], [sc.lag, sc.dyn]).expand()
+            lg, dyn = lag(xs, p)
+            idx = self._block_index(sc.z_blocks)
+            grad = ca.gradient(lg, xs)[idx.tolist()]
+            outs += [ca.jacobian(grad, xs), ca.jacobian(dyn, xs)]
+        self._check_fn = ca.Function("saddle_check", [xs, p], outs)
+        # Calm adversary in the same transcription: w = 0, θ nominal, X from the square system.
+        pr, col = self.problem, self.col
+        U = ca.MX.sym("U", pr.nu, col.n)
+        x0 = ca.MX.sym("x0", pr.nominal.nx)
+        n1 = col.n - 1
+        W = ca.DM.zeros(pr.nw, n1)
+        TH = ca.DM(np.tile(pr.theta_nominal[:, None], (1, n1)))
+        Xs = [ca.MX.sym(f"X{a}", m.nx, col.n) for a, m in enumerate(pr.models)]
+        res = ca.vertcat(*[ca.vertcat(ca.vec(self._defects(m, Xs[a], U, W, TH)), self._initial(a, Xs[a]))
+                           for a, m in enumerate(pr.models)])
+        res = ca.substitute(res, self.x0, x0)
+        z = ca.vertcat(*[ca.vec(X) for X in Xs])
+        rf = ca.rootfinder("calm", "newton", ca.Function("r", [z, ca.vertcat(ca.vec(U), x0)], [res]).expand(),
+                           {"error_on_fail": False, "abstol": 1e-12, "max_iter": 50})
+        zs = ca.MX.sym("z", z.size1())
+        pp = ca.MX.sym("pp", pr.nu * col.n + pr.nominal.nx)
+        zsol = rf(zs, pp)
+        Xn = ca.vertsplit(zsol, [0] + list(np.cumsum([m.nx * col.n for m in pr.models])))
+        costs = [col.cost(m, ca.reshape(Xn[a], m.nx, col.n), ca.reshape(pp[: pr.nu * col.n], pr.nu, col.n),
+                          ca.DM.zeros(pr.nw, col.n)) for a, m in enumerate(pr.models)]
+        resid = ca.Function("r", [z, ca.vertcat(ca.vec(U), x0)], [res])(zsol, pp)
+        self._calm_fn = ca.Function("calm_cost", [zs, pp], [ca.vertcat(*costs), ca.norm_inf(resid)])
+
+    def _saddle_check(self, xopt, x0, claimed: float, U: np.ndarray) -> dict:
+        """Is the answer a saddle point of the discrete game? (see the module docstring)
+
+        * calm: the cost of w = 0, θ nominal against the same U in the same
+          transcription; a maximum over (w, θ) cannot lie below it;
+        * curvature: per scenario, the Hessian of the inner Lagrangian reduced to the
+          adversary variables strictly inside their bounds (states eliminated through
+          the square dynamics) must be negative semidefinite at a local maximum.
+        """
+        if self._check_fn is None:
+            self._build_checks()
+        tol = self.spec.saddle_tol
+        xopt = np.asarray(xopt, float).ravel()
+        reasons, curv = [], []
+        mats = [np.asarray(ca.DM(m)) for m in self._check_fn(xopt, x0)]
+        v = self.x.unpack(xopt)
+        for k, sc in enumerate(self.scenarios):
+            H, A = mats[2 * k], mats[2 * k + 1]
+            zi = self._block_index(sc.z_blocks)
+            H, A = H[:, zi], A[:, zi]
+            nxz = sum(self.problem.models[a].nx * self.col.n for a in sc.group)
+            free = []
+            for nm in sc.free_blocks:
+                o, r, c = self.x.blocks[nm]
+                val, lo, hi = xopt[o:o + r * c], self.x.lb[o:o + r * c], self.x.ub[o:o + r * c]
+                span = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+                free.append((val - lo > 1e-6 * span) & (hi - val > 1e-6 * span))
+            free = np.concatenate(free)
+            if not free.any():
+                curv.append(-np.inf)
+                continue
+            Ax, Aw = A[:, :nxz], A[:, nxz:][:, free]
+            Z = np.vstack([-np.linalg.solve(Ax, Aw), np.eye(Aw.shape[1])])
+            sel = np.concatenate([np.arange(nxz), nxz + np.flatnonzero(free)])
+            Hr = Z.T @ H[sel][:, sel] @ Z
+            eig = np.linalg.eigvalsh(0.5 * (Hr + Hr.T))
+            curv.append(float(eig.max()))
+            if eig.max() > tol * max(1.0, float(np.abs(eig).max())):
+                reasons.append(f"scenario {sc.tag}: the inner problem curves upwards (reduced Hessian eigenvalue "
+                               f"{eig.max():.3g} > 0 in the free adversary variables), a saddle or minimum, not a maximum")
+        zc = np.concatenate([v[f"X{a}s0"].ravel(order="F") if f"X{a}s0" in v else
+                             next(v[f"X{a}s{j}"] for j, s in enumerate(self.scenarios) if a in s.group).ravel(order="F")
+                             for a in range(len(self.problem.models))])
+        costs, resid = self._calm_fn(zc, np.concatenate([U.ravel(order="F"), x0]))
+        calm = self.problem.combine(np.asarray(costs).ravel().tolist())
+        resid = float(resid)
+        if not np.isfinite(calm) or resid > 1e-8:
+            reasons.append(f"the calm adversary's states did not solve (residual {resid:.2g})")
+        elif claimed < calm - tol * max(1.0, abs(calm)):
+            reasons.append(f"claimed cost {claimed:.6g} is below {calm:.6g}, the cost of the admissible calm "
+                           "adversary (w = 0, θ nominal) in the same discretisation")
+        return {"ok": not reasons, "reasons": reasons, "calm_cost": float(calm), "max_curvature": curv}

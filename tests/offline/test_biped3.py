@@ -6,6 +6,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from offline.certify import certify
 from offline.robot_sim import resimulate_pin
 from offline.solvers import make_solver
 from offline.systems import biped3
@@ -133,13 +134,35 @@ def test_coarse_to_fine_warm_start_reduces_iterations():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="MCP converges to w on its bounds with a claimed cost of about "
-                   "-γ²‖w‖²T/2 < 0 on biped3 (issue-3 report); remove this mark when it passes")
+def test_mcp_thesis_formulation_is_flagged_not_a_saddle_point():
+    """θ free at the nodes with first-order conditions only (thesis §4.3 as written): the
+    outer minimisation picks a stationary point that is a minimum in θ (a light torso its
+    own control balances, claimed ≈ 0.10 at N = 15 against 4.8 for the calm adversary
+    with θ nominal). The solve must not report that as a solution."""
+    pr = biped3.SYSTEM.problem("single", nodes=15)
+    sol = make_solver("mcp", certify=False, theta_mode="nodes").build(pr).solve(X0S[0])
+    assert sol.status == "failed", sol.message
+    assert "not a saddle point" in sol.message and "calm adversary" in sol.message, sol.message
+    chk = sol.extras["saddle_check"]
+    assert sol.cost < chk["calm_cost"]
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="MCP now returns a checked saddle point of the discrete game with θ "
+                   "constant at its vertices, but not a robust control of the robot: at N = 15 the plan does not "
+                   "re-simulate (defect 0.14 rad); at N = 30 it does (7e-5) but its certified worst case over "
+                   "time-varying θ(t) is 2.17 against the nominal control's 2.03 (issue-3 report, helper E); "
+                   "remove this mark when it passes")
 def test_mcp_robust_solve_succeeds():
     pr = biped3.SYSTEM.problem("single", nodes=15)
     nom = make_solver("nominal", certify=False).build(pr).solve(X0S[0])
-    sol = make_solver("mcp", certify=False, max_iter=1000).build(pr).solve(X0S[0], warm_start=nom)
+    sol = make_solver("mcp", certify=False).build(pr).solve(X0S[0], warm_start=nom)
     assert sol.status == "optimal", sol.message
     # max over (w, θ) of J(u, ·) ≥ J(u, w = 0, θ) ≥ 0: a negative robust cost cannot be a maximum.
     assert sol.cost >= 0.0, sol.cost
     assert resimulate_pin(pr, sol)[2] < 1e-3
+    assert np.abs(sol.u).max() <= 500 + 1e-6
+    certify(pr, sol)
+    certify(pr, nom)
+    assert sol.worst_case_cost < nom.worst_case_cost, (sol.worst_case_cost, nom.worst_case_cost)
+    assert abs(sol.gap) < 0.05, (sol.cost, sol.worst_case_cost)
