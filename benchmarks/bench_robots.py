@@ -1,7 +1,7 @@
 """Robot section of the optimiser benchmark (issue 3): biped3 and kr5 solve times.
 
     .venv/bin/python benchmarks/bench_robots.py [--cases biped3:single:nominal,...] [--repeats 3]
-        [--nodes 30] [--certify] [--max-iter 500] [--json out.json]
+        [--nodes 30] [--certify] [--max-iter 500] [--solver-options JSON] [--json out.json]
 
 Each case builds its solver once and solves from ``repeats`` fixed initial states in the
 problem's domain; it prints median solve time (IPOPT only), iterations, status counts,
@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -40,22 +42,23 @@ def initial_states(problem, n: int) -> list[np.ndarray]:
     return out
 
 
-def run_case(system: str, variant: str, solver_name: str, nodes: int, repeats: int, certify: bool, max_iter: int) -> dict:
+def run_case(system: str, variant: str, solver_name: str, nodes: int, repeats: int, certify: bool, max_iter: int,
+             options: dict | None = None) -> dict:
     pr = SYSTEMS[system].problem(variant, nodes=nodes)
     t0 = time.perf_counter()
-    solver = make_solver(solver_name, certify=certify, max_iter=max_iter).build(pr)
+    solver = make_solver(solver_name, certify=certify, max_iter=max_iter, **(options or {})).build(pr)
     build = time.perf_counter() - t0
     rows = []
     for x0 in initial_states(pr, repeats):
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         sol = solver.solve(x0)
-        wall = time.perf_counter() - t1
-        rows.append({"status": sol.status, "ipopt_s": sol.solve_time_s, "wall_s": wall, "iterations": sol.iterations,
+        wall, cpu = time.perf_counter() - t1, time.process_time() - c1
+        rows.append({"status": sol.status, "ipopt_s": sol.solve_time_s, "wall_s": wall, "cpu_s": cpu, "iterations": sol.iterations,
                      "cost": sol.cost, "gap": sol.gap, "pin_defect": pin_defect(pr, sol) if sol.success else float("nan"),
                      "message": sol.message})
     med = lambda k: float(np.median([r[k] for r in rows]))  # noqa: E731
     return {"case": f"{system}:{variant}:{solver_name}", "states": sum(m.nx for m in pr.models), "nodes": nodes,
-            "build_s": build, "median_ipopt_s": med("ipopt_s"), "median_wall_s": med("wall_s"),
+            "build_s": build, "median_ipopt_s": med("ipopt_s"), "median_wall_s": med("wall_s"), "median_cpu_s": med("cpu_s"), "options": options or {},
             "median_iterations": med("iterations"), "statuses": [r["status"] for r in rows],
             "median_gap": med("gap"), "max_pin_defect": float(np.nanmax([r["pin_defect"] for r in rows])) if any(
                 r["status"] != "failed" for r in rows) else float("nan"), "runs": rows}
@@ -68,20 +71,33 @@ def main() -> None:
     ap.add_argument("--nodes", type=int, default=30)
     ap.add_argument("--max-iter", type=int, default=500)
     ap.add_argument("--certify", action="store_true")
-    ap.add_argument("--json", default=None)
+    ap.add_argument("--solver-options", default="{}", metavar="JSON",
+                    help='extra solver options for every case, e.g. \'{"theta_mode": "nodes"}\'')
+    ap.add_argument("--json", default=str(Path(__file__).resolve().parent / "results" / "bench_robots.json"))
     a = ap.parse_args()
+    try:
+        options = json.loads(a.solver_options)
+        if not isinstance(options, dict):
+            raise ValueError("not an object")
+    except ValueError as exc:
+        raise SystemExit(f"--solver-options: expected a JSON object, got {a.solver_options!r} ({exc})") from None
     results = []
-    print(f"{'case':32s} {'nx':>3s} {'N':>3s} {'build':>7s} {'ipopt':>8s} {'wall':>8s} {'iter':>5s} {'gap':>9s} {'defect':>9s} statuses")
+    print(f"load average {os.getloadavg()[0]:.1f}; wall and ipopt times inflate with load, cpu less so")
+    print(f"{'case':32s} {'nx':>3s} {'N':>3s} {'build':>7s} {'ipopt':>8s} {'wall':>8s} {'cpu':>8s} {'iter':>5s} {'gap':>9s} {'defect':>9s} statuses")
     for case in a.cases.split(","):
-        system, variant, solver = case.split(":")
-        r = run_case(system, variant, solver, a.nodes, a.repeats, a.certify, a.max_iter)
+        try:
+            system, variant, solver = case.split(":")
+        except ValueError:
+            raise SystemExit(f"--cases: expected system:variant:solver, got {case!r}") from None
+        r = run_case(system, variant, solver, a.nodes, a.repeats, a.certify, a.max_iter, options)
         results.append(r)
         print(f"{r['case']:32s} {r['states']:3d} {r['nodes']:3d} {r['build_s']:7.2f} {r['median_ipopt_s']:8.3f} "
-              f"{r['median_wall_s']:8.3f} {r['median_iterations']:5.0f} {r['median_gap']:9.3g} {r['max_pin_defect']:9.2g} "
-              f"{','.join(r['statuses'])}", flush=True)
-    if a.json:
-        with open(a.json, "w") as fh:
-            json.dump(results, fh, indent=1, default=float)
+              f"{r['median_wall_s']:8.3f} {r['median_cpu_s']:8.3f} {r['median_iterations']:5.0f} {r['median_gap']:9.3g} "
+              f"{r['max_pin_defect']:9.2g} {','.join(r['statuses'])}", flush=True)
+    Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+    with open(a.json, "w") as fh:
+        json.dump(results, fh, indent=1, default=float)
+    print(f"wrote {a.json}")
 
 
 if __name__ == "__main__":
