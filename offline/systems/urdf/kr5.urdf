@@ -29,7 +29,19 @@
     link1 solid cylinder r 0.12 m, h 0.335 m (axis z); link2 box 0.27 x 0.12 x 0.12 m;
     link3 cube 0.15 m; link4 cylinder r 0.06 m, L 0.195 m (axis x);
     link5 cylinder r 0.05 m, L 0.08 m (axis x); link6 disc r 0.04 m, t 0.02 m (axis x).
+  Centres of mass (estimates): about the middle of each link's span in its joint frame
+    (link1 0.03 m forward, 0.20 m up the column; link2 half the upper arm, 0.135 m; link3 between the
+    elbow axis and the A4 housing, (0.06, 0, 0.06); link4 0.10 m along the forearm; link5 0.04 m and
+    link6 0.01 m along the wrist axis). The fixed base's inertia (0.30, 0.30, 0.40 kg m2) is a guess
+    and does not enter the dynamics (Pinocchio merges the base into the world).
   The 5 kg payload is not included (add it as a mass offset on link6 through theta).
+
+  Not expressible in URDF, set in offline/systems/kr5.py (ARMATURE): reflected motor-rotor inertia
+    added to the diagonal of M, 0.4, 0.4, 0.2, 0.05, 0.05, 0.03 kg m2 for A1..A6, an estimate from
+    rotor inertias of 0.05-0.3e-4 kg m2 through gear ratios of about 80-120 (J_rotor * ratio^2).
+    Without it the wrist (link6 I_xx = 0.0016 kg m2) makes the dynamics needlessly stiff.
+  Checked numbers (tests/offline/test_kr5.py): moving masses plus base sum to 127 kg; the stretched
+    horizontal reach of the wrist centre is 0.64 m; the limits equal Table 6.3.
 -->
 <robot name="kr5">
   <link name="base_link">
