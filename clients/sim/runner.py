@@ -131,15 +131,14 @@ def build_true_system(scenario: Scenario, ctx: Context | None = None) -> TrueSys
 
 
 def worst_case_key(scenario: Scenario, ctx: Context) -> tuple[str, dict]:
-    """Cache key of a scenario's worst-case solve: hash of (problem spec, solver spec, x0)."""
+    """Cache key of a scenario's worst-case solve: hash of (problem spec, solver kind and the
+    options the scenario declares, x0). The solver's own defaults are not part of it, so a
+    stored disturbance survives solver changes that keep the declared options' meaning."""
     import hashlib
 
-    from offline.solvers import make_solver
-
     spec = scenario.disturbance if scenario.disturbance.kind == "worst_case" else scenario.theta
-    solver = make_solver(spec.solver, **{"certify": False, **spec.solver_options})
-    payload = {"problem": ctx.problem(scenario).spec.canonical_json(), "solver": solver.canonical(),
-               "x0": [float(v) for v in scenario.x0]}
+    payload = {"problem": ctx.problem(scenario).spec.canonical_json(), "solver": spec.solver,
+               "options": {"certify": False, **spec.solver_options}, "x0": [float(v) for v in scenario.x0]}
     digest = hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
     return f"{scenario.system}-{digest}", payload
 
