@@ -300,22 +300,93 @@ def with_input_delay(model: Model, delay: float, order: int = 3, name: str | Non
     )
 
 
-def with_robot_input_filter(model: Model, cutoff_hz: float, zeta: float = 1.0, name: str | None = None) -> Model:
-    """:func:`offline.augment.with_input_filter`, plus the Pinocchio twin of its right-hand side."""
-    base = with_input_filter(model, cutoff_hz, zeta, name)
-    if not (isinstance(model, RobotModel) and model.numeric is not None):
-        return base
+def with_robot_input_filter(model: Model, cutoff_hz: float, zeta: float = 1.0, name: str | None = None,
+                            hold_gravity: bool = False) -> Model:
+    """:func:`offline.augment.with_input_filter`, plus the Pinocchio twin of its right-hand side.
+
+    The filter states start at zero, as if the plant had seen u = 0 before t₀. For an arm
+    under gravity that start is a free fall: with ``hold_gravity`` the filter instead acts on
+    the deviation of u from the gravity torque, u_applied = G(q) + LPF(u − G(q)) (in input
+    coordinates, with θ's gravity or inertial offsets), so at t₀ the actuator holds the arm
+    (u_applied = G(q₀), as a filter at rest under its holding torque would) and at steady
+    state u_applied = u. It differs from the plain filter LPF(u) only by the high-pass part
+    G(q) − LPF(G(q)), which is small while the joints move slower than the cutoff.
+    Needs the un-augmented robot model from :func:`robot_model`.
+    """
+    if not hold_gravity:
+        base = with_input_filter(model, cutoff_hz, zeta, name)
+        if not (isinstance(model, RobotModel) and model.numeric is not None):
+            return base
+    else:
+        rm = _as_robot(model, "with_robot_input_filter(hold_gravity=True)")
+        if rm.robot is None:
+            raise SpecError("model: hold_gravity needs the un-augmented robot model (apply it before other augmentations)")
+        base = _gravity_held_filter(rm, cutoff_hz, zeta, name)
     a, b, c = lowpass_matrices(cutoff_hz, zeta)
     nx, inner = model.nx, model.numeric
     nu = int(model.f.size1_in(1))
+    gravity_u = _PinGravity(model.robot) if hold_gravity else None
 
     def numeric(xx, uu, ww, th, t_=0.0):
         xx = np.asarray(xx, float).ravel()
+        uu = np.asarray(uu, float).ravel()
         xi = xx[nx:].reshape(2, nu, order="F")
-        return np.concatenate([inner(xx[:nx], c @ xi, ww, th, t_),
-                               (a @ xi + np.outer(b, np.asarray(uu, float).ravel())).ravel(order="F")])
+        g = gravity_u(xx[:nx], th) if gravity_u is not None else 0.0
+        return np.concatenate([inner(xx[:nx], g + c @ xi, ww, th, t_), (a @ xi + np.outer(b, uu - g)).ravel(order="F")])
 
     return RobotModel(**{f: getattr(base, f) for f in Model.__dataclass_fields__}, numeric=numeric)
+
+
+def _input_gravity(desc: RobotDescription, x, th):
+    """G(q) in the model's input coordinates (least squares through ``input_map``), CasADi."""
+    dyn = desc.dynamics
+    n = dyn.nv
+    qj = ca.mtimes(ca.DM(np.asarray(desc.coords, float)), x[:n])
+    vals, _ = _substitutions(dyn, desc.theta, th)
+    return ca.mtimes(ca.DM(np.linalg.pinv(np.asarray(desc.input_map, float))), dyn.generalized_gravity(qj, vals))
+
+
+class _PinGravity:
+    """The same input-coordinate gravity torque from ``pinocchio.computeGeneralizedGravity``."""
+
+    def __init__(self, desc: RobotDescription) -> None:
+        self.rhs = _PinRHS(desc)
+        self.Einv = np.linalg.pinv(np.asarray(desc.input_map, float))
+
+    def __call__(self, x, theta) -> np.ndarray:
+        r = self.rhs
+        n = r.desc.dynamics.nv
+        model, data, _ = r._model(np.asarray(theta, float).ravel()[: r.desc.ntheta])
+        return self.Einv @ r.pin.computeGeneralizedGravity(model, data, r.T @ np.asarray(x, float).ravel()[:n])
+
+
+def _gravity_held_filter(model: RobotModel, cutoff_hz: float, zeta: float, name: str | None) -> Model:
+    a, b, c = lowpass_matrices(cutoff_hz, zeta)
+    desc = model.robot
+    nu = int(model.f.size1_in(1))
+    nx = model.nx
+    x = ca.SX.sym("x", nx + 2 * nu)
+    u = ca.SX.sym("u", nu)
+    w = ca.SX.sym("w", model.f.size1_in(2))
+    th = ca.SX.sym("theta", model.f.size1_in(3))
+    t = ca.SX.sym("t")
+    xp, xi = x[:nx], ca.reshape(x[nx:], 2, nu)
+    g = _input_gravity(desc, xp, th)
+    applied = g + ca.mtimes(ca.DM(c).T, xi).T
+    xidot = ca.mtimes(ca.DM(a), xi) + ca.mtimes(ca.DM(b), (u - g).T)
+    xdot = ca.vertcat(model.f(xp, applied, w, th, t), ca.reshape(xidot, 2 * nu, 1))
+    f = ca.Function("f", [x, u, w, th, t], [xdot], ["x", "u", "w", "theta", "t"], ["xdot"])
+    xh = ca.SX.sym("x", nx + 2 * nu)
+    h = ca.Function("h", [xh], [model.h(xh[:nx])], ["x"], ["z"])
+    p = np.zeros((nx + 2 * nu, nx + 2 * nu))
+    p[:nx, :nx] = model.P
+    big = np.full(2 * nu, np.inf)
+    return Model(
+        name=name or f"{model.name}+lowpass{cutoff_hz:g}Hz(gravity held)", f=f, h=h,
+        state_names=model.state_names + tuple(f"filt{j}_{k}" for j in range(nu) for k in ("y", "ydot")),
+        x_lb=np.concatenate([model.x_lb, -big]), x_ub=np.concatenate([model.x_ub, big]), P=p,
+        lift=np.vstack([model.lift, np.zeros((2 * nu, model.lift.shape[1]))]), uses_theta=model.uses_theta,
+    )
 
 
 def with_parameter_signal(model: Model, signals: Sequence[Callable] | Callable, name: str) -> Model:

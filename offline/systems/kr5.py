@@ -29,7 +29,13 @@ the URDF's estimated efforts; |w| ≤ 5 % of those. Uncertainty θ (variant depe
 * ``single``/``attractor``/``mm_filter`` — mass-matrix scale, M → (1 + θ)M, θ ∈ [−0.2, 0.2];
 * ``gravity`` — gravity mismatch, g → (1 + θ)g, θ ∈ [0, 2] (1–3 g, Fig. 6.11c–d).
 ``mm_filter`` adds a copy with a 10 Hz 2nd-order low-pass on all six inputs
-(13 + 25 = 38 states; the thesis's 36 plus one clock per model).
+(13 + 25 = 38 states; the thesis's 36 plus one clock per model). With
+``options.filter_hold = 1`` (default) the filter acts on the deviation from the gravity
+torque (:func:`offline.augment_robot.with_robot_input_filter`, ``hold_gravity``), so the
+filtered arm starts held; with 0 it starts at zero torque and falls: the single-model
+optimal control (N = 11 × 3) fed through such a filter left the end effector 0.43 m off
+the circle within the 1 s horizon, and the two-model nominal solve did not converge in
+500 iterations (N = 11 × 3, cost still 67).
 
 Cost weights: Q = 10⁴ m⁻² per axis (a 1 cm error weighs 1), R = 10⁻⁵ (100 N·m weighs
 0.1), γ = 0.05. Horizon 1 s, 30 LGL nodes. Domain of initial states: the clock over
@@ -63,7 +69,7 @@ Q_HIGH = np.array([170, 45, 165, 190, 120, 358]) * DEG
 V_MAX = np.array([375, 300, 375, 410, 410, 660]) * DEG
 TORQUE_MAX = np.array([300.0, 400.0, 200.0, 50.0, 50.0, 30.0])
 DEFAULT_OPTIONS = {"ref_scale": 0.25, "ref_cx": 0.45, "ref_cy": 0.0, "ref_cz": 0.45, "kp": 5.0,
-                   "cutoff_hz": 10.0, "zeta": 1.0}
+                   "cutoff_hz": 10.0, "zeta": 1.0, "filter_hold": 1.0}
 Q_SEED = np.array([0.0, -1.2, 1.2, 0.0, 0.0, 0.0])
 #: Reflected motor-rotor inertia per axis (kg·m²), an rtlib estimate: rotor inertias of
 #: 0.05–0.3·10⁻⁴ kg·m² through gear ratios of about 80–120. URDF cannot carry it; without it
@@ -176,7 +182,11 @@ def build(spec: ProblemSpec) -> RobustProblem:
     theta = (ParamOffset("gravity", 2, float(dynamics().gravity0[2])),) if spec.variant == "gravity" else (
         ParamOffset("mass_matrix"),)
     nom = nominal_model(o, attractor, theta)
-    extra = [with_robot_input_filter(nom, o["cutoff_hz"], o["zeta"])] if spec.variant == "mm_filter" else []
+    if o["filter_hold"] not in (0.0, 1.0):
+        raise SpecError(f"options.filter_hold: must be 0 (filter starts at zero torque) or 1 (starts holding "
+                        f"the gravity torque), got {o['filter_hold']}")
+    extra = [with_robot_input_filter(nom, o["cutoff_hz"], o["zeta"], hold_gravity=bool(o["filter_hold"]))
+             ] if spec.variant == "mm_filter" else []
     ms = multi_model(nom, extra, spec.aggregate)
     x_ref = reference_state(0.0, o)
     span = np.concatenate([np.full(6, 0.05), np.full(6, 0.2)])

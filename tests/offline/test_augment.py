@@ -173,3 +173,31 @@ def test_multi_model_checks_sizes_names_and_aggregate():
         multi_model(nom, [toy2d.nominal_model()])
     with pytest.raises(SpecError, match="aggregate: must be 'max' or 'sum'"):
         multi_model(nom, [], aggregate="mean")
+
+
+def test_gravity_held_filter_starts_holding_and_passes_u_at_steady_state():
+    from offline.systems import kr5
+
+    nom = kr5.nominal_model(theta=(ParamOffset("gravity", 2, -9.81),))  # g_z = −9.81(1 + θ)
+    m = with_robot_input_filter(nom, 10.0, 1.0, hold_gravity=True)
+    plain = with_robot_input_filter(nom, 10.0, 1.0)
+    x = np.concatenate([kr5.reference_state(0.5), np.zeros(12)])
+    x[6:12] = 0.0
+    zero = np.zeros(6)
+    # filter at rest (zero state): the held arm does not move, the plain-filter arm falls
+    assert np.abs(np.asarray(m.f(x, zero, zero, 0.3, 0)).ravel()[6:12]).max() < 1e-10
+    assert np.abs(np.asarray(plain.f(x, zero, zero, 0.3, 0)).ravel()[6:12]).max() > 1.0
+    # at the filter's steady state for input u (y = u − G, ẏ = 0) the arm receives u itself
+    u = np.array([5.0, 150.0, 60.0, 1.0, 2.0, 0.1])
+    g = kr5.dynamics().generalized_gravity(ca.DM(x[:6]), {"gravity": ca.DM([0, 0, -9.81 * 1.3])})
+    xs = x.copy()
+    xs[13::2] = u - np.asarray(g).ravel()
+    held = np.asarray(m.f(xs, u, zero, 0.3, 0)).ravel()
+    direct = np.asarray(nom.f(x[:13], u, zero, 0.3, 0)).ravel()
+    np.testing.assert_allclose(held[:13], direct, rtol=1e-9, atol=1e-9)
+    assert np.abs(held[13:]).max() < 1e-8
+    # the Pinocchio twin (re-simulation) agrees with the CasADi expression
+    xr = xs.copy()
+    xr[14::2] = np.linspace(-3, 3, 6)
+    np.testing.assert_allclose(m.numeric(xr, u, np.linspace(-1, 1, 6), [0.3], 0.2),
+                               np.asarray(m.f(xr, u, np.linspace(-1, 1, 6), 0.3, 0.2)).ravel(), rtol=1e-9, atol=1e-8)
