@@ -255,7 +255,7 @@ def write_markdown(path: Path, rows, work: Path, info, report, cfg, args, wall: 
         "",
         "Cost J = ½∫(‖h(x)‖²_Q + ‖u‖²_R)dt + ½x(T)ᵀPx(T) over the run (the controller's share of the "
         "thesis objective). Success (toy2d, scenario v2) = all states within ±5 and max|x(T)| ≤ 0.1; "
-        "(biped3) the solver's state bounds are never left and max|x(T)| ≤ 0.1. "
+        "biped3: see below. "
         f"toy2d runs last 10 s (multi-model runs {args.mm_duration:g} s), biped3 runs 3 s. "
         "p50/p99 = wall time of one controller call (one call per 10 ms control step; RHC replans every 0.1 s). "
         "Online toy2d controllers solve the library's own problem (same spec and solver).",
@@ -272,6 +272,8 @@ def write_markdown(path: Path, rows, work: Path, info, report, cfg, args, wall: 
            else "."),
         "",
     ]
+    if any(n.startswith("biped3") for n in by):
+        lines += biped3_findings(work, rows) + [""]
     for name, rs in by.items():
         lines += [f"## {name}", ""]
         wc = _worst_case_note(work / name)
@@ -341,7 +343,8 @@ def write_markdown(path: Path, rows, work: Path, info, report, cfg, args, wall: 
     missing = [s for s in ROBOT if s not in by and s not in kept and s not in (errors or {})]
     if missing:
         lines.append(f"- Not run in this report: {', '.join(missing)}.")
-    ran = {r.controller for r in rows} | {c for c in ("robust-rhc", "mm-filter-rhc") for t in kept.values() if f"| {c} |" in t}
+    ran = {r.controller for r in rows if r.scenario.startswith("biped3")} | {
+        c for c in ("robust-rhc", "mm-filter-rhc") for n, t in kept.items() if n.startswith("biped3") and f"| {c} |" in t}
     if "mm-filter-rhc" not in ran:
         lines.append("- biped3 `mm-filter-rhc` (the thesis's robust two-model RHC: exchange on the 18-state problem): "
                      "not run; one single-model (6-state) exchange solve took 12–14 min here (most of it compiling), so "
@@ -351,6 +354,59 @@ def write_markdown(path: Path, rows, work: Path, info, report, cfg, args, wall: 
         lines.append("- biped3 `robust-rhc` (online exchange): not run in this report.")
     lines += ["- kr5 S1–S3 (Table 6.4) and the Fig. 6.11 sweeps: see [results_kr5.md](results_kr5.md) (helper D).", ""]
     path.write_text("\n".join(lines))
+
+
+def biped3_findings(work: Path, rows=()) -> list[str]:
+    """What the biped3 tables say against Table 6.2, in words (numbers from the records)."""
+    import numpy as np
+
+    from clients.sim.runner import WORST_CASE_DIR
+
+    wmax = ""
+    for f in sorted(WORST_CASE_DIR.glob("biped3-*.json")):
+        w = np.asarray(json.loads(f.read_text())["w"], float)
+        wmax = ", ".join(f"{v:.2g}" for v in np.abs(w).max(axis=0))
+        break
+    mm = [f"{r.scenario.split('@')[0][-2:].upper()}: {r.failures} of {r.replans} failed, mean "
+          f"{r.solve_mean_s or float('nan'):.1f} s, {'not finished' if r.aborted else r.reason}"
+          for r in rows if r.controller == "mm-filter-nominal-rhc" and r.scenario.startswith("biped3")]
+    return [
+        "**biped3 against Table 6.2.** Where we agree: LQR fails S1 and nominal RHC stands in S1. Where we do "
+        "not: LQR and nominal RHC stand in S2, S3 and S4, where the thesis has LQR failing everywhere and nominal "
+        "RHC failing S3/S4. Why, as far as we can tell: (i) S2: with |u| ≤ 500 N·m the robot rides out the joint "
+        "disturbance A·sin(2πt) with both controllers up to A = 200 N·m (sweep below); the thesis gives no "
+        "amplitude. (ii) S3/S4: the open-loop worst case of our game is tiny — the stored exchange solve's "
+        f"max |w| per joint is {wmax or '?'} N·m — because the game charges γ²‖w‖² with γ = 5 and w in N·m "
+        "against Q = 100 on angles in rad, and one N·m moves a 90 kg robot's joints very little, so disturbance "
+        "energy does not pay for the adversary (γ must exceed the open-loop L2 gain, 2.0 for the 0.5 s horizon, "
+        "offline/systems/biped3.py, so it cannot be made much smaller); "
+        "the ±10 kg torso-mass variation and the 10 Hz input filter are then small perturbations for both "
+        "LQR and nominal RHC. The thesis's γ and disturbance size for S3 are not stated. (iii) The two-model design "
+        "solved without an adversary (`mm-filter-nominal-rhc`, our stand-in for multi-model RHC) is the *worst* "
+        "here: its 18-state solves are slow and often fail (" + "; ".join(mm) + "); a failed replan keeps "
+        "playing the last plan, or zero torque when there is none yet." + _robust_note(work),
+    ]
+
+
+def _robust_note(work: Path) -> str:
+    """(iv): what the online robust RHC runs did, with the solver options they used."""
+    import numpy as np
+
+    parts = []
+    for f in sorted(work.glob("biped3-s*/robust-rhc.json")):
+        d = json.loads(f.read_text())
+        m, st = d["metrics"], d["controller_stats"]
+        x, u = np.asarray(d["x"], float), np.asarray(d["u"], float)
+        parts.append(f"{d['scenario']['name'][-2:].upper()}: {st['replans']} replans, mean solve "
+                     f"{st['solve_time_mean_s'] or float('nan'):.0f} s ({st['statuses']}), "
+                     f"{'not finished' if m.get('aborted') else m['reason']} at t = {m['t_end']:.2f} s, "
+                     f"max |u| {np.abs(u).max():.0f} N·m, max |q̇| {np.abs(x[:, 3:]).max():.2f} rad/s, solver options "
+                     f"`{json.dumps(d['scenario']['controllers']['solver_options'])}`")
+    if not parts:
+        return ""
+    return (" (iv) Online robust RHC (`robust-rhc`, exchange) is far from real time on biped3: " + "; ".join(parts)
+            + ". Its coarse, uncertified plans swing the torques between the bounds, so the joints move faster "
+            "than under nominal RHC; whether it would stand for 3 s we could not afford to find out.")
 
 
 def fig55b_note() -> list[str]:
