@@ -19,7 +19,7 @@ import casadi as ca
 import numpy as np
 
 from offline.collocation import interpolate
-from offline.finegrid import FineGrid, FineModel, fine_models, simulate_cost, stage_controls
+from offline.finegrid import FineGrid, FineModel, auto_graph, fine_models, simulate_cost, stage_controls
 from offline.problem import RobustProblem
 from offline.solution import Solution, relative_gap
 
@@ -59,15 +59,28 @@ class BestResponse:
         Extra random starts besides w = 0 with θ at its nominal value and at each bound.
     max_iter:
         IPOPT iteration cap per start.
+    graph:
+        'sx' inlines every piece into one SX NLP (small models); 'mx' maps one piece
+        function over the grid (robots); 'auto' chooses by size (:func:`offline.finegrid.auto_graph`).
+    jit:
+        Compile the piece function and its derivatives to C (only with an 'mx' graph; gcc
+        -O0). ``None`` means False: compiling costs tens of seconds once per process.
     """
 
     def __init__(self, problem: RobustProblem, *, intervals: int = 150, substeps: int = 2,
-                 random_starts: int = 1, max_iter: int = 200, seed: int = 0) -> None:
+                 random_starts: int = 1, max_iter: int = 200, seed: int = 0, graph: str = "auto",
+                 jit: bool | None = None) -> None:
         if intervals < 150:
             raise ValueError(f"intervals: the certificate needs a fine grid of ≥ 150 pieces, got {intervals}")
+        if graph not in ("auto", "sx", "mx"):
+            raise ValueError(f"graph: allowed values are 'auto', 'sx', 'mx', got {graph!r}")
         self.problem = problem
         self.grid = FineGrid(problem.horizon, intervals, substeps)
-        self.fms = fine_models(problem, self.grid)
+        self.graph = auto_graph(problem, self.grid) if graph == "auto" else graph
+        if jit and self.graph == "sx":
+            raise ValueError("jit: compiled piece functions need graph='mx' (an SX graph inlines every piece)")
+        self.jit = bool(jit)
+        self.fms = fine_models(problem, self.grid, jit=self.jit)
         self.random_starts = random_starts
         self.max_iter = max_iter
         self.rng = np.random.default_rng(seed)
@@ -105,7 +118,7 @@ class BestResponse:
         xvec = ca.vertcat(*[ca.vec(d) for d in dec])
         params = ca.vertcat(x0, ca.vec(U), ca.vec(th_fixed))
         nlp = {"x": xvec, "p": params, "f": -J, "g": ca.vertcat(*g_eq)}
-        opts = dict(IPOPT_QUIET, **{"ipopt.max_iter": self.max_iter, "ipopt.tol": 1e-8, "expand": True})
+        opts = dict(IPOPT_QUIET, **{"ipopt.max_iter": self.max_iter, "ipopt.tol": 1e-8, "expand": self.graph == "sx"})
         solver = ca.nlpsol("best_response", "ipopt", nlp, opts)
         inf = np.inf
         lbx = [np.tile(self.w_lb[:, None], (1, M)).ravel(order="F")]
@@ -207,13 +220,14 @@ class BestResponse:
 
 
 def best_response_for(problem: RobustProblem, *, intervals: int = 150, substeps: int = 2,
-                      random_starts: int = 1) -> BestResponse:
+                      random_starts: int = 1, graph: str = "auto", jit: bool | None = None) -> BestResponse:
     """The problem's best-response workspace for these grid settings, built on first use
     and cached on the problem (one per distinct setting)."""
     cache = problem.extras.setdefault("_best_response", {})
-    key = (intervals, substeps, random_starts)
+    key = (intervals, substeps, random_starts, graph, jit)
     if key not in cache:
-        cache[key] = BestResponse(problem, intervals=intervals, substeps=substeps, random_starts=random_starts)
+        cache[key] = BestResponse(problem, intervals=intervals, substeps=substeps, random_starts=random_starts,
+                                  graph=graph, jit=jit)
     return cache[key]
 
 

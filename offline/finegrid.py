@@ -3,15 +3,23 @@
 The control is the LGL interpolant of the solution's node values; disturbance w and
 parameter θ are piecewise constant on ``intervals`` equal pieces of the horizon; each
 piece is integrated by ``substeps`` classical RK4 steps with the running cost as an
-extra state. Because the best response (:mod:`offline.certify`) and the exchange
-solver's scenarios use this same discretisation, the exchange certificate holds for
-the continuous-time problem with piecewise-constant (w, θ), not only at the nodes.
+extra state. The best response (:mod:`offline.certify`) always runs on a fine grid
+(≥ 150 pieces); the exchange solver's scenarios may use the same grid or a coarser one
+whose pieces are unions of fine pieces (see :mod:`offline.solvers.exchange`).
+
+Piece functions are expanded to SX (one flat instruction list per piece, whose
+derivatives are again SX functions) and may be compiled to C (``jit``): for robot
+dynamics the compiled piece and its derivatives run about ten times faster than the
+SX virtual machine (biped3, 150 pieces: Lagrangian Hessian 29 ms against 189 ms; the
+unexpanded MX piece took 302 ms).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+
+import shutil
 
 import casadi as ca
 import numpy as np
@@ -58,12 +66,24 @@ class FineGrid:
         return np.minimum((np.asarray(t) / self.dt).astype(int), self.intervals - 1)
 
 
-def interval_function(problem: RobustProblem, model: Model, grid: FineGrid) -> ca.Function:
+#: Compiler settings for ``jit`` piece functions: gcc through CasADi's shell importer.
+JIT_OPTIONS = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O0"], "verbose": False}}
+
+
+def jit_available() -> bool:
+    """Whether a C compiler for CasADi's shell importer is on the PATH."""
+    return shutil.which("gcc") is not None or shutil.which("cc") is not None
+
+
+def interval_function(problem: RobustProblem, model: Model, grid: FineGrid, jit: bool = False) -> ca.Function:
     """Φ(x, U_stage, w, θ, t0) -> (x_end, running cost) over one piece of the grid.
 
     ``U_stage`` stacks the control at the 2·substeps + 1 stage times column by column
-    (shape m·(2s+1) × 1).
+    (shape m·(2s+1) × 1). The result is an SX function; with ``jit`` it (and every
+    derivative CasADi later takes of it) is compiled to C.
     """
+    if jit and not jit_available():
+        raise RuntimeError("jit: no C compiler (gcc/cc) on the PATH; use jit=False")
     nx, m = model.nx, problem.nu
     p, q = problem.nw, problem.ntheta
     x = ca.MX.sym("x", nx)
@@ -96,7 +116,13 @@ def interval_function(problem: RobustProblem, model: Model, grid: FineGrid) -> c
         k4, l4 = rhs(xk + h * k3, uc, w, th, tj + h)
         xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         ck = ck + h / 6 * (l1 + 2 * l2 + 2 * l3 + l4)
-    return ca.Function("phi", [x, us, w, th, t0], [xk, ck], ["x", "U", "w", "theta", "t0"], ["xf", "cost"])
+    phi = ca.Function("phi", [x, us, w, th, t0], [xk, ck], ["x", "U", "w", "theta", "t0"], ["xf", "cost"]).expand()
+    if not jit:
+        return phi
+    # A fresh name per compiled function: CasADi's shell importer names files by function.
+    name = f"phi_{model.name}_{grid.intervals}x{grid.substeps}".replace(":", "_")
+    name = "".join(c if c.isalnum() or c == "_" else "_" for c in name)
+    return ca.Function(name, phi.sx_in(), phi.call(phi.sx_in()), phi.name_in(), phi.name_out(), JIT_OPTIONS)
 
 
 @dataclass
@@ -109,10 +135,10 @@ class FineModel:
     accum: ca.Function
 
 
-def fine_models(problem: RobustProblem, grid: FineGrid) -> list[FineModel]:
+def fine_models(problem: RobustProblem, grid: FineGrid, jit: bool = False) -> list[FineModel]:
     out = []
     for model in problem.models:
-        phi = interval_function(problem, model, grid)
+        phi = interval_function(problem, model, grid, jit)
         out.append(FineModel(model=model, phi=phi, mapped=phi.map(grid.intervals), accum=phi.mapaccum(grid.intervals)))
     return out
 
@@ -147,3 +173,15 @@ def simulate_cost(
         costs.append(float(run.full().sum()) + float(problem.terminal_cost(fm.model, xs[-1])))
         states.append(xs)
     return costs, states
+
+
+def auto_graph(problem: RobustProblem, grid: FineGrid) -> str:
+    """'sx' when a scenario inlined on ``grid`` stays below 200k instructions, else 'mx'.
+
+    Per scenario on the 150 × 2 grid, toy2d inlines about 3·10⁴ instructions and biped3
+    about 2.6·10⁵; a biped3 exchange solve on fully inlined SX graphs did not finish in
+    20 min, while a map of one piece function builds in seconds.
+    """
+    per_eval = sum(int(m.f.expand().n_instructions()) for m in problem.models)
+    inlined = per_eval * grid.intervals * grid.substeps * 4
+    return "sx" if inlined < 200_000 else "mx"

@@ -2,14 +2,43 @@
 
     min_u max_{(w, θ) ∈ S} agg_α J_α(u, w, θ)   (epigraph: min τ s.t. τ ≥ agg_α J_α(s) ∀ s ∈ S)
 
-S is a finite, growing set of concrete adversaries (piecewise-constant (w, θ) on the
-fine grid of :mod:`offline.finegrid`). Each round solves the epigraph NLP, computes the
-best response to its u on the same fine grid (:class:`offline.certify.BestResponse`),
-and adds it to S, until best response − τ ≤ tol·|best response|. Because the scenario
-costs and the best response use one discretisation, τ is a lower bound on the min-max
-value of that discretisation and the best response an upper bound on the control's
-worst case: a small gap certifies the control. The control itself is the LGL
-polynomial through its node values, bounded at every fine-grid stage time.
+S is a finite, growing set of concrete adversaries, piecewise constant in (w, θ) on the
+*scenario grid* (:mod:`offline.finegrid`). Each round solves the epigraph NLP, computes
+the best response to its u on the *fine grid* (≥ 150 pieces, :class:`offline.certify.BestResponse`),
+and adds it to S, until best response − τ ≤ tol·|best response|.
+
+What the two numbers mean:
+
+* The best response is the cost of a concrete admissible (w, θ) against the (saturated)
+  control on the fine grid: the control's worst case is at least this much, and equals
+  it when the multi-start finds the global maximum (it is a local search, so that is
+  not proven). The reported ``worst_case_cost`` is this number, whatever the scenario grid.
+* τ is the min over u of the max over S. With the default scenario grid equal to the
+  fine grid, S is a subset of the adversaries the best response searches and τ is a
+  lower bound on the min-max value of that discretisation, so a small gap certifies the
+  control. With a coarser scenario grid (``scenario_intervals``, each coarse piece a
+  union of fine pieces) S is still a subset of the fine adversaries, but τ is computed
+  with fewer RK4 steps: it bounds the min-max value of the coarse discretisation, and
+  the fine one only up to the RK4 difference between the grids. The solution reports
+  that difference for its worst scenario (``extras["integration_mismatch"]``). A best
+  response added to S is projected onto the coarse pieces (its mean over each piece).
+
+The control is the LGL polynomial through its node values, bounded at the nodes and at
+every stage time of the fine grid (the certificate saturates it in between).
+
+Where the time goes on biped3 (N = 15, measured on the shared 2-core machine, see
+``extras["timing"]``): with the unexpanded MX piece on the 150-piece grid, the exact
+Hessian of the Lagrangian took 65 % of the epigraph NLP's CPU and its Jacobian 25 %,
+MUMPS little. Expanding the piece to SX and compiling it (``jit``, gcc -O0) cuts the
+Hessian 4–10× but costs compile time once per process (about 30 s for the best
+response and 45 s for each of the first two epigraph NLPs on the loaded machine; -O1
+took 130 s for one Hessian); IPOPT's limited-memory Hessian did not converge the first
+epigraph NLP in 500 iterations. With 12 scenarios the epigraph NLP's CPU went mostly to
+IPOPT itself (25 of 31 s; functions 5.5 s). A coarse scenario grid did not reach the
+default gap: from x0 = (0.05, −0.05, 0.05, 0.3, −0.3, 0.2), 50 × 2 pieces stopped at the
+12-round cap with gap 2.5e-3, of which 1.6e-3 (absolute, J ≈ 0.806) is the RK4 difference
+between the grids; 30 × 2 pieces left a difference of 1.1e-2. Hence the defaults: the
+fine grid and no compilation; both are options.
 """
 
 from __future__ import annotations
@@ -19,9 +48,10 @@ from typing import Literal
 
 import casadi as ca
 import numpy as np
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from offline.certify import Scenario, best_response_for
+from offline.finegrid import FineGrid, auto_graph, fine_models, simulate_cost, stage_controls
 from offline.collocation import interpolate
 from offline.problem import RobustProblem
 from offline.resim import simulate
@@ -39,10 +69,37 @@ class Exchange(SolverSpec):
     substeps: int = Field(2, ge=1, le=20, description="RK4 steps per fine-grid piece.")
     graph: Literal["auto", "sx", "mx"] = Field(
         "auto",
-        description="Expression graph of the epigraph NLP: 'sx' inlines every piece (fastest for small models), "
-        "'mx' maps one piece function over the grid (far smaller graphs for robot dynamics); 'auto' picks "
-        "sx below 200k inlined dynamics instructions per scenario.",
+        description="Expression graph of the epigraph NLP and the best response: 'sx' inlines every piece "
+        "(fastest for small models), 'mx' maps one piece function over the grid (far smaller graphs for robot "
+        "dynamics); 'auto' picks sx below 200k inlined dynamics instructions per scenario on the fine grid.",
     )
+    scenario_intervals: int = Field(
+        0, ge=0, le=5000,
+        description="Pieces of the scenario grid of the epigraph NLP; must divide intervals. 0: the fine grid "
+        "(τ then bounds the fine-grid min-max value; see the module docstring for a coarser grid, e.g. 50).",
+    )
+    scenario_substeps: int = Field(0, ge=0, le=20, description="RK4 steps per scenario piece; 0: substeps.")
+    jit: bool = Field(
+        False,
+        description="Compile the piece functions and their derivatives to C with gcc -O0 (needs graph 'mx'): "
+        "4-10x faster Hessians, but compiling costs tens of seconds once per process.",
+    )
+    hessian: Literal["exact", "limited-memory"] = Field(
+        "exact", description="Hessian of the epigraph NLP: exact second derivatives or IPOPT's L-BFGS."
+    )
+    certify_extra_starts: int = Field(
+        3, ge=0, le=50,
+        description="The certificate's best response also starts from this many of the latest scenarios "
+        "(besides its deterministic and random starts).",
+    )
+
+    @field_validator("scenario_intervals")
+    @classmethod
+    def _divides(cls, v: int, info) -> int:
+        fine = info.data.get("intervals", 150)
+        if v and fine % v != 0:
+            raise ValueError(f"scenario_intervals: must divide intervals ({fine}), got {v}")
+        return v
 
     def build(self, problem: RobustProblem) -> "ExchangeSolver":
         return ExchangeSolver(self, problem)
@@ -54,34 +111,42 @@ class ExchangeSolver:
     def __init__(self, spec: Exchange, problem: RobustProblem) -> None:
         self.spec = spec
         self.problem = problem
+        t_build = time.perf_counter()
+        fine = FineGrid(problem.horizon, spec.intervals, spec.substeps)
+        self.graph = spec.graph if spec.graph != "auto" else auto_graph(problem, fine)
+        if spec.jit and self.graph == "sx":
+            raise ValueError("jit: compiled piece functions need graph='mx' (an SX graph inlines every piece)")
+        self.jit = bool(spec.jit)
         self.br = best_response_for(problem, intervals=spec.intervals, substeps=spec.substeps,
-                                    random_starts=spec.certify_starts)
+                                    random_starts=spec.certify_starts, graph=self.graph, jit=self.jit)
         self.grid = self.br.grid
+        # Scenario grid of the epigraph NLP: the fine grid itself, or coarse pieces that are
+        # unions of ``ratio`` fine pieces.
+        mc = spec.scenario_intervals or spec.intervals
+        sc_sub = spec.scenario_substeps or spec.substeps
+        if mc == spec.intervals and sc_sub == spec.substeps:
+            self.sgrid, self.sfms = self.grid, self.br.fms
+        else:
+            self.sgrid = FineGrid(problem.horizon, mc, sc_sub)
+            self.sfms = fine_models(problem, self.sgrid, jit=self.jit)
+        self.ratio = spec.intervals // mc
         lgl = problem.transcription
         self.t = lgl.times(problem.horizon)
-        self.L = lgl.interpolation(problem.horizon, self.grid.stage_times.ravel())  # (M·ns, N)
+        self.L = lgl.interpolation(problem.horizon, self.sgrid.stage_times.ravel())  # (Mc·ns, N)
+        self.L_fine = lgl.interpolation(problem.horizon, self.grid.stage_times.ravel())  # (M·ns, N)
         self._outer: dict[int, dict] = {}
-        self.graph = spec.graph if spec.graph != "auto" else self._auto_graph()
         self._sym = ca.SX if self.graph == "sx" else ca.MX
-        self._phi = [fm.phi.expand() if self.graph == "sx" else fm.phi for fm in self.br.fms]
-
-    def _auto_graph(self) -> str:
-        """SX for small dynamics. Per scenario, toy2d inlines about 3·10⁴ instructions and
-        biped3 about 2·10⁵. A biped3 exchange solve on SX graphs did not finish in
-        20 min; on MX it built in 13 s and ran 4 rounds in 55 s (N = 15)."""
-        per_eval = sum(int(m.f.expand().n_instructions()) for m in self.problem.models)
-        inlined = per_eval * self.grid.intervals * self.grid.substeps * 4
-        return "sx" if inlined < 200_000 else "mx"
+        self.build_time_s = time.perf_counter() - t_build
 
     # -- the epigraph NLP over k scenarios (built once per k, reused) -------------------
     def _outer_nlp(self, k: int) -> dict:
         if k in self._outer:
             return self._outer[k]
-        pr, g_ = self.problem, self.grid
+        t_build = time.perf_counter()
+        pr, g_ = self.problem, self.sgrid
         M, N, m = g_.intervals, len(self.t), pr.nu
-        # Pure SX: pieces inline, and the running cost is carried as shooting states C so
-        # that no constraint row touches every piece (a dense row made CasADi's derivative
-        # set-up ten times slower here).
+        # The running cost is carried as shooting states C so that no constraint row
+        # touches every piece (a dense row made CasADi's SX derivative set-up ten times slower).
         X = Layout("x", self._sym)
         u_lo, u_hi = pr.bounds("u")
         U = X.add("U", m, N, u_lo, u_hi)
@@ -97,77 +162,135 @@ class ExchangeSolver:
         g.append(tie)
         lbg.append(np.zeros(tie.size1()))
         ubg.append(np.zeros(tie.size1()))
+        rows, nrow = [], tie.size1()  # row of each epigraph constraint τ ≥ J, per scenario
+        if g_ is not self.grid:
+            # On a coarse scenario grid, also bound u at the fine grid's stage times (linear
+            # rows): otherwise the polynomial can leave its bounds between coarse stage times,
+            # where the certificate saturates it and its cost departs from the scenario cost.
+            fine_u = ca.vec(ca.mtimes(U, ca.DM(self.L_fine).T))
+            g.append(fine_u)
+            n_f = self.L_fine.shape[0]
+            lbg.append(np.tile(u_lo, n_f))
+            ubg.append(np.tile(u_hi, n_f))
+            nrow += fine_u.size1()
         for s in range(k):
             W = P.add(f"W{s}", pr.nw, M)
             TH = P.add(f"TH{s}", pr.ntheta, M)
             costs = []
-            for a, fm in enumerate(self.br.fms):
+            for a, fm in enumerate(self.sfms):
                 Z = X.add(f"Z{s}_{a}", fm.model.nx, M, fm.model.x_lb, fm.model.x_ub)
                 C = X.add(f"C{s}_{a}", 1, M)
                 xa0 = ca.mtimes(ca.DM(fm.model.lift), x0)
-                xf, run = self._phi[a].map(M)(ca.horzcat(xa0, Z[:, :-1]), ust, W, TH, T0)
+                xf, run = fm.phi.map(M)(ca.horzcat(xa0, Z[:, :-1]), ust, W, TH, T0)
                 shoot = ca.vertcat(ca.vec(xf - Z), ca.vec(ca.horzcat(self._sym(1, 1), C[:, :-1]) + run - C))
                 g.append(shoot)
                 lbg.append(np.zeros(shoot.size1()))
                 ubg.append(np.zeros(shoot.size1()))
+                nrow += shoot.size1()
                 costs.append(C[0, -1] + pr.terminal_cost(fm.model, Z[:, -1]))
             bounds = [sum(costs)] if pr.spec.aggregate == "sum" else costs
+            mine = []
             for c in bounds:
                 g.append(tau - c)
                 lbg.append(np.zeros(1))
                 ubg.append(np.full(1, np.inf))
+                mine.append(nrow)
+                nrow += 1
+            rows.append(mine)
         nlp = {"x": X.vec(), "p": P.vec(), "f": tau, "g": ca.vertcat(*g)}
-        solver = ca.nlpsol(f"exchange{k}", "ipopt", nlp, ipopt_options(self.spec))
-        built = {"solver": solver, "X": X, "P": P, "nlp": nlp, "lbg": np.concatenate(lbg), "ubg": np.concatenate(ubg)}
+        extra = {"ipopt.hessian_approximation": self.spec.hessian}
+        solver = ca.nlpsol(f"exchange{k}", "ipopt", nlp, ipopt_options(self.spec, extra))
+        built = {"solver": solver, "X": X, "P": P, "nlp": nlp, "lbg": np.concatenate(lbg), "ubg": np.concatenate(ubg),
+                 "rows": rows}
         self._outer[k] = built
+        self._timing["build_s"] += time.perf_counter() - t_build
         return built
 
-    # -- helpers ----------------------------------------------------------------------------
+    # -- scenarios on the two grids ------------------------------------------------------
+    def _project(self, sc: Scenario) -> Scenario:
+        """Fine-grid scenario → scenario grid: the mean over each coarse piece (the L2
+        projection onto piecewise constants; a mean of admissible values is admissible)."""
+        if self.ratio == 1:
+            return sc
+        mc, r = self.sgrid.intervals, self.ratio
+        return Scenario(sc.w.reshape(mc, r, -1).mean(axis=1), sc.theta.reshape(mc, r, -1).mean(axis=1))
+
+    def _refine(self, sc: Scenario) -> Scenario:
+        """Scenario grid → fine grid (each coarse value repeated on its fine pieces)."""
+        if self.ratio == 1:
+            return sc
+        return Scenario(np.repeat(sc.w, self.ratio, axis=0), np.repeat(sc.theta, self.ratio, axis=0))
+
     def _nominal_scenario(self) -> Scenario:
-        M = self.grid.intervals
+        M = self.sgrid.intervals
         w0 = np.clip(np.zeros((M, self.problem.nw)), *self.problem.bounds("w"))
         return Scenario(w0, np.tile(self.problem.theta_nominal, (M, 1)))
 
     def _scenario_from_nodes(self, sol: Solution) -> Scenario:
-        """A warm start's node (w, θ) held piecewise constant on the fine grid."""
-        mid = self.grid.starts + self.grid.dt / 2
+        """A warm start's node (w, θ) held piecewise constant on the scenario grid."""
+        mid = self.sgrid.starts + self.sgrid.dt / 2
         w = np.clip(interpolate(sol.t, sol.w, mid), *self.problem.bounds("w"))
         th = np.clip(interpolate(sol.t, sol.theta, mid), *self.problem.bounds("theta"))
         return Scenario(w, th)
+
+    def _stage_controls(self, U: np.ndarray) -> np.ndarray:
+        """Scenario-grid stage controls of node values U (m × N), clipped to the bounds."""
+        lo, hi = self.problem.bounds("u")
+        us = stage_controls(self.t, U.T, self.sgrid, interpolate)
+        n = self.sgrid.n_stage
+        return np.clip(us, np.tile(lo, n)[:, None], np.tile(hi, n)[:, None])
 
     def _guess(self, built, U, tau, scenarios, x0, prev: dict | None = None) -> np.ndarray:
         """Initial point: the previous round's solution where it has the block (same U,
         so its scenario states stand), a forward simulation for each new scenario."""
         vals = dict(prev or {})
         vals.update({"U": U, "tau": np.array([[tau]])})
-        ust = vals.setdefault("US", self.br.controls(self.t, U.T))
+        ust = vals.setdefault("US", self._stage_controls(U))
         for s, sc in enumerate(scenarios):
             if f"Z{s}_0" in vals:
                 continue
-            _, _, states = self.br.evaluate(x0, ust, sc)
+            _, states = simulate_cost(self.problem, self.sfms, self.sgrid, x0, ust, sc.w, sc.theta)
             for a, xs in enumerate(states):
                 vals[f"Z{s}_{a}"] = xs[1:].T
-                vals[f"C{s}_{a}"] = self._running_costs(a, xs, ust, sc)
+                _, run = self.sfms[a].mapped(xs[:-1].T, ust, sc.w.T, sc.theta.T, self.sgrid.starts[None, :])
+                vals[f"C{s}_{a}"] = np.cumsum(run.full(), axis=1)
         return np.clip(built["X"].pack(vals), built["X"].lb, built["X"].ub)
 
-    def _running_costs(self, a: int, xs: np.ndarray, ust: np.ndarray, sc: Scenario) -> np.ndarray:
-        """Cumulative running cost along a simulated trajectory (initial guess for C)."""
-        _, run = self.br.fms[a].mapped(xs[:-1].T, ust, sc.w.T, sc.theta.T, self.grid.starts[None, :])
-        return np.cumsum(run.full(), axis=1)
+    def _epigraph(self, built, args) -> tuple[dict, dict]:
+        t0 = time.perf_counter()
+        res, stats, _ = run_ipopt(built["solver"], **args)
+        tm = self._timing
+        tm["epigraph_s"] += time.perf_counter() - t0
+        tm["epigraph_iterations"] += int(stats.get("iter_count", 0))
+        for key in ("nlp_hess_l", "nlp_jac_g", "nlp_g", "nlp_f", "nlp_grad_f"):
+            tm["epigraph_fun_s"] += float(stats.get(f"t_wall_{key}", 0.0))
+        tm["epigraph_ipopt_s"] += float(stats.get("t_wall_total", 0.0))
+        return res, stats
+
+    def _best_response(self, x0, U, starts: list[Scenario], full: bool):
+        t0 = time.perf_counter()
+        best = self.br.solve(x0, self.t, U.T, extra_starts=starts, full=full)
+        self._timing["best_response_s"] += time.perf_counter() - t0
+        self._timing["best_response_iterations"] += best.iterations
+        return best
 
     # -- solve --------------------------------------------------------------------------------
     def solve(self, x0, warm_start: Solution | None = None, sensitivity: bool = False) -> Solution:
         pr = self.problem
         x0 = pr.check_x0(x0)
         t_start = time.perf_counter()
-        scenarios = [self._nominal_scenario()]
+        self._timing = dict.fromkeys(("build_s", "epigraph_s", "epigraph_ipopt_s", "epigraph_fun_s",
+                                      "best_response_s", "epigraph_iterations", "best_response_iterations"), 0.0)
+        scenarios = [self._nominal_scenario()]  # on the scenario grid
+        found: list[Scenario] = []  # best responses, on the fine grid (starts for later best responses)
         if warm_start is not None and warm_start.success:
             U = interpolate(warm_start.t, warm_start.u, self.t).T
             scenarios.append(self._scenario_from_nodes(warm_start))
+            found.append(self._refine(scenarios[-1]))
         else:
             U = np.zeros((pr.nu, len(self.t)))
         tau = 0.0
-        iters, br_iters, rounds = 0, 0, 0
+        iters, rounds = 0, 0
         status, message, best = "failed", "", None
         res = args = built = prev = None
         for rounds in range(1, self.spec.max_rounds + 1):
@@ -180,7 +303,7 @@ class ExchangeSolver:
                 "x0": self._guess(built, U, tau, scenarios, x0, prev), "p": built["P"].pack(pvals),
                 "lbx": built["X"].lb, "ubx": built["X"].ub, "lbg": built["lbg"], "ubg": built["ubg"],
             }
-            res, stats, _ = run_ipopt(built["solver"], **args)
+            res, stats = self._epigraph(built, args)
             iters += int(stats.get("iter_count", 0))
             if not succeeded(stats) or not np.all(np.isfinite(res["x"])):
                 message = f"epigraph NLP failed in round {rounds}: {stats.get('return_status')}"
@@ -188,18 +311,18 @@ class ExchangeSolver:
                 break
             v = prev = built["X"].unpack(res["x"])
             U, tau = v["U"], float(v["tau"][0, 0])
-            # Screen cheaply from the known scenarios; certify only with the full multi-start.
-            best = self.br.solve(x0, self.t, U.T, extra_starts=scenarios[-1:], full=False)
-            br_iters += best.iterations
+            # Screen cheaply from the latest scenario; certify only with the full multi-start.
+            best = self._best_response(x0, U, found[-1:], full=False)
             gap = relative_gap(best.cost, tau)
             if gap <= self.spec.gap_tol:
-                best = self.br.solve(x0, self.t, U.T, extra_starts=scenarios[1:], full=True)
-                br_iters += best.iterations
+                n_extra = self.spec.certify_extra_starts
+                best = self._best_response(x0, U, found[-n_extra:] if n_extra else [], full=True)
                 gap = relative_gap(best.cost, tau)
             if gap <= self.spec.gap_tol:
                 status, message = "certified", f"certified in {rounds} rounds (gap {gap:.2e})"
                 break
-            scenarios.append(best.scenario)
+            found.append(best.scenario)
+            scenarios.append(self._project(best.scenario))
             status, message = "not_certified", f"round cap {self.spec.max_rounds} reached (gap {gap:.2e})"
         elapsed = time.perf_counter() - t_start
         if status == "failed" or best is None:
@@ -210,10 +333,24 @@ class ExchangeSolver:
                 cost=float("nan"), status="failed", iterations=iters, solve_time_s=elapsed, message=message,
             )
         sol = self._solution(x0, U, tau, best, status, message, iters, elapsed)
-        sol.extras.update({"rounds": rounds, "best_response_iterations": br_iters, "scenarios": len(scenarios)})
+        sol.extras.update({"rounds": rounds, "best_response_iterations": int(self._timing["best_response_iterations"]),
+                           "scenarios": len(scenarios), "integration_mismatch": self._mismatch(x0, U, best.scenario),
+                           "timing": dict(self._timing), "graph": self.graph, "jit": self.jit,
+                           "scenario_grid": [self.sgrid.intervals, self.sgrid.substeps]})
         if sensitivity:
             sol.sensitivity = self._sensitivity(built, args, res, x0)
         return sol
+
+    def _mismatch(self, x0, U, fine: Scenario) -> float:
+        """|J_scenario-grid − J_fine| for the projected worst scenario under the final u:
+        how far τ's discretisation is from the certificate's (0 when the grids agree)."""
+        if self.sgrid is self.grid:
+            return 0.0
+        sc = self._project(fine)
+        j_coarse = self.problem.combine(
+            simulate_cost(self.problem, self.sfms, self.sgrid, x0, self._stage_controls(U), sc.w, sc.theta)[0])
+        j_fine = self.br.evaluate(x0, self.br.controls(self.t, U.T), self._refine(sc))[0]
+        return float(abs(j_coarse - j_fine))
 
     def _sensitivity(self, built: dict, args: dict, res: dict, x0: np.ndarray, eps: float = 1e-4) -> np.ndarray:
         """∂u/∂x₀ at the nodes for the final epigraph NLP with its scenarios held fixed, by

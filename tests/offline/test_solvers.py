@@ -203,7 +203,8 @@ def test_exchange_sensitivity_predicts_a_neighbouring_solution():
 def test_exchange_graph_kinds_agree():
     prob = get_system("toy2d").problem(nodes=10)
     sx = make_solver("exchange", graph="sx").build(prob)
-    mx = make_solver("exchange", graph="mx").build(prob)
+    # Same scenario grid for both ('mx' alone would pick a coarser one, see Exchange).
+    mx = make_solver("exchange", graph="mx", scenario_intervals=150).build(prob)
     assert make_solver("exchange").build(prob).graph == "sx"  # auto: toy2d is small
     a, b = sx.solve(X0), mx.solve(X0)
     assert a.status == b.status == "certified"
