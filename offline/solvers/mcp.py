@@ -70,9 +70,9 @@ class MCP(CollocatedSpec):
         "per value (the inner problem is then concave in its variables when γ exceeds the gain); 'nodes': θ free "
         "at every node with first-order conditions only (thesis §4.3 as written; its stationary points can be minima).",
     )
-    control_modes: int | None = Field(
-        None, ge=2, le=200,
-        description="Legendre modes of the control per interval (polynomial degree + 1); None: N // 2 + 1. "
+    control_modes: int = Field(
+        0, ge=0, le=200,
+        description="Legendre modes of the control per interval (polynomial degree + 1); 0: N // 2 + 1. "
         "With all N − 1 modes the square transcription allows, the biped's robust control used node-to-node "
         "patterns that the collocation does not resolve (re-simulation defect 1.1 at N = 30; 7e-5 with 16 modes).",
     )
@@ -145,7 +145,7 @@ class MCPSolver(CollocatedSolver):
         """
         lgl = self.problem.transcription
         N, K = lgl.nodes, lgl.intervals
-        keep = N // 2 + 1 if self.spec.control_modes is None else self.spec.control_modes
+        keep = self.spec.control_modes or N // 2 + 1
         keep = max(2, min(keep, N - 1))
         V = np.polynomial.legendre.legvander(np.array(lgl.tau, float), N - 1)
         top = np.linalg.inv(V)[keep:]
