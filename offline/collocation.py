@@ -189,14 +189,43 @@ def interpolation_matrix_mesh(nodes: int, intervals: int, horizon: float, t: np.
     return out
 
 
-def interpolate(node_times: np.ndarray, values: np.ndarray, t: np.ndarray, *, intervals: int = 1) -> np.ndarray:
+def mesh_intervals(node_times: np.ndarray) -> int | None:
+    """How many equal LGL intervals the mesh with these node times has (None: not an LGL mesh).
+
+    A mesh of k intervals with N nodes each has k·(N − 1) + 1 distinct times; each
+    divisor k of (len − 1) gives one candidate layout, and the times tell them apart.
+    """
+    t = np.asarray(node_times, dtype=float)
+    n = len(t)
+    span = float(t[-1] - t[0]) if n else 0.0
+    if n < 2 or not span > 0:
+        return None
+    scaled = (t - t[0]) / span
+    for k in range(1, n):
+        if (n - 1) % k or (n - 1) // k + 1 < 3:
+            continue
+        if np.allclose(scaled, LGL(nodes=(n - 1) // k + 1, intervals=k).times(1.0), rtol=0.0, atol=1e-9):
+            return k
+    return None
+
+
+def interpolate(node_times: np.ndarray, values: np.ndarray, t: np.ndarray, *, intervals: int | None = None) -> np.ndarray:
     """Evaluate node values (n_points × dim) at times ``t`` with the mesh interpolant.
 
-    ``node_times`` must be the times of an LGL mesh (as stored in a library); the
-    node count per interval is recovered from its length.
+    ``node_times`` are the times of an LGL mesh (as stored in a library); with
+    ``intervals=None`` the layout is read off the times (:func:`mesh_intervals`), and
+    times that are no LGL mesh (e.g. uniform plan samples) are interpolated piecewise
+    linearly. t outside the nodes' span is clipped to it.
     """
     node_times = np.asarray(node_times, dtype=float)
     values = np.asarray(values, dtype=float)
+    if intervals is None:
+        intervals = mesh_intervals(node_times)
+        if intervals is None:
+            tt = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), node_times[0], node_times[-1])
+            cols = values.reshape(len(node_times), -1)
+            out = np.stack([np.interp(tt, node_times, c) for c in cols.T], axis=-1)
+            return out.reshape((len(tt),) + values.shape[1:])
     nodes = (len(node_times) - 1) // intervals + 1
     horizon = float(node_times[-1] - node_times[0])
     tt = np.clip(np.atleast_1d(np.asarray(t, dtype=float)) - node_times[0], 0.0, horizon)

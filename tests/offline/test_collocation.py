@@ -5,7 +5,7 @@ import pytest
 from numpy.polynomial import legendre as L
 from numpy.polynomial import polynomial as P
 
-from offline.collocation import LGL, interpolate, lgl_nodes, lgl_weights, differentiation_matrix, interpolation_matrix
+from offline.collocation import LGL, interpolate, mesh_intervals, lgl_nodes, lgl_weights, differentiation_matrix, interpolation_matrix
 
 
 @pytest.mark.parametrize("n", [3, 5, 10, 30, 50])
@@ -70,3 +70,31 @@ def test_bad_settings_name_the_field():
         LGL(nodes=2)
     with pytest.raises(ValueError, match="intervals"):
         LGL(nodes=5, intervals=0)
+
+
+@pytest.mark.parametrize("nodes,intervals", [(5, 1), (11, 3), (7, 5), (30, 1)])
+def test_interpolate_reads_the_mesh_layout_off_the_times(nodes, intervals):
+    t = LGL(nodes=nodes, intervals=intervals).times(2.0) + 0.5
+    assert mesh_intervals(t) == intervals
+    v = np.column_stack([np.sin(3 * t), t**2])
+    tt = np.linspace(0.5, 2.5, 41)
+    exact = interpolate(t, v, tt, intervals=intervals)
+    np.testing.assert_array_equal(interpolate(t, v, tt), exact)
+    if intervals > 1:  # the one-interval reading of a mesh is far off
+        assert np.abs(interpolate(t, v, tt, intervals=1) - exact).max() > 1e-2
+
+
+def test_interpolate_non_lgl_times_is_piecewise_linear():
+    t = np.array([0.0, 0.1, 0.5, 0.6, 2.0])
+    assert mesh_intervals(t) is None
+    np.testing.assert_allclose(interpolate(t, 2 * t + 1, [0.3, 1.3, 5.0]), [1.6, 3.6, 5.0])
+
+
+def test_multi_interval_solution_resimulates_with_small_defect():
+    from offline.solvers import make_solver
+    from offline.systems import get_system
+
+    pr = get_system("toy2d").problem(nodes=8, intervals=3)
+    sol = make_solver("nominal", certify=False).build(pr).solve(np.array([1.0, 1.0]))
+    assert sol.success
+    assert sol.defect < 1e-3, sol.defect
