@@ -120,7 +120,8 @@ def plot_com_phase(records, path: Path, title: str = "") -> Path:
 
 
 def plot_scenario(records, out_dir: Path, stem: str, state_names=None) -> list[Path]:
-    """The standard set of figures for one scenario's runs (plus the COM phase plot for biped3)."""
+    """The standard set of figures for one scenario's runs (plus the COM phase plot for biped3 and the
+    end-effector path for kr5)."""
     out_dir = Path(out_dir)
     title = stem
     paths = [
@@ -130,6 +131,10 @@ def plot_scenario(records, out_dir: Path, stem: str, state_names=None) -> list[P
     ]
     if records and records[0].scenario.get("system") == "biped3":
         paths.append(plot_com_phase(records, out_dir / f"{stem}_com.png", title))
+    if records and records[0].scenario.get("system") == "kr5":
+        from clients.sim.kr5_scenarios import plot_ee_path
+
+        paths.append(plot_ee_path(records, out_dir / f"{stem}_ee_path.png", title))
     return paths
 
 
