@@ -33,11 +33,14 @@ def lowpass_matrices(cutoff_hz: float, zeta: float) -> tuple[np.ndarray, np.ndar
     return a, b, c
 
 
-def with_input_filter(model: Model, cutoff_hz: float, zeta: float = 1.0, name: str | None = None) -> Model:
+def with_input_filter(model: Model, cutoff_hz: float, zeta: float = 1.0, name: str | None = None,
+                      hold: Callable | None = None) -> Model:
     """The model driven through a 2nd-order low-pass filter on every control input.
 
     Two filter states per input are appended after the model's states; they start
-    at zero and carry no terminal weight.
+    at zero and carry no terminal weight. With ``hold(x, θ)`` (CasADi-traceable, one
+    value per input) the plant gets hold + LPF(u − hold): the filter acts on the
+    deviation from a held input, e.g. gravity compensation, so it starts held.
     """
     a, b, c = lowpass_matrices(cutoff_hz, zeta)
     nu = int(model.f.size1_in(1))
@@ -48,8 +51,9 @@ def with_input_filter(model: Model, cutoff_hz: float, zeta: float = 1.0, name: s
     th = ca.SX.sym("theta", model.f.size1_in(3))
     t = ca.SX.sym("t")
     xp, xi = x[:nx], ca.reshape(x[nx:], 2, nu)
-    uf = ca.mtimes(ca.DM(c).T, xi).T  # filtered inputs, nu × 1
-    xidot = ca.mtimes(ca.DM(a), xi) + ca.mtimes(ca.DM(b), u.T)
+    held = 0 if hold is None else hold(xp, th)
+    uf = held + ca.mtimes(ca.DM(c).T, xi).T  # filtered inputs, nu × 1
+    xidot = ca.mtimes(ca.DM(a), xi) + ca.mtimes(ca.DM(b), (u - held).T)
     xdot = ca.vertcat(model.f(xp, uf, w, th, t), ca.reshape(xidot, 2 * nu, 1))
     f = ca.Function("f", [x, u, w, th, t], [xdot], ["x", "u", "w", "theta", "t"], ["xdot"])
     xh = ca.SX.sym("x", nx + 2 * nu)

@@ -361,32 +361,9 @@ class _PinGravity:
 
 
 def _gravity_held_filter(model: RobotModel, cutoff_hz: float, zeta: float, name: str | None) -> Model:
-    a, b, c = lowpass_matrices(cutoff_hz, zeta)
     desc = model.robot
-    nu = int(model.f.size1_in(1))
-    nx = model.nx
-    x = ca.SX.sym("x", nx + 2 * nu)
-    u = ca.SX.sym("u", nu)
-    w = ca.SX.sym("w", model.f.size1_in(2))
-    th = ca.SX.sym("theta", model.f.size1_in(3))
-    t = ca.SX.sym("t")
-    xp, xi = x[:nx], ca.reshape(x[nx:], 2, nu)
-    g = _input_gravity(desc, xp, th)
-    applied = g + ca.mtimes(ca.DM(c).T, xi).T
-    xidot = ca.mtimes(ca.DM(a), xi) + ca.mtimes(ca.DM(b), (u - g).T)
-    xdot = ca.vertcat(model.f(xp, applied, w, th, t), ca.reshape(xidot, 2 * nu, 1))
-    f = ca.Function("f", [x, u, w, th, t], [xdot], ["x", "u", "w", "theta", "t"], ["xdot"])
-    xh = ca.SX.sym("x", nx + 2 * nu)
-    h = ca.Function("h", [xh], [model.h(xh[:nx])], ["x"], ["z"])
-    p = np.zeros((nx + 2 * nu, nx + 2 * nu))
-    p[:nx, :nx] = model.P
-    big = np.full(2 * nu, np.inf)
-    return Model(
-        name=name or f"{model.name}+lowpass{cutoff_hz:g}Hz(gravity held)", f=f, h=h,
-        state_names=model.state_names + tuple(f"filt{j}_{k}" for j in range(nu) for k in ("y", "ydot")),
-        x_lb=np.concatenate([model.x_lb, -big]), x_ub=np.concatenate([model.x_ub, big]), P=p,
-        lift=np.vstack([model.lift, np.zeros((2 * nu, model.lift.shape[1]))]), uses_theta=model.uses_theta,
-    )
+    return with_input_filter(model, cutoff_hz, zeta, name or f"{model.name}+lowpass{cutoff_hz:g}Hz(gravity held)",
+                             hold=lambda xp, th: _input_gravity(desc, xp, th))
 
 
 def with_parameter_signal(model: Model, signals: Sequence[Callable] | Callable, name: str) -> Model:
