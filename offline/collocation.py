@@ -195,7 +195,14 @@ def mesh_intervals(node_times: np.ndarray) -> int | None:
     A mesh of k intervals with N nodes each has k·(N − 1) + 1 distinct times; each
     divisor k of (len − 1) gives one candidate layout, and the times tell them apart.
     """
-    t = np.asarray(node_times, dtype=float)
+    return _mesh_intervals(np.ascontiguousarray(node_times, dtype=float).tobytes())
+
+
+@lru_cache(maxsize=256)
+def _mesh_intervals(key: bytes) -> int | None:
+    # interpolate() runs in solver loops and on every control step of a played plan: the
+    # layout of a given set of node times is worked out once
+    t = np.frombuffer(key, dtype=float)
     n = len(t)
     span = float(t[-1] - t[0]) if n else 0.0
     if n < 2 or not span > 0:
