@@ -269,11 +269,9 @@ def plot_ee_path(records, path: Path, title: str = "") -> Path:
     ae.legend(fontsize=7)
     fig.suptitle(title or "end-effector path")
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    from clients.sim.plots import _save
+
+    return _save(fig, path)
 
 
 def install_runner_hooks() -> None:

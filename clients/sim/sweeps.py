@@ -232,8 +232,6 @@ def plot_sweeps(results: list[dict], path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
-    from pathlib import Path
-
     import matplotlib.pyplot as plt
 
     kinds = [k for k in SWEEP_KINDS if any(r["kind"] == k for r in results)]
@@ -260,6 +258,6 @@ def plot_sweeps(results: list[dict], path) -> None:
         ax.legend(fontsize=7)
     fig.suptitle("kr5 tracking error under structural uncertainty (cf. thesis Fig. 6.11)")
     fig.tight_layout()
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    from clients.sim.plots import _save
+
+    _save(fig, path)
