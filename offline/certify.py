@@ -65,17 +65,24 @@ class BestResponse:
     jit:
         Compile the piece function and its derivatives to C (only with an 'mx' graph; gcc
         -O0). ``None`` means False: compiling costs tens of seconds once per process.
+    theta_pieces:
+        θ(t) is piecewise constant on this many equal pieces (must divide ``intervals``);
+        ``None``: the problem's ``theta_pieces``, where 0 means one value per grid piece.
     """
 
     def __init__(self, problem: RobustProblem, *, intervals: int = 150, substeps: int = 2,
                  random_starts: int = 1, max_iter: int = 200, seed: int = 0, graph: str = "auto",
-                 jit: bool | None = None) -> None:
+                 jit: bool | None = None, theta_pieces: int | None = None) -> None:
         if intervals < 150:
             raise ValueError(f"intervals: the certificate needs a fine grid of ≥ 150 pieces, got {intervals}")
         if graph not in ("auto", "sx", "mx"):
             raise ValueError(f"graph: allowed values are 'auto', 'sx', 'mx', got {graph!r}")
         self.problem = problem
         self.grid = FineGrid(problem.horizon, intervals, substeps)
+        pieces = problem.spec.theta_pieces if theta_pieces is None else theta_pieces
+        self.theta_pieces = pieces or intervals
+        if intervals % self.theta_pieces:
+            raise ValueError(f"theta_pieces: must divide the certificate's {intervals} intervals, got {pieces}")
         self.graph = auto_graph(problem, self.grid) if graph == "auto" else graph
         if jit and self.graph == "sx":
             raise ValueError("jit: compiled piece functions need graph='mx' (an SX graph inlines every piece)")
@@ -98,12 +105,15 @@ class BestResponse:
         x0 = ca.MX.sym("x0", pr.nominal.nx)
         U = ca.MX.sym("U", pr.nu * g.n_stage, M)
         W = ca.MX.sym("W", p, M)
-        TH = ca.MX.sym("TH", q, M) if uses_theta else None
+        K = self.theta_pieces
+        TH = ca.MX.sym("TH", q, K) if uses_theta else None
         th_fixed = ca.MX.sym("THfix", q, M)
         T0 = ca.DM(g.starts).T
         dec, g_eq, J = [W], [], 0
         if TH is not None:
             dec.append(TH)
+            if K != M:  # each θ piece spans M / K pieces of the grid
+                TH = ca.mtimes(TH, ca.DM(np.kron(np.eye(K), np.ones((1, M // K)))))
         zs = []
         for a in target:
             fm = self.fms[a]
@@ -123,9 +133,9 @@ class BestResponse:
         inf = np.inf
         lbx = [np.tile(self.w_lb[:, None], (1, M)).ravel(order="F")]
         ubx = [np.tile(self.w_ub[:, None], (1, M)).ravel(order="F")]
-        if TH is not None:
-            lbx.append(np.tile(self.th_lb[:, None], (1, M)).ravel(order="F"))
-            ubx.append(np.tile(self.th_ub[:, None], (1, M)).ravel(order="F"))
+        if uses_theta:
+            lbx.append(np.tile(self.th_lb[:, None], (1, K)).ravel(order="F"))
+            ubx.append(np.tile(self.th_ub[:, None], (1, K)).ravel(order="F"))
         for a in target:
             n = pr.models[a].nx * M
             lbx.append(np.full(n, -inf))
@@ -143,6 +153,13 @@ class BestResponse:
         lo_t = np.tile(lo, self.grid.n_stage)[:, None]
         hi_t = np.tile(hi, self.grid.n_stage)[:, None]
         return np.clip(us, lo_t, hi_t)
+
+    def coarse_theta(self, theta: np.ndarray) -> np.ndarray:
+        """θ on the grid (M, q) made piecewise constant on the θ pieces (mean over each piece)."""
+        M, K = self.grid.intervals, self.theta_pieces
+        if K == M:
+            return theta
+        return np.repeat(theta.reshape(K, M // K, -1).mean(axis=1), M // K, axis=0)
 
     def evaluate(self, x0, ustage, scenario: Scenario) -> tuple[float, list[float], list[np.ndarray]]:
         costs, states = simulate_cost(self.problem, self.fms, self.grid, np.asarray(x0, float), ustage,
@@ -187,11 +204,11 @@ class BestResponse:
         for built in self._solvers:
             for sc in self._start_scenarios(extra_starts or [], full):
                 n_starts += 1
-                th_init = sc.theta if built["uses_theta"] else th_nom_grid
+                th_init = self.coarse_theta(sc.theta) if built["uses_theta"] else th_nom_grid
                 _, _, states = self.evaluate(x0, ustage, Scenario(sc.w, th_init))
                 x_init = [sc.w.T.ravel(order="F")]
                 if built["uses_theta"]:
-                    x_init.append(th_init.T.ravel(order="F"))
+                    x_init.append(th_init[::M // self.theta_pieces].T.ravel(order="F"))
                 for a in built["target"]:
                     x_init.append(states[a][1:].ravel())  # (M, nx) rows → column-major of (nx, M)
                 xg = np.clip(np.concatenate(x_init), built["lbx"], built["ubx"])
@@ -202,7 +219,9 @@ class BestResponse:
                 p, q = self.problem.nw, self.problem.ntheta
                 w = np.clip(xopt[: p * M].reshape(M, p), self.w_lb, self.w_ub)
                 if built["uses_theta"]:
-                    th = np.clip(xopt[p * M : (p + q) * M].reshape(M, q), self.th_lb, self.th_ub)
+                    K = self.theta_pieces
+                    th = np.repeat(np.clip(xopt[p * M : p * M + q * K].reshape(K, q), self.th_lb, self.th_ub),
+                                   M // K, axis=0)
                 else:
                     th = th_nom_grid
                 scen = Scenario(w, th)

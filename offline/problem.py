@@ -63,6 +63,12 @@ class ProblemSpec(BaseModel):
     theta_lb: list[float] = Field(description="Lower parameter bounds.")
     theta_ub: list[float] = Field(description="Upper parameter bounds.")
     theta_nominal: list[float] = Field(description="Nominal parameter value (used by the nominal solver).")
+    theta_pieces: int = Field(
+        0, ge=0, le=5000,
+        description="How fast θ may vary in the game: piecewise constant on this many equal pieces of the horizon "
+        "(certificate, exchange; must divide the certificate's 150 intervals). 0: as fast as w, one value per "
+        "piece of the certificate's fine grid.",
+    )
     aggregate: Literal["max", "sum"] = Field("max", description="How costs of several models combine.")
     options: dict[str, float] = Field(default_factory=dict, description="System-specific numbers (filter cutoff, …).")
 
@@ -92,8 +98,15 @@ class ProblemSpec(BaseModel):
         return self
 
     def canonical_json(self) -> str:
-        """Sorted-key, compact JSON; the same problem always gives the same text."""
-        return json.dumps(self.model_dump(mode="json"), sort_keys=True, separators=(",", ":"), allow_nan=True)
+        """Sorted-key, compact JSON; the same problem always gives the same text.
+
+        ``theta_pieces`` is left out at its default (0), so the problems (and library
+        hashes) from before it existed keep their text.
+        """
+        d = self.model_dump(mode="json")
+        if not d["theta_pieces"]:
+            del d["theta_pieces"]
+        return json.dumps(d, sort_keys=True, separators=(",", ":"), allow_nan=True)
 
     def config_hash(self) -> str:
         """SHA-256 of :meth:`canonical_json`."""

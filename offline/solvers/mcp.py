@@ -38,6 +38,14 @@ result a maximum, or say that it is not one:
   Hessian in its free adversary variables must be negative semidefinite. A solve that
   fails either check is reported ``failed`` with the reason, its certificate kept.
 
+**θ(t) rounds** (``theta_rounds``): the vertices leave out θ that changes in time, and
+on biped3 one switch of the torso mass from −10 to +10 kg after 0.1 s raised the MCP
+control's worst case from 0.36 (θ constant) to 1.9 (nominal control: 2.03). After the
+solve, the certificate's worst θ(t) joins the scenarios as a fixed signal with its own
+w adversary and the game is solved again, until the gap is below ``gap_tol``. The signals
+are piecewise constant on the problem's ``theta_pieces``, which must divide the mesh, so
+the collocation sees every step at an interval boundary.
+
 With ``aggregate = "max"`` every model gets its own adversary (max_w max_α J_α =
 max_α max_w J_α); with ``sum`` one adversary acts on the concatenated models (thesis
 eq. 5.36).
@@ -46,6 +54,7 @@ eq. 5.36).
 from __future__ import annotations
 
 import itertools
+import time
 from dataclasses import dataclass
 from typing import Literal
 
@@ -53,9 +62,10 @@ import casadi as ca
 import numpy as np
 from pydantic import Field
 
+from offline.certify import best_response_for
 from offline.collocation import interpolation_matrix
 from offline.problem import RobustProblem, SpecError
-from offline.solution import Solution
+from offline.solution import Solution, relative_gap
 from offline.solvers.nominal import CollocatedSolver, CollocatedSpec
 
 
@@ -76,6 +86,14 @@ class MCP(CollocatedSpec):
         "With all N − 1 modes the square transcription allows, the biped's robust control used node-to-node "
         "patterns that the collocation does not resolve (re-simulation defect 1.1 at N = 30; 7e-5 with 16 modes).",
     )
+    theta_rounds: int = Field(
+        0, ge=0, le=10,
+        description="Rounds of θ(t) exchange after the solve: the certificate's worst time-varying θ(t) (best "
+        "response on the fine grid, sampled at the nodes) joins the scenarios as a fixed signal with its own w "
+        "adversary and the game is solved again, until gap ≤ gap_tol (status certified) or this many signals "
+        "were added (not_certified). 0: none, the thesis's formulation. Needs certify=True.",
+    )
+    gap_tol: float = Field(1e-2, gt=0, lt=1, description="Gap that ends the θ(t) rounds (``theta_rounds``).")
     saddle_tol: float = Field(
         1e-6, gt=0, lt=1,
         description="Relative tolerance of the saddle-point check: claimed ≥ calm-adversary cost − tol·max(1, |cost|) "
@@ -83,6 +101,17 @@ class MCP(CollocatedSpec):
     )
 
     def build(self, problem: RobustProblem) -> "MCPSolver":
+        pieces, intervals = problem.spec.theta_pieces, problem.spec.intervals
+        if self.theta_rounds and problem.ntheta:
+            if not self.certify:
+                raise SpecError("theta_rounds: the θ(t) rounds come from the certificate; set certify=True "
+                                "or theta_rounds=0")
+            if not pieces or intervals % pieces:
+                raise SpecError(
+                    f"theta_rounds: the certificate's θ(t) steps must fall on mesh-interval boundaries, so the "
+                    f"problem's intervals ({intervals}) must be a multiple of its theta_pieces "
+                    f"({pieces}{' = one value per fine-grid piece' if not pieces else ''}); "
+                    "e.g. theta_pieces=5 with intervals=10")
         return MCPSolver(self, problem)
 
 
@@ -98,6 +127,7 @@ class _Scenario:
     dyn: object = None
     z_blocks: tuple[str, ...] = ()  # layout blocks of the inner variables (X…, W, Θ)
     free_blocks: tuple[str, ...] = ()  # bounded adversary blocks among them
+    signal: bool = False  # θ(t) fixed at the nodes through the variable bounds (theta_rounds)
 
 
 def theta_vertices(problem: RobustProblem) -> list[np.ndarray]:
@@ -124,6 +154,11 @@ class MCPSolver(CollocatedSolver):
     _nominal = None
     _check_fn = None
     _calm_fn = None
+
+    def __init__(self, spec: MCP, problem: RobustProblem, signals: int = 0) -> None:
+        self._signals = signals  # θ(t) signal scenarios per model group (theta_rounds)
+        self._siblings: dict[int, MCPSolver] = {}
+        super().__init__(spec, problem)
 
     # Transcription ---------------------------------------------------------------------
     def _setup_nodes(self) -> None:
@@ -194,6 +229,8 @@ class MCPSolver(CollocatedSolver):
             else:
                 for th in theta_vertices(pr):
                     out.append(_Scenario(group, th, f"theta={np.round(th, 6).tolist()}"))
+            if uses_theta:
+                out += [_Scenario(group, None, f"theta(t) #{j + 1}", signal=True) for j in range(self._signals)]
         return out
 
     def _bounded(self, name: str, var, lo: np.ndarray, hi: np.ndarray, g, lbg, ubg):
@@ -237,6 +274,7 @@ class MCPSolver(CollocatedSolver):
         for k, sc in enumerate(self.scenarios):
             W = self.x.add(f"W{k}", pr.nw, n1, w_lo, w_hi)
             if sc.theta is None:
+                # a θ(t) signal is this block with lbx = ubx (IPOPT drops fixed variables)
                 TH = self.x.add(f"TH{k}", pr.ntheta, n1, th_lo, th_hi)
             else:
                 TH = ca.DM(np.tile(sc.theta[:, None], (1, n1)))
@@ -258,7 +296,7 @@ class MCPSolver(CollocatedSolver):
                 lag = lag + ca.dot(ca.vec(lam), ca.vec(d)) + ca.dot(nu, init)
             lag = lag + J + self._bounded(f"W{k}", W, w_lo, w_hi, g, lbg, ubg)
             stat = [ca.vec(ca.gradient(lag, X)) for X in xs] + [ca.vec(ca.gradient(lag, W))]
-            if sc.theta is None:
+            if sc.theta is None and not sc.signal:
                 lag = lag + self._bounded(f"TH{k}", TH, th_lo, th_hi, g, lbg, ubg)
                 stat.append(ca.vec(ca.gradient(lag, TH)))
             s = ca.vertcat(*stat)
@@ -266,8 +304,9 @@ class MCPSolver(CollocatedSolver):
             lbg.append(np.zeros(s.size1()))
             ubg.append(np.zeros(s.size1()))
             sc.cost, sc.lag, sc.dyn = J, lag, ca.vertcat(*dyns)
-            sc.z_blocks = tuple(f"X{a}s{k}" for a in sc.group) + (f"W{k}",) + ((f"TH{k}",) if sc.theta is None else ())
-            sc.free_blocks = (f"W{k}",) + ((f"TH{k}",) if sc.theta is None else ())
+            free_th = (f"TH{k}",) if sc.theta is None and not sc.signal else ()
+            sc.z_blocks = tuple(f"X{a}s{k}" for a in sc.group) + (f"W{k}",) + free_th
+            sc.free_blocks = (f"W{k}",) + free_th
         if len(self.scenarios) == 1:
             f = self.scenarios[0].cost
         else:
@@ -294,7 +333,7 @@ class MCPSolver(CollocatedSolver):
         for k, sc in enumerate(self.scenarios):
             g.setdefault(f"W{k}", g["W"][:, 1:])
             if sc.theta is None:
-                g.setdefault(f"TH{k}", g["TH"][:, 1:])
+                g.setdefault(f"TH{k}", g["TH"][:, 1:])  # a signal's block is then clipped to its value
             for a in sc.group:
                 g.setdefault(f"X{a}s{k}", g[f"X{a}"])
         if "tau" in self.x.blocks and warm is not None:
@@ -309,7 +348,7 @@ class MCPSolver(CollocatedSolver):
         k = int(np.argmax(costs))
         sc = self.scenarios[k]
         v["W"] = self._full(v[f"W{k}"])
-        v["TH"] = self._full(v[f"TH{k}"]) if sc.theta is None else np.tile(sc.theta[:, None], (1, n))
+        v["TH"] = self._full(v[f"TH{k}"]) if f"TH{k}" in v else np.tile(sc.theta[:, None], (1, n))
         for a in range(len(pr.models)):
             # Models outside the reported group: their own costliest scenario's states.
             kk = k if a in sc.group else max((j for j, s in enumerate(self.scenarios) if a in s.group), key=lambda j: costs[j])
@@ -323,6 +362,85 @@ class MCPSolver(CollocatedSolver):
         return sol
 
     def solve(self, x0, warm_start: Solution | None = None, sensitivity: bool = False) -> Solution:
+        if self.spec.theta_rounds and self.spec.certify:
+            return self._solve_rounds(x0, warm_start, sensitivity)
+        return self._solve_once(x0, warm_start, sensitivity)
+
+    # θ(t) rounds -----------------------------------------------------------------------
+    def _sibling(self, k: int) -> "MCPSolver":
+        """The solver of this problem with k θ(t) signal scenarios (built once, then reused)."""
+        if k not in self._siblings:
+            sib = MCPSolver(self.spec.model_copy(update={"certify": False}), self.problem, signals=k)
+            sib._nominal = self._nominal
+            self._siblings[k] = sib
+        return self._siblings[k]
+
+    def _fix_signals(self, values: list[np.ndarray]) -> None:
+        """Hold each signal scenario's Θ block at its node values (lbx = ubx)."""
+        names = list(self.x.blocks)
+        count: dict[tuple, int] = {}
+        for k, sc in enumerate(self.scenarios):
+            if not sc.signal:
+                continue
+            j = count.get(tuple(sc.group), 0)
+            count[tuple(sc.group)] = j + 1
+            i = names.index(f"TH{k}")
+            self.x.lbs[i] = self.x.ubs[i] = np.asarray(values[j], float).ravel(order="F")
+
+    def _solve_rounds(self, x0, warm: Solution | None, sensitivity: bool) -> Solution:
+        """Solve, certify, add the certificate's θ(t) as a signal scenario, repeat (``theta_rounds``).
+
+        The first-order conditions handle w (concave in w for γ above the gain) and the
+        exchange handles θ(t), for which they are not sufficient. A warm start from an MCP
+        solution of the same transcription also hands over its signals (a neighbouring
+        initial state or the previous receding-horizon plan usually meets the same θ(t)).
+        """
+        x0 = self.problem.check_x0(x0)
+        start = time.perf_counter()
+        cap = self.spec.theta_rounds
+        br = best_response_for(self.problem, random_starts=self.spec.certify_starts)
+        # Θ lives on nodes 1 … n − 1 (node 0 is extrapolated); a node on a piece boundary is
+        # collocated as the end of the interval before it, so it takes that side's value.
+        node_t = np.maximum(self.col.t[1:] - 1e-9 * self.problem.horizon, 0.0)
+        shape = (self.problem.ntheta, self.col.n - 1)
+        seeds = [] if warm is None else warm.extras.get("theta_signals", [])
+        signals = [np.asarray(v, float) for v in seeds if np.shape(v) == shape][-cap:]
+        seen: list = []  # worst scenarios so far: extra starts of the next best response
+        rounds = []
+        for r in range(cap + 1):
+            solver = self._sibling(len(signals))
+            solver._fix_signals(signals)
+            t_round = time.perf_counter()
+            sol = solver._solve_once(x0, warm, sensitivity)
+            t_round = time.perf_counter() - t_round
+            if not sol.success:
+                break
+            best = br.solve(x0, sol.t, sol.u, extra_starts=seen[-3:])
+            sol.worst_case_cost, sol.gap = best.cost, relative_gap(best.cost, sol.cost)
+            rounds.append({"signals": len(signals), "claimed": sol.cost, "worst_case": best.cost, "gap": sol.gap,
+                           "iterations": sol.iterations, "ipopt_s": sol.solve_time_s, "solve_s": t_round,
+                           "certify_s": best.solve_time_s})
+            if sol.gap <= self.spec.gap_tol:
+                sol.status = "certified"
+                break
+            new = best.scenario.theta[br.grid.piece_of(node_t)].T  # (q × n − 1)
+            repeated = any(np.allclose(new, s_) for s_ in signals)
+            if repeated or r == cap:
+                why = "the best response repeated a θ(t) signal" if repeated else f"theta_rounds = {cap} used up"
+                sol.status = "not_certified"
+                sol.message = f"{why}, gap {sol.gap:.3g} > gap_tol {self.spec.gap_tol:g} ({sol.message})"
+                break
+            signals = (signals + [new])[-cap:]
+            seen.append(best.scenario)
+            warm = sol
+        sol.extras["theta_signals"] = signals
+        sol.extras["theta_rounds"] = rounds
+        sol.extras["certify_time_s"] = sum(rd["certify_s"] for rd in rounds)
+        sol.solve_time_s = time.perf_counter() - start
+        sol.iterations = sum(rd["iterations"] for rd in rounds) or sol.iterations
+        return sol
+
+    def _solve_once(self, x0, warm_start: Solution | None = None, sensitivity: bool = False) -> Solution:
         sol = super().solve(x0, warm_start=warm_start, sensitivity=sensitivity)
         chk = sol.extras.get("saddle_check")
         if sol.success and chk is not None and not chk["ok"]:
@@ -347,9 +465,11 @@ class MCPSolver(CollocatedSolver):
         for sc in self.scenarios:
             lag = ca.Function("lag", [self.x.vec(), self.x0], [sc.lag, sc.dyn]).expand()
             lg, dyn = lag(xs, p)
-            idx = self._block_index(sc.z_blocks)
-            grad = ca.gradient(lg, xs)[idx.tolist()]
-            outs += [ca.jacobian(grad, xs), ca.jacobian(dyn, xs)]
+            # derivatives in the scenario's own variables only (dense copies of the full
+            # Hessian took seconds per check on a robot)
+            z = xs[self._block_index(sc.z_blocks).tolist()]
+            grad = ca.gradient(lg, xs)[self._block_index(sc.z_blocks).tolist()]
+            outs += [ca.jacobian(grad, z), ca.jacobian(dyn, z)]
         self._check_fn = ca.Function("saddle_check", [xs, p], outs)
         # Calm adversary in the same transcription: w = 0, θ nominal, X from the square system.
         pr, col = self.problem, self.col
@@ -392,8 +512,6 @@ class MCPSolver(CollocatedSolver):
         v = self.x.unpack(xopt)
         for k, sc in enumerate(self.scenarios):
             H, A = mats[2 * k], mats[2 * k + 1]
-            zi = self._block_index(sc.z_blocks)
-            H, A = H[:, zi], A[:, zi]
             nxz = sum(self.problem.models[a].nx * self.col.n for a in sc.group)
             free = []
             for nm in sc.free_blocks:

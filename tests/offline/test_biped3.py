@@ -148,11 +148,11 @@ def test_mcp_thesis_formulation_is_flagged_not_a_saddle_point():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="MCP now returns a checked saddle point of the discrete game with θ "
-                   "constant at its vertices, but not a robust control of the robot: at N = 15 the plan does not "
-                   "re-simulate (defect 0.14 rad); at N = 30 it does (7e-5) but its certified worst case over "
-                   "time-varying θ(t) is 2.17 against the nominal control's 2.03 (issue-3 report, helper E); "
-                   "remove this mark when it passes")
+@pytest.mark.xfail(strict=True, reason="MCP without θ(t) rounds returns a checked saddle point of the discrete "
+                   "game with θ constant at its vertices, but not a robust control of the robot: at N = 15 the plan "
+                   "does not re-simulate (defect 0.14 rad); at N = 30 it does (7e-5) but its certified worst case "
+                   "over time-varying θ(t) is 2.17 against the nominal control's 2.03. The robust biped solve that "
+                   "works is MCP with theta_rounds on a 10 × 7 mesh (tests/offline/test_theta_rounds.py)")
 def test_mcp_robust_solve_succeeds():
     pr = biped3.SYSTEM.problem("single", nodes=15)
     nom = make_solver("nominal", certify=False).build(pr).solve(X0S[0])

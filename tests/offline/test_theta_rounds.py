@@ -1,0 +1,95 @@
+"""Time-varying θ in the game: ``theta_pieces`` (how fast θ may change) and MCP's θ(t)
+rounds (the certificate's worst θ(t) becomes a fixed scenario of the next solve).
+
+On biped3 the vertex-only MCP control was certified against constant θ (0.356 against
+a claim of 0.355) but one torso-mass switch after 0.1 s raised its worst case to 1.9,
+about the nominal control's 2.03 (issue 3)."""
+
+import numpy as np
+import pytest
+
+from offline.certify import BestResponse
+from offline.problem import SpecError
+from offline.robot_sim import resimulate_pin
+from offline.solvers import make_solver
+from offline.systems import get_system
+
+X0 = np.array([0.05, -0.05, 0.05, 0.3, -0.3, 0.2])
+
+
+def test_theta_pieces_default_keeps_the_canonical_text_and_hash():
+    toy = get_system("toy2d")
+    base = toy.spec()
+    assert "theta_pieces" not in base.canonical_json()  # problems from before the field keep their hash
+    assert toy.spec(theta_pieces=0).config_hash() == base.config_hash()
+    five = toy.spec(theta_pieces=5)
+    assert '"theta_pieces":5' in five.canonical_json()
+    assert five.config_hash() != base.config_hash()
+
+
+def test_best_response_theta_is_piecewise_constant_on_its_pieces():
+    pr = get_system("toy2d").problem(nodes=12, theta_pieces=3)
+    nom = make_solver("nominal", certify=False).build(pr).solve([1.0, 1.0])
+    br = BestResponse(pr, random_starts=1)
+    assert br.theta_pieces == 3
+    res = br.solve(nom.x0, nom.t, nom.u)
+    th = res.scenario.theta[:, 0]
+    assert th.shape == (150,)
+    for piece in th.reshape(3, 50):
+        assert np.ptp(piece) == 0.0
+    lo, hi = pr.bounds("theta")
+    assert np.all(th >= lo) and np.all(th <= hi)
+    # the fine-grid adversary (θ free on every piece) is a superset: started from the coarse
+    # optimum it cannot end lower
+    fine = BestResponse(pr, random_starts=0, theta_pieces=0).solve(nom.x0, nom.t, nom.u, extra_starts=[res.scenario])
+    assert fine.cost >= res.cost - 1e-9
+
+
+def test_theta_pieces_must_divide_the_certificate_grid():
+    pr = get_system("toy2d").problem(nodes=12, theta_pieces=7)
+    with pytest.raises(ValueError, match="theta_pieces: must divide"):
+        BestResponse(pr)
+
+
+def test_theta_rounds_settings_are_checked():
+    b = get_system("biped3")
+    with pytest.raises(SpecError, match="theta_rounds: .*intervals \\(1\\).*theta_pieces \\(5\\)"):
+        make_solver("mcp", theta_rounds=2).build(b.problem(nodes=8, theta_pieces=5))
+    with pytest.raises(SpecError, match="theta_rounds: .*theta_pieces \\(0"):
+        make_solver("mcp", theta_rounds=2).build(b.problem(nodes=5, intervals=5))
+    with pytest.raises(SpecError, match="certify=True"):
+        make_solver("mcp", theta_rounds=2, certify=False).build(b.problem(nodes=5, intervals=5, theta_pieces=5))
+
+
+@pytest.fixture(scope="module")
+def biped_rounds():
+    pr = get_system("biped3").problem(nodes=7, intervals=10, theta_pieces=5)
+    nominal = make_solver("nominal").build(pr).solve(X0)
+    solver = make_solver("mcp", theta_rounds=4, gap_tol=0.01).build(pr)
+    first = solver.solve(X0)
+    second = solver.solve(0.9 * X0, warm_start=first)
+    return pr, nominal, first, second
+
+
+@pytest.mark.slow
+def test_mcp_rounds_certify_a_robust_biped_control(biped_rounds):
+    pr, nominal, sol, _ = biped_rounds
+    rounds = sol.extras["theta_rounds"]
+    assert sol.status == "certified", (sol.message, rounds)
+    assert sol.gap <= 0.01
+    # the vertices alone were not enough: the first round's certificate found a θ(t) worse than its claim
+    assert len(rounds) >= 2 and rounds[0]["gap"] > 0.1, rounds
+    # against the same certificate (θ on 5 pieces), the nominal control's worst case is far higher
+    assert nominal.worst_case_cost > 2.0 * sol.worst_case_cost, (nominal.worst_case_cost, sol.worst_case_cost)
+    assert np.abs(sol.u).max() <= 500 + 1e-6
+    assert sol.extras["saddle_check"]["ok"]
+    # the plan re-simulates with Pinocchio under its own (u, w, θ) interpolants
+    assert resimulate_pin(pr, sol)[2] < 0.1
+
+
+@pytest.mark.slow
+def test_mcp_rounds_hand_their_signals_to_a_warm_start(biped_rounds):
+    _, _, first, second = biped_rounds
+    assert len(second.extras["theta_rounds"]) < len(first.extras["theta_rounds"])
+    assert second.extras["theta_rounds"][0]["signals"] == len(first.extras["theta_signals"])
+    assert second.status == "certified", second.message
