@@ -10,7 +10,7 @@ import casadi as ca
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from offline.collocation import interpolate
+from offline.collocation import LGL, interpolate, interpolation_matrix
 from offline.problem import Model, RobustProblem
 from offline.resim import simulate
 from offline.solution import Solution
@@ -99,11 +99,18 @@ class Collocation:
     def n(self) -> int:
         return len(self.t)
 
-    def defects(self, model: Model, X, U, W, TH) -> ca.MX:
-        """ẋ − f at every collocation row, for X (nx × N), U (m × N), W (p × N), TH (q × N)."""
-        r = self.rows
+    def defects(self, model: Model, X, U, W, TH, keep: np.ndarray | None = None) -> ca.MX:
+        """ẋ − f at every collocation row, for X (nx × N), U (m × N), W (p × N), TH (q × N).
+
+        ``keep``: indices of the rows of :meth:`LGL.derivative` to collocate (None: all);
+        :func:`square_rows` gives those of the square transcription.
+        """
+        if keep is None:
+            r, D = self.rows, self.D
+        else:
+            r, D = self.rows[keep], self.D[keep]
         F = model.f.map(len(r))(X[:, r], U[:, r], W[:, r], TH[:, r], ca.DM(self.t[r]).T)
-        return ca.mtimes(X, ca.DM(self.D).T) - F
+        return ca.mtimes(X, ca.DM(D).T) - F
 
     def cost(self, model: Model, X, U, W) -> ca.MX:
         """Quadrature of the running cost plus the terminal cost."""
@@ -111,6 +118,50 @@ class Collocation:
         xs, us, ws = ca.MX.sym("x", model.nx), ca.MX.sym("u", pr.nu), ca.MX.sym("w", pr.nw)
         ell = ca.Function("ell", [xs, us, ws], [pr.stage_cost(model, xs, us, ws)]).map(self.n)
         return ca.mtimes(ell(X, U, W), ca.DM(self.q)) + pr.terminal_cost(model, X[:, -1])
+
+
+def square_rows(lgl: LGL) -> np.ndarray:
+    """Rows of :meth:`LGL.derivative` that the square transcription collocates: every row
+    but the first of each interval.
+
+    On one interval, N collocated nodes plus the fixed x(0) are N + 1 conditions per state
+    on a polynomial with N coefficients, and the differentiation matrix has rank N − 1, so
+    one condition per state and interval is too many: the control has to absorb them
+    (full transcription), or they make an NLP with few controls overconstrained. Without
+    the first row of each interval every state has exactly as many conditions as unknown
+    node values. The kept rows collocate the nodes 1 … n − 1 of the mesh once each, in
+    order (a shared end node is collocated by the interval it ends).
+    """
+    n = lgl.nodes
+    return np.array([r for r in range(lgl.intervals * n) if r % n != 0], dtype=int)
+
+
+def node0_extrapolation(lgl: LGL) -> np.ndarray:
+    """Weights e with v(τ₀) = e @ v(τ₁ … τ_{N−1}): the value at an interval's first node of
+    the degree N − 2 polynomial through its other nodes (top Legendre mode zero)."""
+    tau = np.array(lgl.tau, dtype=float)
+    return interpolation_matrix(tau[1:].copy(), np.array([tau[0]]))[0]
+
+
+def legendre_high_modes(lgl: LGL, keep: int) -> np.ndarray:
+    """Rows P with P @ v = the Legendre coefficients of degree ≥ ``keep`` of the node values v
+    (over the whole mesh, n_points columns), interval by interval.
+
+    ``P @ v = 0`` keeps v a polynomial of degree < ``keep`` on every interval. ``keep`` ≥ N
+    gives no rows; with ``keep`` = N − 1 the only row per interval is the top mode, which
+    on the first interval is the same condition as :func:`node0_extrapolation`.
+    """
+    n, k_int = lgl.nodes, lgl.intervals
+    keep = int(max(1, keep))
+    if keep >= n:
+        return np.zeros((0, lgl.n_points))
+    V = np.polynomial.legendre.legvander(np.array(lgl.tau, float), n - 1)
+    top = np.linalg.inv(V)[keep:]
+    h = n - keep
+    out = np.zeros((k_int * h, lgl.n_points))
+    for k in range(k_int):
+        out[k * h:(k + 1) * h, k * (n - 1):k * (n - 1) + n] = top
+    return out
 
 
 def ipopt_options(spec: SolverSpec, extra: dict | None = None) -> dict:

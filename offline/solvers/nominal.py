@@ -10,11 +10,11 @@ import casadi as ca
 import numpy as np
 
 from offline.certify import certify
-from offline.problem import RobustProblem
+from offline.problem import RobustProblem, SpecError
 from offline.solution import Solution
 from offline.solvers.base import (
-    Collocation, KKTSensitivity, Layout, SolverSpec, ipopt_options, resimulate_defect, run_ipopt,
-    succeeded, warm_guess,
+    Collocation, KKTSensitivity, Layout, SolverSpec, ipopt_options, legendre_high_modes, resimulate_defect,
+    run_ipopt, square_rows, succeeded, warm_guess,
 )
 
 
@@ -32,6 +32,30 @@ class Nominal(CollocatedSpec):
     """Optimal control of every model with w = 0 and θ at its nominal value."""
 
     kind: Literal["nominal"] = "nominal"
+    transcription: Literal["full", "square"] = Field(
+        "full",
+        description="'full': collocate all N nodes of every interval and fix x(0) (thesis §4.3 as written; one "
+        "condition per state and interval more than the state polynomial has, which the control absorbs). "
+        "'square': leave out each interval's first collocation row, so the states are determined by the "
+        "control (as in the mcp solver); the control is then limited to control_modes Legendre modes.",
+    )
+    control_modes: int = Field(
+        0, ge=0, le=200,
+        description="Legendre modes of the control per interval (polynomial degree + 1). 0: N // 2 + 1 with "
+        "the square transcription, all N with the full one. The square transcription keeps at most N − 1 (the "
+        "first node's control is not collocated and follows the others). Fewer modes than nodes keep the control "
+        "resolvable by the collocation: on biped3's two-model problem from (0.05, 0, 0, 0.3, 0, 0), one interval "
+        "of 15 nodes with 8 modes re-simulated 0.3 rad off; two intervals of 15 nodes with 5 modes, 2e-5.",
+    )
+
+    def canonical(self) -> dict:
+        # The two transcription fields are left out at their defaults, so library configs
+        # (config_hash) written before they existed keep their hash.
+        d = super().canonical()
+        if d.get("transcription") == "full" and d.get("control_modes") == 0:
+            d.pop("transcription")
+            d.pop("control_modes")
+        return d
 
     def build(self, problem: RobustProblem) -> "NominalSolver":
         return NominalSolver(self, problem)
@@ -163,15 +187,41 @@ class CollocatedSolver:
 class NominalSolver(CollocatedSolver):
     name = "nominal"
 
+    def __init__(self, spec: SolverSpec, problem: RobustProblem) -> None:
+        tr = getattr(spec, "transcription", "full")
+        if (tr != "full" or getattr(spec, "control_modes", 0)) and type(self)._define is not NominalSolver._define:
+            raise SpecError(f"transcription: {type(self).__name__} builds its own NLP with the full transcription "
+                            f"and no control_modes limit; got transcription={tr!r}, "
+                            f"control_modes={getattr(spec, 'control_modes', 0)}")
+        super().__init__(spec, problem)
+
+    def _control_modes(self) -> int:
+        """Legendre modes the control keeps per interval (N: no limit)."""
+        N = self.problem.transcription.nodes
+        modes = getattr(self.spec, "control_modes", 0)
+        if getattr(self.spec, "transcription", "full") == "square":
+            return max(2, min(modes or N // 2 + 1, N - 1))
+        return max(2, min(modes, N)) if modes else N
+
     def _define(self):
         pr, col = self.problem, self.col
         U = self._controls()
         W = ca.DM.zeros(pr.nw, col.n)
         TH = ca.DM(np.tile(pr.theta_nominal[:, None], (1, col.n)))
         g, lbg, ubg, costs = [], [], [], []
+        keep = square_rows(pr.transcription) if getattr(self.spec, "transcription", "full") == "square" else None
+        P = legendre_high_modes(pr.transcription, self._control_modes())
+        if P.shape[0]:
+            # In the square transcription the first node's control enters no defect row; the
+            # top-mode row fixes it to the extrapolation of the others, and lower modes
+            # smooth the control (see ``control_modes``).
+            c = ca.vec(ca.mtimes(U, ca.DM(P).T))
+            g.append(c)
+            lbg.append(np.zeros(c.size1()))
+            ubg.append(np.zeros(c.size1()))
         for a, m in enumerate(pr.models):
             X = self._model_states(a)
-            d = ca.vertcat(ca.vec(col.defects(m, X, U, W, TH)), self._initial(a, X))
+            d = ca.vertcat(ca.vec(col.defects(m, X, U, W, TH, keep=keep)), self._initial(a, X))
             g.append(d)
             lbg.append(np.zeros(d.size1()))
             ubg.append(np.zeros(d.size1()))
