@@ -136,21 +136,28 @@ class _Planner(Controller):
         self.control_period = control_period
         self._plan: tuple[np.ndarray, np.ndarray] | None = None
         self._table: np.ndarray | None = None
-        self._t_plan = -np.inf
+        self._t_plan = -np.inf  # when the plan being played started
+        self._t_next = -np.inf  # when the next replan is due
 
     def reset(self, t0, x0):
         super().reset(t0, x0)
         self._plan = None
         self._t_plan = -np.inf
+        self._t_next = -np.inf
 
     def _due(self, t: float) -> bool:
-        return t >= self._t_plan + self.replan_period - 1e-9
+        return t >= self._t_next - 1e-9
+
+    def _attempted(self, t: float) -> None:
+        """A replan was tried at t (it may have failed): the next one is a period later."""
+        self._t_next = t + self.replan_period
 
     def _set_plan(self, t: float, tn: np.ndarray, un: np.ndarray) -> None:
         """Adopt a plan at time t; its control is tabulated once on the control grid of
         the coming replan period (barycentric evaluation is cheap per call but not free)."""
         self._plan = (np.asarray(tn, float), np.asarray(un, float))
         self._t_plan = t
+        self._attempted(t)
         n = int(np.ceil(self.replan_period / self.control_period - 1e-9)) + 2
         self._table = plan_values(self._plan[0], self._plan[1], np.arange(n) * self.control_period)
 
@@ -233,11 +240,10 @@ class OnlineRHC(_Planner):
                 self._set_plan(t, sol.t, sol.u)
                 self._last = sol
             else:
-                # Keep playing the old plan (if any) rather than stopping; a failure is
-                # counted and reported, never hidden.
+                # Keep playing the old plan (if any) rather than stopping, and try again
+                # at the next replan time; a failure is counted and reported, never hidden.
                 self.stats.failures += 1
-                if self._plan is None:
-                    self._t_plan = t
+                self._attempted(t)
         return self._play(t, self.problem.nu)
 
 

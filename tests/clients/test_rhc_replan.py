@@ -1,0 +1,60 @@
+"""Online RHC timing around failed solves."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from clients.sim.controllers import OnlineRHC
+from clients.sim.runner import controller_problem
+from clients.sim.scenarios import get_scenario
+from offline.solution import Solution
+
+
+class _Scripted:
+    """A solver spec whose built solver succeeds or fails by a script of the solve count."""
+
+    def __init__(self, ok: list[bool]):
+        self.ok = ok
+        self.calls: list[float] = []
+
+    def build(self, problem):
+        spec = self
+
+        class Built:
+            def solve(self, x0, warm_start=None):
+                k = len(spec.calls)
+                spec.calls.append(float(np.asarray(x0)[0]))
+                good = spec.ok[k] if k < len(spec.ok) else True
+                t = np.linspace(0.0, 1.0, 5)
+                u = np.full((5, problem.nu), float(k + 1))  # plan k plays the constant k + 1
+                return Solution(solver="scripted", x0=np.asarray(x0, float), t=t, x=[np.zeros((5, 2))], u=u,
+                                w=np.zeros((5, problem.nw)), theta=np.zeros((5, problem.ntheta)), cost=0.0,
+                                status="optimal" if good else "failed", iterations=1, solve_time_s=0.0)
+
+        return Built()
+
+
+def _drive(ctrl, steps: int, dt: float = 0.01) -> list[float]:
+    ctrl.reset(0.0, np.zeros(2))
+    return [float(ctrl.control(k * dt, np.array([k * dt, 0.0]))[0]) for k in range(steps)]
+
+
+def test_a_failed_replan_waits_for_the_next_period_and_the_old_plan_plays_on():
+    pr = controller_problem(get_scenario("toy2d-nodist"))
+    spec = _Scripted(ok=[True, False, False, True])
+    ctrl = OnlineRHC("scripted", pr, spec, replan_period=0.1, control_period=0.01)
+    u = _drive(ctrl, 45)
+    # solves at t = 0, 0.1 (fails), 0.2 (fails), 0.3, 0.4: one per period, not one per step
+    np.testing.assert_allclose(spec.calls, [0.0, 0.1, 0.2, 0.3, 0.4], atol=1e-12)
+    assert ctrl.stats.replans == 5 and ctrl.stats.failures == 2
+    assert u[:30] == [1.0] * 30  # the first plan plays through both failures
+    assert u[30:40] == [4.0] * 10 and u[40:] == [5.0] * 5
+
+
+def test_no_plan_yet_plays_zero_until_a_replan_succeeds():
+    pr = controller_problem(get_scenario("toy2d-nodist"))
+    spec = _Scripted(ok=[False, True])
+    ctrl = OnlineRHC("scripted", pr, spec, replan_period=0.1, control_period=0.01)
+    u = _drive(ctrl, 15)
+    np.testing.assert_allclose(spec.calls, [0.0, 0.1], atol=1e-12)
+    assert u[:10] == [0.0] * 10 and u[10:] == [2.0] * 5
