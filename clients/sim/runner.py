@@ -40,6 +40,7 @@ def controller_problem(scenario: Scenario, variant: str = "single"):
         # replace them (a single library stores aggregate="max" and no options).
         overrides.pop("aggregate", None)
         overrides.pop("options", None)
+        overrides.update(scenario.controllers.mm_problem)
     return get_system(scenario.system).problem(variant, **overrides)
 
 
@@ -59,7 +60,8 @@ class Context:
     worst_cases: dict = field(default_factory=dict)  # in-memory cache by key
 
     def problem(self, scenario: Scenario, variant: str = "single"):
-        key = (scenario.system, variant, json.dumps(scenario.problem, sort_keys=True))
+        mm = scenario.controllers.mm_problem if variant != "single" else {}
+        key = (scenario.system, variant, json.dumps(scenario.problem, sort_keys=True), json.dumps(mm, sort_keys=True))
         if key not in self.problems:
             self.problems[key] = controller_problem(scenario, variant)
         return self.problems[key]
@@ -77,9 +79,11 @@ def build_controller(name: str, scenario: Scenario, ctx: Context | None = None) 
     from offline.solvers import make_solver
 
     ctx = ctx or Context()
+    cs = scenario.controllers
+    if name == "mm-filter-nominal-rhc":
+        return mm_filter_nominal_rhc(scenario, ctx)
     if name in EXTRA_CONTROLLERS:
         return EXTRA_CONTROLLERS[name](scenario, ctx)
-    cs = scenario.controllers
     rp = scenario.replan_period
     cp = scenario.control_period
     if name not in CONTROLLERS:
@@ -107,6 +111,23 @@ def build_controller(name: str, scenario: Scenario, ctx: Context | None = None) 
                          client=ctx.client, library=ctx.library, control_period=cp)
     variant = {"mm-theta-rhc": "mm_theta", "mm-filter-rhc": "mm_filter"}[name]
     return OnlineRHC(name, ctx.problem(scenario, variant), make_solver(cs.robust_solver, **opts), rp, control_period=cp)
+
+
+def mm_filter_nominal_rhc(scenario: Scenario, ctx: Context) -> OnlineRHC:
+    """The two-model design (nominal + input-filtered model, variant ``mm_filter``) solved
+    online by the nominal solver: w = 0, θ nominal, no adversary.
+
+    Solver options: the shared ones of ``solver_options`` (those the nominal solver
+    knows), then ``mm_nominal_options``; the problem takes ``mm_problem`` on top of the
+    scenario's overrides (:func:`controller_problem`).
+    """
+    from offline.solvers import SOLVERS, make_solver
+
+    cs = scenario.controllers
+    opts = {k: v for k, v in cs.solver_options.items() if k in SOLVERS["nominal"].model_fields}
+    opts.update(cs.mm_nominal_options)
+    return OnlineRHC("mm-filter-nominal-rhc", ctx.problem(scenario, "mm_filter"), make_solver("nominal", **opts),
+                     scenario.replan_period, control_period=scenario.control_period)
 
 
 def build_true_system(scenario: Scenario, ctx: Context | None = None) -> TrueSystem:

@@ -22,7 +22,7 @@ from clients.sim.signals import ConstantSignal, NoSignal, SignalSpec, SinusoidSi
 
 ControllerName = Literal[
     "lqr", "nominal-rhc", "robust-rhc", "robust-rhc-cold", "mm-theta-rhc", "mm-filter-rhc",
-    "library-rhc", "library-rhc-step", "warm-rhc", "osc",
+    "mm-filter-nominal-rhc", "library-rhc", "library-rhc-step", "warm-rhc", "osc",
 ]
 CONTROLLERS: tuple[str, ...] = ControllerName.__args__  # type: ignore[attr-defined]
 
@@ -64,6 +64,14 @@ class ControllerSettings(_Spec):
         default_factory=lambda: {"certify": False, "max_iter": 300},
         description="Options of the online solvers (certification is off: a controller needs u, not a certificate).",
     )
+    mm_problem: dict[str, Any] = Field(
+        default_factory=dict,
+        description="ProblemSpec overrides of the multi-model controllers' problems, on top of the scenario's "
+        "`problem` (e.g. a mesh of several intervals for the larger NLP).")
+    mm_nominal_options: dict[str, float | int | bool | str] = Field(
+        default_factory=dict,
+        description="Nominal-solver options of mm-filter-nominal-rhc on top of the shared ones of solver_options "
+        "(e.g. transcription, control_modes).")
     library_k: int | None = Field(None, ge=1, description="Neighbours per library query (server default if None).")
     library_method: Literal["nearest", "idw", "tangent"] | None = Field(None, description="Library blending method.")
 
@@ -254,6 +262,23 @@ _ALL += [
     _biped["biped3-s4"].with_(version=2, success=_BIPED_STANDS.model_dump(), problem=_BIPED_PROBLEM,
                               controllers=_BIPED_SOLVERS.model_dump(), disturbance=_BIPED_WORST),
 ]
+
+# biped3 v3 (all four): the two-model controller (mm-filter-nominal-rhc, 18 states) solves on
+# two mesh intervals of 15 nodes with the square transcription and 5 control modes per
+# interval; every other number is v2's (so the stored S3/S4 worst-case disturbance, keyed
+# on the single-model problem, is reused). In v2 its solves used one interval of 15 nodes
+# with the full transcription: that NLP has 18 more conditions per interval than the
+# states need, which the 45 node controls had to absorb; IPOPT hit its 300-iteration cap
+# or stopped at points whose plans did not re-simulate (S1's first replan: the cap; with
+# 3000 iterations, a plan 64 off its re-simulation). Other settings of the square
+# transcription we ran (15 × 1 with 5 or 8 modes, 6 × 5, 8 × 4, 11 × 3) gave plans in some
+# S1-S3 replans that re-simulated 0.2-13 (rad, rad/s) off: the control swung between ±500 N·m
+# within an interval. With 15 × 2 and 5 modes the largest such defect over all replans was
+# below 1e-4 in S2-S4 and 0.11 in S1. tests/offline/test_nominal_transcription.py checks the
+# v3 setting from three states, tests/clients/test_rhc_replan.py its wiring.
+_BIPED_MM = {"mm_problem": {"intervals": 2}, "mm_nominal_options": {"transcription": "square", "control_modes": 5}}
+_ALL += [s.with_(version=3, controllers={**s.controllers.model_dump(), **_BIPED_MM})
+         for s in list(_ALL) if s.system == "biped3" and s.version == 2]
 
 # v2 of the toy2d scenarios: final_tol 0.05 → 0.1 (10 % of |x0|∞). With |u| ≤ 0.5 and
 # h = x2 only, every controller we have settles slowly, and under w = sin t all of them

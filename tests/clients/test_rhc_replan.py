@@ -1,11 +1,11 @@
-"""Online RHC timing around failed solves."""
+"""Online RHC timing around failed solves, and the settings of the two-model controller."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from clients.sim.controllers import OnlineRHC
-from clients.sim.runner import controller_problem
+from clients.sim.runner import Context, build_controller, controller_problem
 from clients.sim.scenarios import get_scenario
 from offline.solution import Solution
 
@@ -58,3 +58,22 @@ def test_no_plan_yet_plays_zero_until_a_replan_succeeds():
     u = _drive(ctrl, 15)
     np.testing.assert_allclose(spec.calls, [0.0, 0.1], atol=1e-12)
     assert u[:10] == [0.0] * 10 and u[10:] == [2.0] * 5
+
+
+def test_mm_filter_nominal_rhc_takes_the_multi_model_settings():
+    """biped3 v3: mesh and transcription of the two-model controller only; the shared
+    solver options carry over, and nominal RHC and the problem cache keep their own."""
+    sc = get_scenario("biped3-s2")
+    assert sc.version == 3
+    ctx = Context()
+    mm = build_controller("mm-filter-nominal-rhc", sc, ctx)
+    assert (mm.problem.spec.nodes, mm.problem.spec.intervals) == (15, 2)
+    assert (mm.built.spec.transcription, mm.built.spec.control_modes, mm.built.spec.max_iter) == ("square", 5, 300)
+    assert mm.built.spec.certify is False
+    nom = build_controller("nominal-rhc", sc, ctx)
+    assert (nom.problem.spec.nodes, nom.problem.spec.intervals) == (15, 1)
+    assert nom.built.spec.transcription == "full"
+    # the same scenario without the multi-model mesh must not get the cached problem
+    v2 = get_scenario("biped3-s2@v2")
+    assert ctx.problem(v2, "mm_filter").spec.intervals == 1
+    assert ctx.problem(sc, "mm_filter").spec.intervals == 2
