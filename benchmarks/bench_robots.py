@@ -1,10 +1,13 @@
 """Robot section of the optimiser benchmark (issue 3): biped3 and kr5 solve times.
 
     .venv/bin/python benchmarks/bench_robots.py [--cases biped3:single:nominal,...] [--repeats 3]
-        [--nodes 30] [--certify] [--max-iter 500] [--solver-options JSON] [--json out.json]
+        [--nodes 30] [--certify] [--max-iter 500] [--solver-options JSON] [--problem JSON] [--chain]
+        [--json out.json]
 
 Each case builds its solver once and solves from ``repeats`` fixed initial states in the
-problem's domain; it prints median solve time (IPOPT only), iterations, status counts,
+problem's domain (``--chain``: each warm-started from the previous solution, as a
+library precompute or a receding-horizon loop would); it prints median solve time
+(IPOPT only; with MCP's ``theta_rounds`` the wall time of all rounds and certificates), iterations, status counts,
 the Pinocchio re-simulation defect and, with ``--certify``, the certified gap.
 Targets (issue 3): biped3 MCP ≤ 0.5 s, kr5 single model ≤ 10 s.
 """
@@ -43,15 +46,18 @@ def initial_states(problem, n: int) -> list[np.ndarray]:
 
 
 def run_case(system: str, variant: str, solver_name: str, nodes: int, repeats: int, certify: bool, max_iter: int,
-             options: dict | None = None) -> dict:
-    pr = SYSTEMS[system].problem(variant, nodes=nodes)
+             options: dict | None = None, problem: dict | None = None, chain: bool = False) -> dict:
+    pr = SYSTEMS[system].problem(variant, **{"nodes": nodes, **(problem or {})})
+    nodes = pr.transcription.n_points
     t0 = time.perf_counter()
     solver = make_solver(solver_name, certify=certify, max_iter=max_iter, **(options or {})).build(pr)
     build = time.perf_counter() - t0
     rows = []
+    prev = None
     for x0 in initial_states(pr, repeats):
         t1, c1 = time.perf_counter(), time.process_time()
-        sol = solver.solve(x0)
+        sol = solver.solve(x0, warm_start=prev)
+        prev = sol if chain and sol.success else None
         wall, cpu = time.perf_counter() - t1, time.process_time() - c1
         rows.append({"status": sol.status, "ipopt_s": sol.solve_time_s, "wall_s": wall, "cpu_s": cpu, "iterations": sol.iterations,
                      "cost": sol.cost, "gap": sol.gap, "pin_defect": pin_defect(pr, sol) if sol.success else float("nan"),
@@ -73,6 +79,9 @@ def main() -> None:
     ap.add_argument("--certify", action="store_true")
     ap.add_argument("--solver-options", default="{}", metavar="JSON",
                     help='extra solver options for every case, e.g. \'{"theta_mode": "nodes"}\'')
+    ap.add_argument("--problem", default="{}", metavar="JSON",
+                    help='problem overrides for every case, e.g. \'{"nodes": 7, "intervals": 10, "theta_pieces": 5}\'')
+    ap.add_argument("--chain", action="store_true", help="warm start each state from the previous solution")
     ap.add_argument("--json", default=str(Path(__file__).resolve().parent / "results" / "bench_robots.json"))
     a = ap.parse_args()
     try:
@@ -81,6 +90,12 @@ def main() -> None:
             raise ValueError("not an object")
     except ValueError as exc:
         raise SystemExit(f"--solver-options: expected a JSON object, got {a.solver_options!r} ({exc})") from None
+    try:
+        problem = json.loads(a.problem)
+        if not isinstance(problem, dict):
+            raise ValueError("not an object")
+    except ValueError as exc:
+        raise SystemExit(f"--problem: expected a JSON object, got {a.problem!r} ({exc})") from None
     results = []
     print(f"load average {os.getloadavg()[0]:.1f}; wall and ipopt times inflate with load, cpu less so")
     print(f"{'case':32s} {'nx':>3s} {'N':>3s} {'build':>7s} {'ipopt':>8s} {'wall':>8s} {'cpu':>8s} {'iter':>5s} {'gap':>9s} {'defect':>9s} statuses")
@@ -89,7 +104,7 @@ def main() -> None:
             system, variant, solver = case.split(":")
         except ValueError:
             raise SystemExit(f"--cases: expected system:variant:solver, got {case!r}") from None
-        r = run_case(system, variant, solver, a.nodes, a.repeats, a.certify, a.max_iter, options)
+        r = run_case(system, variant, solver, a.nodes, a.repeats, a.certify, a.max_iter, options, problem, a.chain)
         results.append(r)
         print(f"{r['case']:32s} {r['states']:3d} {r['nodes']:3d} {r['build_s']:7.2f} {r['median_ipopt_s']:8.3f} "
               f"{r['median_wall_s']:8.3f} {r['median_cpu_s']:8.3f} {r['median_iterations']:5.0f} {r['median_gap']:9.3g} "

@@ -37,6 +37,8 @@ def solve(
     samples: Annotated[int, typer.Option(min=2, help="Uniform samples written under 'samples'.")] = 301,
     sensitivity: Annotated[bool, typer.Option(help="Also compute du/dx0 at the nodes.")] = False,
     option: Annotated[list[str], typer.Option("--option", "-o", help="Solver option KEY=VALUE (repeatable).")] = [],  # noqa: B006
+    problem_opt: Annotated[list[str], typer.Option(
+        "--problem", "-p", help="Problem setting KEY=VALUE (repeatable), e.g. -p intervals=10 -p theta_pieces=5.")] = [],  # noqa: B006
     out: Annotated[Path | None, typer.Option(help="Write the solution JSON here.")] = None,
 ) -> None:
     """Solve one robust trajectory and print a one-line summary."""
@@ -45,7 +47,10 @@ def solve(
     from offline.systems import get_system
 
     try:
-        problem = get_system(system).problem(variant, nodes=nodes)
+        overrides = _parse_options(problem_opt)
+        if nodes is not None:
+            overrides["nodes"] = nodes
+        problem = get_system(system).problem(variant, **overrides)
         built = make_solver(solver, **_parse_options(option)).build(problem)
         sol = built.solve(_parse_x0(x0), sensitivity=sensitivity)
     except SpecError as exc:

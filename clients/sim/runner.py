@@ -27,8 +27,9 @@ from clients.sim.scenarios import CONTROLLERS, Scenario
 from offline.solution import json_safe
 
 
-def controller_problem(scenario: Scenario, variant: str = "single"):
-    """The RobustProblem the scenario's controllers use (system defaults + overrides)."""
+def controller_problem(scenario: Scenario, variant: str = "single", robust: bool = False):
+    """The RobustProblem the scenario's controllers use (system defaults + overrides;
+    ``robust``: the online robust solvers' problem, with ``controllers.robust_problem`` on top)."""
     from offline.systems import get_system, known_systems
 
     if scenario.system not in known_systems():
@@ -41,6 +42,8 @@ def controller_problem(scenario: Scenario, variant: str = "single"):
         overrides.pop("aggregate", None)
         overrides.pop("options", None)
         overrides.update(scenario.controllers.mm_problem)
+    if robust:
+        overrides.update(scenario.controllers.robust_problem)
     return get_system(scenario.system).problem(variant, **overrides)
 
 
@@ -59,11 +62,13 @@ class Context:
     worst_case_dir: Path | None = field(default_factory=lambda: WORST_CASE_DIR)
     worst_cases: dict = field(default_factory=dict)  # in-memory cache by key
 
-    def problem(self, scenario: Scenario, variant: str = "single"):
+    def problem(self, scenario: Scenario, variant: str = "single", robust: bool = False):
         mm = scenario.controllers.mm_problem if variant != "single" else {}
-        key = (scenario.system, variant, json.dumps(scenario.problem, sort_keys=True), json.dumps(mm, sort_keys=True))
+        rob = scenario.controllers.robust_problem if robust else {}
+        key = (scenario.system, variant, json.dumps(scenario.problem, sort_keys=True), json.dumps(mm, sort_keys=True),
+               json.dumps(rob, sort_keys=True))
         if key not in self.problems:
-            self.problems[key] = controller_problem(scenario, variant)
+            self.problems[key] = controller_problem(scenario, variant, robust)
         return self.problems[key]
 
 
@@ -105,12 +110,13 @@ def build_controller(name: str, scenario: Scenario, ctx: Context | None = None) 
         # the shared settings (iteration cap, tolerance) carry over; exchange/mcp-only ones do not
         nominal_opts = {k: v for k, v in opts.items() if k in SOLVERS["nominal"].model_fields}
         return OnlineRHC(name, ctx.problem(scenario), make_solver("nominal", **nominal_opts), rp, control_period=cp)
+    robust = make_solver(cs.robust_solver, **{**opts, **cs.robust_options})
     if name in ("robust-rhc", "robust-rhc-cold", "warm-rhc"):
         warm = {"robust-rhc": "previous", "robust-rhc-cold": "none", "warm-rhc": "library"}[name]
-        return OnlineRHC(name, ctx.problem(scenario), make_solver(cs.robust_solver, **opts), rp, warm=warm,
+        return OnlineRHC(name, ctx.problem(scenario, robust=True), robust, rp, warm=warm,
                          client=ctx.client, library=ctx.library, control_period=cp)
     variant = {"mm-theta-rhc": "mm_theta", "mm-filter-rhc": "mm_filter"}[name]
-    return OnlineRHC(name, ctx.problem(scenario, variant), make_solver(cs.robust_solver, **opts), rp, control_period=cp)
+    return OnlineRHC(name, ctx.problem(scenario, variant, robust=True), robust, rp, control_period=cp)
 
 
 def mm_filter_nominal_rhc(scenario: Scenario, ctx: Context) -> OnlineRHC:

@@ -72,6 +72,14 @@ class ControllerSettings(_Spec):
         default_factory=dict,
         description="Nominal-solver options of mm-filter-nominal-rhc on top of the shared ones of solver_options "
         "(e.g. transcription, control_modes).")
+    robust_problem: dict[str, Any] = Field(
+        default_factory=dict,
+        description="ProblemSpec overrides of the online robust controllers' problems (robust-rhc, warm-rhc, "
+        "mm-*-rhc) on top of `problem` (and `mm_problem`), e.g. a mesh and θ pieces for MCP's θ(t) rounds.")
+    robust_options: dict[str, float | int | bool | str] = Field(
+        default_factory=dict,
+        description="Options of the online robust solver on top of `solver_options` (e.g. MCP's theta_rounds, "
+        "which need certify=True).")
     library_k: int | None = Field(None, ge=1, description="Neighbours per library query (server default if None).")
     library_method: Literal["nearest", "idw", "tangent"] | None = Field(None, description="Library blending method.")
 
@@ -279,6 +287,19 @@ _ALL += [
 _BIPED_MM = {"mm_problem": {"intervals": 2}, "mm_nominal_options": {"transcription": "square", "control_modes": 5}}
 _ALL += [s.with_(version=3, controllers={**s.controllers.model_dump(), **_BIPED_MM})
          for s in list(_ALL) if s.system == "biped3" and s.version == 2]
+
+# biped3 v4 (all four): online robust RHC is MCP with θ(t) rounds (offline/solvers/mcp.py)
+# instead of exchange: its problem is a 10 × 7 LGL mesh with the torso mass piecewise
+# constant on 5 pieces of 0.1 s, every replan is certified (gap ≤ 0.02 or up to 3 θ(t)
+# signals) and hands its signals to the next one. From (0.05, −0.05, 0.05, 0.3, −0.3, 0.2)
+# this setting certifies a worst case of 0.667 (nominal control: 2.03) within 0.7 %
+# (tests/offline/test_theta_rounds.py). The other controllers' numbers are v3's; the shared
+# solver options lose exchange's (max_rounds, substeps), which only the robust solver read.
+_BIPED_ROBUST = {"robust_solver": "mcp", "solver_options": {"certify": False, "max_iter": 300},
+                 "robust_problem": {"nodes": 7, "intervals": 10, "theta_pieces": 5},
+                 "robust_options": {"certify": True, "theta_rounds": 3, "gap_tol": 0.02}}
+_ALL += [s.with_(version=4, controllers={**s.controllers.model_dump(), **_BIPED_ROBUST})
+         for s in list(_ALL) if s.system == "biped3" and s.version == 3]
 
 # v2 of the toy2d scenarios: final_tol 0.05 → 0.1 (10 % of |x0|∞). With |u| ≤ 0.5 and
 # h = x2 only, every controller we have settles slowly, and under w = sin t all of them

@@ -63,9 +63,9 @@ import numpy as np
 from pydantic import Field
 
 from offline.certify import best_response_for
-from offline.collocation import interpolation_matrix
 from offline.problem import RobustProblem, SpecError
 from offline.solution import Solution, relative_gap
+from offline.solvers.base import legendre_high_modes, node0_extrapolation, square_rows
 from offline.solvers.nominal import CollocatedSolver, CollocatedSpec
 
 
@@ -162,15 +162,12 @@ class MCPSolver(CollocatedSolver):
 
     # Transcription ---------------------------------------------------------------------
     def _setup_nodes(self) -> None:
-        """Collocated rows and the node-0 extrapolation (see :meth:`_defects`)."""
+        """Collocated rows and the node-0 extrapolation (see :meth:`_defects`): the
+        disturbance and control values at the one node that is not collocated come from
+        the polynomial through the others, so every trajectory stays one smooth polynomial."""
         lgl = self.problem.transcription
-        N = lgl.nodes
-        self.keep = np.array([r for r in range(lgl.intervals * N) if r % N != 0])
-        tau = np.array(lgl.tau, dtype=float)
-        # Value at t = 0 of the degree N − 2 polynomial through nodes 1 … N − 1 of the first
-        # interval: the disturbance and control values at the one node that is not
-        # collocated, so every trajectory stays one smooth polynomial.
-        self.extrap = interpolation_matrix(tau[1:].copy(), np.array([tau[0]]))[0]
+        self.keep = square_rows(lgl)
+        self.extrap = node0_extrapolation(lgl)
 
     def _high_modes(self) -> np.ndarray:
         """Rows P with P @ v = the Legendre coefficients of v above the allowed degree, per interval.
@@ -178,16 +175,9 @@ class MCPSolver(CollocatedSolver):
         The top mode (degree N − 1) is always among them: in the first interval that is
         the node-0 extrapolation of :meth:`_full`.
         """
-        lgl = self.problem.transcription
-        N, K = lgl.nodes, lgl.intervals
+        N = self.problem.transcription.nodes
         keep = self.spec.control_modes or N // 2 + 1
-        keep = max(2, min(keep, N - 1))
-        V = np.polynomial.legendre.legvander(np.array(lgl.tau, float), N - 1)
-        top = np.linalg.inv(V)[keep:]
-        out = np.zeros((K * (N - keep), self.col.n))
-        for k in range(K):
-            out[k * (N - keep):(k + 1) * (N - keep), k * (N - 1):k * (N - 1) + N] = top
-        return out
+        return legendre_high_modes(self.problem.transcription, max(2, min(keep, N - 1)))
 
     def _full(self, V):
         """Node values on all nodes from values on nodes 1 … n − 1 (CasADi or numpy)."""
@@ -208,10 +198,7 @@ class MCPSolver(CollocatedSolver):
         a square system: X is a function of (U, W, Θ), and the inner problem is a genuine
         maximisation over the box of (W, Θ).
         """
-        col = self.col
-        rows = col.rows[self.keep]  # = nodes 1 … n − 1
-        F = m.f.map(len(rows))(X[:, rows], U[:, rows], Wc, THc, ca.DM(col.t[rows]).T)
-        return ca.mtimes(X, ca.DM(col.D[self.keep]).T) - F
+        return self.col.defects(m, X, U, self._full(Wc), self._full(THc), keep=self.keep)
 
     def _groups(self) -> list[list[int]]:
         n = len(self.problem.models)

@@ -64,7 +64,7 @@ def test_mm_filter_nominal_rhc_takes_the_multi_model_settings():
     """biped3 v3: mesh and transcription of the two-model controller only; the shared
     solver options carry over, and nominal RHC and the problem cache keep their own."""
     sc = get_scenario("biped3-s2")
-    assert sc.version == 3
+    assert sc.version == 4  # v4 changes only the robust controller (test below)
     ctx = Context()
     mm = build_controller("mm-filter-nominal-rhc", sc, ctx)
     assert (mm.problem.spec.nodes, mm.problem.spec.intervals) == (15, 2)
@@ -77,3 +77,20 @@ def test_mm_filter_nominal_rhc_takes_the_multi_model_settings():
     v2 = get_scenario("biped3-s2@v2")
     assert ctx.problem(v2, "mm_filter").spec.intervals == 1
     assert ctx.problem(sc, "mm_filter").spec.intervals == 2
+
+
+def test_robust_rhc_takes_the_robust_settings():
+    """biped3 v4: online robust RHC is MCP with θ(t) rounds on its own mesh; the other
+    controllers keep v3's problems and uncertified solvers."""
+    sc = get_scenario("biped3-s3")
+    ctx = Context()
+    rob = build_controller("robust-rhc", sc, ctx)
+    spec = rob.problem.spec
+    assert (spec.nodes, spec.intervals, spec.theta_pieces) == (7, 10, 5)
+    assert (rob.built.spec.kind, rob.built.spec.theta_rounds, rob.built.spec.certify) == ("mcp", 3, True)
+    assert rob.warm == "previous"  # each replan hands its θ(t) signals to the next
+    nom = build_controller("nominal-rhc", sc, ctx)
+    assert (nom.problem.spec.nodes, nom.problem.spec.intervals, nom.problem.spec.theta_pieces) == (15, 1, 0)
+    assert nom.built.spec.certify is False
+    # the stored worst-case disturbance is keyed on the controllers' (non-robust) problem
+    assert ctx.problem(sc).spec.config_hash() == ctx.problem(get_scenario("biped3-s3@v3")).spec.config_hash()

@@ -93,3 +93,27 @@ def test_mcp_rounds_hand_their_signals_to_a_warm_start(biped_rounds):
     assert len(second.extras["theta_rounds"]) < len(first.extras["theta_rounds"])
     assert second.extras["theta_rounds"][0]["signals"] == len(first.extras["theta_signals"])
     assert second.status == "certified", second.message
+
+
+def test_cli_solve_takes_problem_settings(tmp_path):
+    import json
+
+    import typer
+    from typer.testing import CliRunner
+
+    from offline.cli_solve import solve
+
+    app = typer.Typer()
+    app.command()(solve)
+    runner = CliRunner()
+    out = tmp_path / "s.json"
+    res = runner.invoke(app, ["--system", "toy2d", "--solver", "nominal", "-p", "nodes=9", "-p", "intervals=2",
+                              "-p", "horizon=2.5", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    d = json.loads(out.read_text())
+    assert len(d["t"]) == 2 * 8 + 1 and abs(d["t"][-1] - 2.5) < 1e-12
+    bad = runner.invoke(app, ["--system", "toy2d", "-p", "nodez=9"])
+    assert bad.exit_code == 2 and "nodez: unknown problem setting" in bad.output
+    rounds = runner.invoke(app, ["--system", "biped3", "--solver", "mcp", "-p", "theta_pieces=5", "-o", "theta_rounds=2",
+                                 "--x0", "0,0,0,0,0,0"])
+    assert rounds.exit_code == 2 and "theta_rounds:" in rounds.output and "intervals (1)" in rounds.output
