@@ -260,9 +260,7 @@ def write_markdown(path: Path, rows, work: Path, info, report, cfg, args, wall: 
         "p50/p99 = wall time of one controller call (one call per 10 ms control step; RHC replans every 0.1 s). "
         "Online toy2d controllers solve the library's own problem (same spec and solver).",
         "",
-        "biped3 (scenarios v2, `clients/sim/scenarios.py`): the controllers' problems use N = 15 LGL nodes "
-        "(thesis: 30), horizon 0.5 s, |u| ≤ 500 N·m; the online robust solver is exchange with at most 3 rounds, "
-        "gap_tol 0.02, 300 IPOPT iterations. A run *fails* when a state leaves the solver's bounds "
+        _biped3_settings() + " A run *fails* when a state leaves the solver's bounds "
         "(|q| ≤ (0.8, 1.2, 1.0) rad, |q̇| ≤ 10 rad/s: the robot fell), the thesis's failure mode in S3; S1 (nothing "
         "acts after t = 0) must also end within 0.1 of upright, S2–S4 are not judged on the end state because "
         "their disturbance still acts at T = 3 s (the final error is in the note). "
@@ -346,14 +344,33 @@ def write_markdown(path: Path, rows, work: Path, info, report, cfg, args, wall: 
     ran = {r.controller for r in rows if r.scenario.startswith("biped3")} | {
         c for c in ("robust-rhc", "mm-filter-rhc") for n, t in kept.items() if n.startswith("biped3") and f"| {c} |" in t}
     if "mm-filter-rhc" not in ran:
-        lines.append("- biped3 `mm-filter-rhc` (the thesis's robust two-model RHC: exchange on the 18-state problem): "
-                     "not run; one single-model (6-state) exchange solve took 12–14 min here (most of it compiling), so "
-                     "30 replans of the larger problem do not fit a report. `mm-filter-nominal-rhc` (the same two-model "
-                     "design solved with w = 0, θ nominal) stands in for it and is labelled as such.")
+        lines.append("- biped3 `mm-filter-rhc` (the thesis's robust two-model RHC: the robust solver on the 18-state "
+                     "problem): not run; see the closing notes for the time of one such solve. "
+                     "`mm-filter-nominal-rhc` (the same two-model design solved with w = 0, θ nominal) stands in for "
+                     "it and is labelled as such.")
     if "robust-rhc" not in ran:
-        lines.append("- biped3 `robust-rhc` (online exchange): not run in this report.")
+        lines.append("- biped3 `robust-rhc` (online robust solver): not run in this report.")
     lines += ["- kr5 S1–S3 (Table 6.4) and the Fig. 6.11 sweeps: see [results_kr5.md](results_kr5.md) (helper D).", ""]
     path.write_text("\n".join(lines))
+
+
+def _biped3_settings() -> str:
+    """The biped3 controllers' settings, read from the scenario definitions."""
+    from clients.sim.scenarios import get_scenario
+
+    sc = get_scenario("biped3-s1")
+    cs = sc.controllers
+    rp = {"nodes": sc.problem.get("nodes", 30), "intervals": 1, **sc.problem, **cs.robust_problem}
+    mm = {"nodes": sc.problem.get("nodes", 30), **sc.problem, **cs.mm_problem}
+    return (
+        f"biped3 (scenarios v{sc.version}, `clients/sim/scenarios.py`): LQR and nominal RHC use "
+        f"N = {sc.problem.get('nodes', 30)} LGL nodes on one interval (thesis: 30), horizon 0.5 s, |u| ≤ 500 N·m. "
+        f"The two-model controller solves on {mm.get('intervals', 1)} × {mm['nodes']} nodes with "
+        f"`{json.dumps(cs.mm_nominal_options)}`. Online robust RHC is `{cs.robust_solver}` on "
+        f"{rp['intervals']} × {rp['nodes']} nodes, θ piecewise constant on {rp.get('theta_pieces', 0) or 150} "
+        f"pieces, options `{json.dumps({**cs.solver_options, **cs.robust_options})}`: every replan is certified "
+        "and starts from the previous plan and its θ(t) signals."
+    )
 
 
 def biped3_findings(work: Path, rows=()) -> list[str]:
@@ -367,8 +384,9 @@ def biped3_findings(work: Path, rows=()) -> list[str]:
         w = np.asarray(json.loads(f.read_text())["w"], float)
         wmax = ", ".join(f"{v:.2g}" for v in np.abs(w).max(axis=0))
         break
-    mm = [f"{r.scenario.split('@')[0][-2:].upper()}: {r.failures} of {r.replans} failed, mean "
-          f"{r.solve_mean_s or float('nan'):.1f} s, {'not finished' if r.aborted else r.reason}"
+    mm = [f"{r.scenario.split('@')[0][-2:].upper()}: {r.failures} of {r.replans} replans failed, mean "
+          f"{r.solve_mean_s or float('nan'):.2f} s, "
+          f"{'not finished' if r.aborted else (r.reason or ('stands' if r.success else 'falls'))}"
           for r in rows if r.controller == "mm-filter-nominal-rhc" and r.scenario.startswith("biped3")]
     return [
         "**biped3 against Table 6.2.** Where we agree: LQR fails S1 and nominal RHC stands in S1. Where we do "
@@ -382,9 +400,9 @@ def biped3_findings(work: Path, rows=()) -> list[str]:
         "offline/systems/biped3.py, so it cannot be made much smaller); "
         "the ±10 kg torso-mass variation and the 10 Hz input filter are then small perturbations for both "
         "LQR and nominal RHC. The thesis's γ and disturbance size for S3 are not stated. (iii) The two-model design "
-        "solved without an adversary (`mm-filter-nominal-rhc`, our stand-in for multi-model RHC) is the *worst* "
-        "here: its 18-state solves are slow and often fail (" + "; ".join(mm) + "); a failed replan keeps "
-        "playing the last plan, or zero torque when there is none yet." + _robust_note(work),
+        "solved without an adversary (`mm-filter-nominal-rhc`, our stand-in for multi-model RHC): "
+        + ("; ".join(mm) or "not run") + "; a failed replan is retried at the next replan time while the last "
+        "plan (or zero torque, before the first) plays on." + _robust_note(work),
     ]
 
 
@@ -397,16 +415,15 @@ def _robust_note(work: Path) -> str:
         d = json.loads(f.read_text())
         m, st = d["metrics"], d["controller_stats"]
         x, u = np.asarray(d["x"], float), np.asarray(d["u"], float)
+        verdict = "not finished" if m.get("aborted") else (m["reason"] or ("stands" if m["success"] else "falls"))
         parts.append(f"{d['scenario']['name'][-2:].upper()}: {st['replans']} replans, mean solve "
-                     f"{st['solve_time_mean_s'] or float('nan'):.0f} s ({st['statuses']}), "
-                     f"{'not finished' if m.get('aborted') else m['reason']} at t = {m['t_end']:.2f} s, "
-                     f"max |u| {np.abs(u).max():.0f} N·m, max |q̇| {np.abs(x[:, 3:]).max():.2f} rad/s, solver options "
-                     f"`{json.dumps(d['scenario']['controllers']['solver_options'])}`")
+                     f"{st['solve_time_mean_s'] or float('nan'):.1f} s ({st['statuses']}), "
+                     f"{verdict} at t = {m['t_end']:.2f} s, "
+                     f"max |u| {np.abs(u).max():.0f} N·m, max |q̇| {np.abs(x[:, 3:]).max():.2f} rad/s")
     if not parts:
         return ""
-    return (" (iv) Online robust RHC (`robust-rhc`, exchange) is far from real time on biped3: " + "; ".join(parts)
-            + ". Its coarse, uncertified plans swing the torques between the bounds, so the joints move faster "
-            "than under nominal RHC; whether it would stand for 3 s we could not afford to find out.")
+    return (" (iv) Online robust RHC (`robust-rhc`): " + "; ".join(parts) + ". Its solves are certified plans "
+            "of the game, not real-time control: the replan times are wall seconds per 0.1 s of robot time.")
 
 
 def fig55b_note() -> list[str]:

@@ -1,4 +1,4 @@
-"""A real biped3 exchange solve (small N, coarse scenario grid): it certifies, its worst
+"""A real biped3 exchange solve (N = 15, θ on 5 pieces): it certifies, its worst
 case beats the nominal control's worst case from the same state, and bounds hold."""
 
 import os
@@ -11,15 +11,13 @@ from offline.solvers import make_solver
 from offline.systems import biped3
 
 X0 = np.array([0.05, -0.05, 0.05, 0.3, -0.3, 0.2])
-# Small and uncompiled so that the test stays short: the certificate grid keeps its 150
-# pieces (one RK4 step each), the scenarios use 30 pieces.
-OPTS = dict(nodes=6, scenario_intervals=30, scenario_substeps=1, substeps=1, gap_tol=1e-2, jit=False,
-            certify_starts=0, max_rounds=10)
+# The torso mass changes at most every 0.1 s (theta_pieces = 5); on the fine grid (θ free on
+# all 150 pieces) the same solve stopped at its round cap. Scenarios on the fine grid too.
+OPTS = dict(nodes=15, gap_tol=1e-2, jit=False, max_rounds=8)
 
 
-# Measured on the shared 2-core machine (load 5-6): this solve took 374 s and stopped at
-# its round cap (not certified), far above the ~60 s a suite test may take. It runs only
-# when asked for, until exchange on the robots is fast enough (issue 3, item 5).
+# Measured (2026-12-16, load ~2): 8 rounds, certified at gap 3.6e-4 in 119 s — still twice
+# what a suite test may take, so it runs only when asked for (issue 3, item 5).
 needs_opt_in = pytest.mark.skipif(os.environ.get("RTLIB_ROBOT_EXCHANGE") != "1",
                                   reason="biped3 exchange solve too slow for the suite; set RTLIB_ROBOT_EXCHANGE=1")
 
@@ -27,7 +25,7 @@ needs_opt_in = pytest.mark.skipif(os.environ.get("RTLIB_ROBOT_EXCHANGE") != "1",
 @pytest.fixture(scope="module")
 def solved():
     opts = dict(OPTS)
-    pr = biped3.SYSTEM.problem("single", nodes=opts.pop("nodes"))
+    pr = biped3.SYSTEM.problem("single", nodes=opts.pop("nodes"), theta_pieces=5)
     solver = make_solver("exchange", **opts).build(pr)
     ex = solver.solve(X0)
     nom = make_solver("nominal", certify=False).build(pr).solve(X0)
@@ -41,10 +39,6 @@ def test_biped3_exchange_certifies_and_beats_nominal(solved):
     pr, solver, ex, nom, nom_worst = solved
     assert ex.status == "certified", ex.message
     assert abs(ex.gap) <= 1e-2
-    # τ comes from the coarse scenario grid; its RK4 difference to the fine grid is reported
-    # and must stay well below the tolerance the gap was judged by.
-    assert ex.extras["integration_mismatch"] < 1e-2 * abs(ex.worst_case_cost)
-    assert ex.extras["scenario_grid"] == [30, 1]
     assert nom.status == "optimal"
     # The nominal control is far from robust; exchange's certified worst case is well below it.
     assert ex.worst_case_cost < 0.8 * nom_worst, (ex.worst_case_cost, nom_worst)
@@ -63,8 +57,8 @@ def test_biped3_exchange_bounds_hold(solved):
     assert np.all(raw >= u_lo - 1e-3) and np.all(raw <= u_hi + 1e-3)
     assert np.all(ex.w >= w_lo - 1e-9) and np.all(ex.w <= w_hi + 1e-9)
     assert np.all(ex.theta >= th_lo - 1e-9) and np.all(ex.theta <= th_hi + 1e-9)
-    # The adversary really pushes: its disturbance is not zero.
-    assert np.max(np.abs(ex.w)) > 1.0
+    # The adversary really pushes: the torso mass sits on a bound (γ = 5 keeps w below 1 N·m).
+    assert np.max(np.abs(ex.theta)) == pytest.approx(10.0)
 
 
 def test_scenario_grid_must_divide_the_fine_grid():
