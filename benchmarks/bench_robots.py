@@ -70,6 +70,16 @@ def run_case(system: str, variant: str, solver_name: str, nodes: int, repeats: i
                 r["status"] != "failed" for r in rows) else float("nan"), "runs": rows}
 
 
+def _json_object(flag: str, text: str) -> dict:
+    try:
+        value = json.loads(text)
+        if not isinstance(value, dict):
+            raise ValueError("not an object")
+    except ValueError as exc:
+        raise SystemExit(f"{flag}: expected a JSON object, got {text!r} ({exc})") from None
+    return value
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cases", default=DEFAULT_CASES)
@@ -84,18 +94,8 @@ def main() -> None:
     ap.add_argument("--chain", action="store_true", help="warm start each state from the previous solution")
     ap.add_argument("--json", default=str(Path(__file__).resolve().parent / "results" / "bench_robots.json"))
     a = ap.parse_args()
-    try:
-        options = json.loads(a.solver_options)
-        if not isinstance(options, dict):
-            raise ValueError("not an object")
-    except ValueError as exc:
-        raise SystemExit(f"--solver-options: expected a JSON object, got {a.solver_options!r} ({exc})") from None
-    try:
-        problem = json.loads(a.problem)
-        if not isinstance(problem, dict):
-            raise ValueError("not an object")
-    except ValueError as exc:
-        raise SystemExit(f"--problem: expected a JSON object, got {a.problem!r} ({exc})") from None
+    options = _json_object("--solver-options", a.solver_options)
+    problem = _json_object("--problem", a.problem)
     results = []
     print(f"load average {os.getloadavg()[0]:.1f}; wall and ipopt times inflate with load, cpu less so")
     print(f"{'case':32s} {'nx':>3s} {'N':>3s} {'build':>7s} {'ipopt':>8s} {'wall':>8s} {'cpu':>8s} {'iter':>5s} {'gap':>9s} {'defect':>9s} statuses")
