@@ -345,7 +345,7 @@ def write_markdown(path: Path, rows, work: Path, info, report, cfg, args, wall: 
         c for c in ("robust-rhc", "mm-filter-rhc") for n, t in kept.items() if n.startswith("biped3") and f"| {c} |" in t}
     if "mm-filter-rhc" not in ran:
         lines.append("- biped3 `mm-filter-rhc` (the thesis's robust two-model RHC: the robust solver on the 18-state "
-                     "problem): not run; see the closing notes for the time of one such solve. "
+                     "problem): not run: a certified robust replan of the 6-state problem already takes 10–95 s here (robust-rhc rows), the 18-state problem is larger, and no run of it fitted this report. "
                      "`mm-filter-nominal-rhc` (the same two-model design solved with w = 0, θ nominal) stands in for "
                      "it and is labelled as such.")
     if "robust-rhc" not in ran:
@@ -422,8 +422,11 @@ def _robust_note(work: Path) -> str:
                      f"max |u| {np.abs(u).max():.0f} N·m, max |q̇| {np.abs(x[:, 3:]).max():.2f} rad/s")
     if not parts:
         return ""
-    return (" (iv) Online robust RHC (`robust-rhc`): " + "; ".join(parts) + ". Its solves are certified plans "
-            "of the game, not real-time control: the replan times are wall seconds per 0.1 s of robot time.")
+    return (" (iv) Online robust RHC (`robust-rhc`): " + "; ".join(parts) + ". Every replan is checked by the "
+            "certificate (status counts above), and its times are wall seconds per 0.1 s of robot time: a "
+            "measurement of the robust controller, not real-time control. Against a torso mass that may switch by "
+            "±10 kg every 0.1 s the robust plans use the torque bounds and move the joints several times faster "
+            "than nominal RHC does; no run fell within the time it got, none settled.")
 
 
 def fig55b_note() -> list[str]:
