@@ -353,6 +353,11 @@ class MCPSolver(CollocatedSolver):
             return self._solve_rounds(x0, warm_start, sensitivity)
         return self._solve_once(x0, warm_start, sensitivity)
 
+    def _ipopt_extra(self) -> dict:
+        # METIS ordering: IPOPT took 1.3–2.0 s against 2.9–3.3 s with QAMD on the biped3
+        # MCP NLP (10 × 7 mesh, alternating A/B runs on a quiet machine); toy2d the same.
+        return {**super()._ipopt_extra(), "ipopt.mumps_pivot_order": 5}
+
     # θ(t) rounds -----------------------------------------------------------------------
     def _sibling(self, k: int) -> "MCPSolver":
         """The solver of this problem with k θ(t) signal scenarios (built once, then reused)."""
