@@ -195,24 +195,14 @@ def build_kr5_system(scenario: Scenario, ctx=None, gravity_scale: float = 1.0) -
 # -- running --------------------------------------------------------------------------------
 def build_kr5_controller(name: str, scenario: Scenario, ctx=None, gravity_scale: float = 1.0,
                          mass_scale: float = 1.0, osc_gains=None):
-    """``osc`` and ``mm-filter-nominal-rhc`` here; every other name through the shared runner."""
+    """``osc`` here; every other name (``mm-filter-nominal-rhc`` included) through the shared runner."""
     if name == "osc":
         from clients.sim.osc import OperationalSpaceController
 
         return OperationalSpaceController(osc_gains, gravity_scale=gravity_scale, mass_scale=mass_scale,
                                           options=scenario.problem.get("options"))
-    from clients.sim.runner import Context, build_controller
+    from clients.sim.runner import build_controller
 
-    if name == "mm-filter-nominal-rhc":
-        # the two-model design (nominal + 10 Hz input low-pass) solved by the nominal solver:
-        # w = 0 and θ nominal, no adversary (a kr5 exchange solve takes minutes)
-        from clients.sim.controllers import OnlineRHC
-        from offline.solvers import SOLVERS, make_solver
-
-        ctx = ctx or Context()
-        opts = {k: v for k, v in scenario.controllers.solver_options.items() if k in SOLVERS["nominal"].model_fields}
-        return OnlineRHC(name, ctx.problem(scenario, "mm_filter"), make_solver("nominal", **opts),
-                         scenario.replan_period, control_period=scenario.control_period)
     return build_controller(name, scenario, ctx)
 
 
@@ -275,11 +265,9 @@ def plot_ee_path(records, path: Path, title: str = "") -> Path:
 
 
 def install_runner_hooks() -> None:
-    """Make the shared runner (``rtlib simulate``) know ``osc``, ``mm-filter-nominal-rhc``
-    and kr5's tracking metrics. Called at the end of :mod:`clients.sim.runner`, so it works
+    """Make the shared runner (``rtlib simulate``) know ``osc`` and kr5's tracking metrics. Called at the end of :mod:`clients.sim.runner`, so it works
     whichever of runner/scenarios is imported first."""
     from clients.sim import runner
 
-    for name in ("osc", "mm-filter-nominal-rhc"):
-        runner.EXTRA_CONTROLLERS.setdefault(name, lambda sc, ctx, _n=name: build_kr5_controller(_n, sc, ctx))
+    runner.EXTRA_CONTROLLERS.setdefault("osc", lambda sc, ctx: build_kr5_controller("osc", sc, ctx))
     runner.SYSTEM_METRICS.setdefault("kr5", tracking_metrics)

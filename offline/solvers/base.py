@@ -164,6 +164,13 @@ def legendre_high_modes(lgl: LGL, keep: int) -> np.ndarray:
     return out
 
 
+def square_control_modes(nodes: int, requested: int = 0) -> int:
+    """Legendre modes per interval of the control in the square transcription: ``requested``
+    (0: N // 2 + 1), at least 2 and at most N − 1 (the first node's control is not
+    collocated and follows the others)."""
+    return max(2, min(requested or nodes // 2 + 1, nodes - 1))
+
+
 def ipopt_options(spec: SolverSpec, extra: dict | None = None) -> dict:
     opts = {
         "ipopt.print_level": 0,

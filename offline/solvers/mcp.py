@@ -65,7 +65,7 @@ from pydantic import Field
 from offline.certify import best_response_for
 from offline.problem import RobustProblem, SpecError
 from offline.solution import Solution, relative_gap
-from offline.solvers.base import legendre_high_modes, node0_extrapolation, square_rows
+from offline.solvers.base import node0_extrapolation, square_control_modes, square_rows
 from offline.solvers.nominal import CollocatedSolver, CollocatedSpec
 
 
@@ -169,16 +169,6 @@ class MCPSolver(CollocatedSolver):
         self.keep = square_rows(lgl)
         self.extrap = node0_extrapolation(lgl)
 
-    def _high_modes(self) -> np.ndarray:
-        """Rows P with P @ v = the Legendre coefficients of v above the allowed degree, per interval.
-
-        The top mode (degree N − 1) is always among them: in the first interval that is
-        the node-0 extrapolation of :meth:`_full`.
-        """
-        N = self.problem.transcription.nodes
-        keep = self.spec.control_modes or N // 2 + 1
-        return legendre_high_modes(self.problem.transcription, max(2, min(keep, N - 1)))
-
     def _full(self, V):
         """Node values on all nodes from values on nodes 1 … n − 1 (CasADi or numpy)."""
         N = self.problem.transcription.nodes
@@ -252,11 +242,7 @@ class MCPSolver(CollocatedSolver):
         g, lbg, ubg = [], [], []
         # The control at node 0 is not collocated either: its top Legendre mode is zero (the
         # same extrapolation as w), and with ``control_modes`` a few more modes are.
-        P = self._high_modes()
-        c = ca.vec(ca.mtimes(U, ca.DM(P).T))
-        g.append(c)
-        lbg.append(np.zeros(c.size1()))
-        ubg.append(np.zeros(c.size1()))
+        self._limit_modes(U, square_control_modes(pr.transcription.nodes, self.spec.control_modes), g, lbg, ubg)
         self.scenarios = self._scenarios()
         for k, sc in enumerate(self.scenarios):
             W = self.x.add(f"W{k}", pr.nw, n1, w_lo, w_hi)
@@ -361,8 +347,10 @@ class MCPSolver(CollocatedSolver):
     # θ(t) rounds -----------------------------------------------------------------------
     def _sibling(self, k: int) -> "MCPSolver":
         """The solver of this problem with k θ(t) signal scenarios (built once, then reused)."""
+        if k == self._signals:
+            return self
         if k not in self._siblings:
-            sib = MCPSolver(self.spec.model_copy(update={"certify": False}), self.problem, signals=k)
+            sib = MCPSolver(self.spec, self.problem, signals=k)
             sib._nominal = self._nominal
             self._siblings[k] = sib
         return self._siblings[k]
@@ -403,7 +391,7 @@ class MCPSolver(CollocatedSolver):
             solver = self._sibling(len(signals))
             solver._fix_signals(signals)
             t_round = time.perf_counter()
-            sol = solver._solve_once(x0, warm, sensitivity)
+            sol = solver._solve_once(x0, warm, sensitivity, with_certificate=False)  # certified below
             t_round = time.perf_counter() - t_round
             if not sol.success:
                 break
@@ -432,8 +420,9 @@ class MCPSolver(CollocatedSolver):
         sol.iterations = sum(rd["iterations"] for rd in rounds) or sol.iterations
         return sol
 
-    def _solve_once(self, x0, warm_start: Solution | None = None, sensitivity: bool = False) -> Solution:
-        sol = super().solve(x0, warm_start=warm_start, sensitivity=sensitivity)
+    def _solve_once(self, x0, warm_start: Solution | None = None, sensitivity: bool = False,
+                    with_certificate: bool | None = None) -> Solution:
+        sol = super().solve(x0, warm_start=warm_start, sensitivity=sensitivity, with_certificate=with_certificate)
         chk = sol.extras.get("saddle_check")
         if sol.success and chk is not None and not chk["ok"]:
             # Certified numbers stay: they say how far from a saddle point the answer is.
@@ -459,8 +448,9 @@ class MCPSolver(CollocatedSolver):
             lg, dyn = lag(xs, p)
             # derivatives in the scenario's own variables only (dense copies of the full
             # Hessian took seconds per check on a robot)
-            z = xs[self._block_index(sc.z_blocks).tolist()]
-            grad = ca.gradient(lg, xs)[self._block_index(sc.z_blocks).tolist()]
+            idx = self._block_index(sc.z_blocks).tolist()
+            z = xs[idx]
+            grad = ca.gradient(lg, xs)[idx]
             outs += [ca.jacobian(grad, z), ca.jacobian(dyn, z)]
         self._check_fn = ca.Function("saddle_check", [xs, p], outs)
         # Calm adversary in the same transcription: w = 0, θ nominal, X from the square system.

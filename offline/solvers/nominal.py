@@ -14,7 +14,7 @@ from offline.problem import RobustProblem, SpecError
 from offline.solution import Solution
 from offline.solvers.base import (
     Collocation, KKTSensitivity, Layout, SolverSpec, ipopt_options, legendre_high_modes, resimulate_defect,
-    run_ipopt, square_rows, succeeded, warm_guess,
+    run_ipopt, square_control_modes, square_rows, succeeded, warm_guess,
 )
 
 
@@ -108,6 +108,15 @@ class CollocatedSolver:
             self._checks = (ca.vec(ca.mtimes(U, ca.DM(lmat).T)), np.tile(lo, len(tc)), np.tile(hi, len(tc)))
         return U
 
+    def _limit_modes(self, U, modes: int, g: list, lbg: list, ubg: list) -> None:
+        """Rows that keep the control U to ``modes`` Legendre modes per interval (linear)."""
+        P = legendre_high_modes(self.problem.transcription, modes)
+        if P.shape[0]:
+            c = ca.vec(ca.mtimes(U, ca.DM(P).T))
+            g.append(c)
+            lbg.append(np.zeros(c.size1()))
+            ubg.append(np.zeros(c.size1()))
+
     def _model_states(self, a: int, suffix: str = "") -> ca.MX:
         m = self.problem.models[a]
         return self.x.add(f"X{a}{suffix}", m.nx, self.col.n, m.x_lb, m.x_ub)
@@ -127,7 +136,9 @@ class CollocatedSolver:
         return tau
 
     # Solve ---------------------------------------------------------------------------
-    def solve(self, x0, warm_start: Solution | None = None, sensitivity: bool = False) -> Solution:
+    def solve(self, x0, warm_start: Solution | None = None, sensitivity: bool = False,
+              with_certificate: bool | None = None) -> Solution:
+        """``with_certificate``: run the certificate (None: as ``spec.certify`` says)."""
         x0 = self.problem.check_x0(x0)
         guess = self._guess(warm_start, x0)
         args = {"x0": self.x.pack(guess), "p": x0, "lbx": self.x.lb, "ubx": self.x.ub, "lbg": self.lbg, "ubg": self.ubg}
@@ -143,7 +154,7 @@ class CollocatedSolver:
             sol.sensitivity = jac[o : o + r * c].reshape(c, r, -1)  # column-major (m × N) → (N, m, n)
         if ok:
             sol.defect = resimulate_defect(self.problem, sol)
-            if self.spec.certify:
+            if self.spec.certify if with_certificate is None else with_certificate:
                 certify(self.problem, sol, random_starts=self.spec.certify_starts)
         return sol
 
@@ -200,7 +211,7 @@ class NominalSolver(CollocatedSolver):
         N = self.problem.transcription.nodes
         modes = getattr(self.spec, "control_modes", 0)
         if getattr(self.spec, "transcription", "full") == "square":
-            return max(2, min(modes or N // 2 + 1, N - 1))
+            return square_control_modes(N, modes)
         return max(2, min(modes, N)) if modes else N
 
     def _define(self):
@@ -210,15 +221,10 @@ class NominalSolver(CollocatedSolver):
         TH = ca.DM(np.tile(pr.theta_nominal[:, None], (1, col.n)))
         g, lbg, ubg, costs = [], [], [], []
         keep = square_rows(pr.transcription) if getattr(self.spec, "transcription", "full") == "square" else None
-        P = legendre_high_modes(pr.transcription, self._control_modes())
-        if P.shape[0]:
-            # In the square transcription the first node's control enters no defect row; the
-            # top-mode row fixes it to the extrapolation of the others, and lower modes
-            # smooth the control (see ``control_modes``).
-            c = ca.vec(ca.mtimes(U, ca.DM(P).T))
-            g.append(c)
-            lbg.append(np.zeros(c.size1()))
-            ubg.append(np.zeros(c.size1()))
+        # In the square transcription the first node's control enters no defect row; the
+        # top-mode row fixes it to the extrapolation of the others, and lower modes smooth
+        # the control (see ``control_modes``).
+        self._limit_modes(U, self._control_modes(), g, lbg, ubg)
         for a, m in enumerate(pr.models):
             X = self._model_states(a)
             d = ca.vertcat(ca.vec(col.defects(m, X, U, W, TH, keep=keep)), self._initial(a, X))
