@@ -9,7 +9,8 @@ scaled into the reach). The thesis gives the scenario *kinds* only; our numbers:
   is the mass-matrix scale offset; 0.2 is the edge of the robust problem's θ set);
   S3 — S2 plus a 10 ms input delay (the middle of Fig. 6.11a's 0–20 ms);
 * 15 s (thesis), commands held for 5 ms, the plant integrated with RK4 at 1 ms,
-  RHC replanning every 0.1 s (thesis);
+  RHC replanning every 0.1 s (thesis); the controllers' settings are v2's (below: wrist
+  torques weigh more in R, the two-model solve uses the square transcription);
 * metric (thesis Fig. 6.11): the sum of squared end-effector errors ‖p_ee − p_ref‖² over
   the control samples (``sse``, m²; divide by the 200 samples per second for ∫‖e‖²dt),
   with the RMS and maximum error;
@@ -42,7 +43,7 @@ _V_LIM = np.array([375, 300, 375, 410, 410, 660]) * _DEG
 KR5_OK = SuccessSpec(state_limit=[*_Q_LIM.tolist(), *_V_LIM.tolist(), 1e6], final_tol=None)
 MASS_VARIATION = SinusoidSignal(amplitude=[0.2], omega=[np.pi])
 KR5_CONTROLLERS = ["osc", "nominal-rhc", "robust-rhc", "mm-filter-rhc"]
-#: Online RHC settings used for kr5 (a kr5 solve is seconds, so small N and a short horizon).
+#: Online RHC settings of kr5 v1 (small N and a short horizon; v2 below changes R).
 KR5_PROBLEM = {"nodes": 8, "horizon": 0.5}
 KR5_SETTINGS = ControllerSettings(robust_solver="exchange", solver_options={"certify": False, "max_iter": 200})
 
@@ -58,7 +59,26 @@ KR5_SCENARIOS = [
     Scenario(name="kr5-s3", description="kr5 S3: S2 + 10 ms input delay",
              thesis_ref="Table 6.4 / Fig. 6.10(c)", theta=MASS_VARIATION, actuator=ActuatorSpec(delay_s=0.01), **_BASE),
 ]
-for _s in KR5_SCENARIOS:
+
+# kr5 v2 (all three): the same runs, other controller settings.
+# * The wrist torques (a4-a6) weigh 10^-2 in R instead of 10^-5 (the arm's stay 10^-5). The
+#   cost only sees the flange position, and with v1's R the planner moved the light wrist
+#   freely: its first plan from KR5_X0 ran a5 on its 410 deg/s bound and a6 to 11 rad/s, so any
+#   mismatch took a wrist joint past its speed limit (v1 S3 at 0.14 s). With v2's R that plan
+#   keeps |q̇| of a4/a6 at most 0.05 rad/s, and IPOPT needs about half the iterations.
+# * mm-filter-nominal-rhc (38 states) uses the square transcription with 5 control modes on
+#   the same 8-node, 0.5 s interval. With v1's full transcription (and v2's R) the 38 extra
+#   conditions per interval fall on the 48 node controls: over 3 s of S1 its replans took
+#   0.79 s against 0.28 s on average, and the arm left a5's range at 2.3 s.
+# Numbers behind both choices are in docs/results_kr5.md; multi-interval meshes (6 x 2,
+# 5 x 3, 6 x 3) were slower here than one interval of 8 nodes.
+KR5_WRIST_R = 1e-2
+KR5_PROBLEM_V2 = {**KR5_PROBLEM, "R": [1e-5] * 3 + [KR5_WRIST_R] * 3}
+KR5_SETTINGS_V2 = ControllerSettings(robust_solver="exchange", solver_options={"certify": False, "max_iter": 200},
+                                     mm_nominal_options={"transcription": "square", "control_modes": 5})
+KR5_SCENARIOS_V2 = [s.with_(version=2, problem=KR5_PROBLEM_V2, controllers=KR5_SETTINGS_V2.model_dump())
+                    for s in KR5_SCENARIOS]
+for _s in KR5_SCENARIOS + KR5_SCENARIOS_V2:
     register_scenario(_s)
 
 

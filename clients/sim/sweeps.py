@@ -32,7 +32,7 @@ from typing import Literal
 
 import numpy as np
 
-from clients.sim.kr5_scenarios import KR5_PROBLEM, build_kr5_system, run_kr5
+from clients.sim.kr5_scenarios import build_kr5_system, run_kr5
 from clients.sim.scenarios import ActuatorSpec, Scenario, get_scenario
 from clients.sim.signals import ConstantSignal, SinusoidSignal
 
@@ -69,7 +69,8 @@ class SweepSettings:
     mass_omega:
         Angular frequency of the mass-matrix variation [rad/s].
     problem:
-        ProblemSpec overrides of the RHC controllers (small N: kr5 solves take seconds).
+        ProblemSpec overrides of the RHC controllers; default: the latest kr5-s1's (v2: 8 nodes,
+        0.5 s, wrist torques weighted 10⁻² in R).
     """
 
     runs: int = 20
@@ -80,7 +81,7 @@ class SweepSettings:
     q_offset: float = 0.005
     dq_offset: float = 0.05
     mass_omega: float = np.pi
-    problem: dict = field(default_factory=lambda: dict(KR5_PROBLEM))
+    problem: dict = field(default_factory=lambda: dict(get_scenario("kr5-s1").problem))
 
     def __post_init__(self):
         if self.runs < 1:
@@ -145,8 +146,10 @@ def _controller(name: str, kind: str, value: float, sc: Scenario, ctx):
     if name == "mm-filter-nominal-rhc":
         if kind in ("assumed_gravity", "true_gravity"):
             raise ValueError(f"controller: {name} is not defined for the {kind} sweep (its θ is the mass scale)")
-        return OnlineRHC(name, ctx.problem(sc, "mm_filter"), make_solver("nominal", **opts), sc.replan_period,
-                         control_period=sc.control_period)
+        from clients.sim.runner import mm_filter_nominal_rhc
+
+        # the scenario's own two-model settings (mm_problem, mm_nominal_options), as in the S1-S3 table
+        return mm_filter_nominal_rhc(sc, ctx)
     if name == "robust-rhc":
         return OnlineRHC(name, ctx.problem(sc, variant), make_solver("exchange", **opts), sc.replan_period,
                          control_period=sc.control_period)

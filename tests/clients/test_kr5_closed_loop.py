@@ -213,3 +213,48 @@ def test_nominal_rhc_replans_and_tracks_one_period():
     m = rec.metrics
     assert m["success"], m["reason"]
     assert m["max_error"] < 0.01
+
+
+def test_v2_settings_are_what_the_scenarios_say():
+    """kr5 v2: wrist torques weigh 10⁻² in R, the two-model solve is square with 5 modes; v1 keeps its
+    numbers, and the sweeps run on the latest settings."""
+    from clients.sim.kr5_scenarios import KR5_PROBLEM, KR5_WRIST_R
+    from clients.sim.runner import Context, controller_problem, mm_filter_nominal_rhc
+    from clients.sim.sweeps import SweepSettings, point_scenario
+
+    for i in (1, 2, 3):
+        v1, v2 = get_scenario(f"kr5-s{i}@v1"), get_scenario(f"kr5-s{i}")
+        assert v2.version == 2 and v1.problem == KR5_PROBLEM and v1.controllers.mm_nominal_options == {}
+        assert v2.problem["R"] == [1e-5] * 3 + [KR5_WRIST_R] * 3
+        assert v2.controllers.mm_nominal_options == {"transcription": "square", "control_modes": 5}
+        assert v1.with_(version=2) != v2  # the settings changed, so did the key
+        assert Scenario.from_json(v2.to_json()) == v2
+    sc = get_scenario("kr5-s1")
+    np.testing.assert_allclose(np.diag(controller_problem(sc).R), [1e-5] * 3 + [KR5_WRIST_R] * 3)
+    np.testing.assert_allclose(np.diag(controller_problem(sc, "mm_filter").R), [1e-5] * 3 + [KR5_WRIST_R] * 3)
+    assert point_scenario("delay", 0.01, 0, SweepSettings(runs=1)).problem == sc.problem
+    ctrl = mm_filter_nominal_rhc(sc, Context())
+    assert ctrl.built.spec.transcription == "square" and ctrl.built.spec.control_modes == 5
+
+
+def test_v2_nominal_rhc_survives_the_s3_delay_that_v1_did_not():
+    """v1's nominal RHC left a4's speed limit at 0.14 s of S3; v2's tracks it (these 0.5 s measured
+    RMS 4.8 mm, max 12.3 mm, which is the 10 ms of zero torque at the start; over 3 s: RMS 2.0 mm)."""
+    sc = get_scenario("kr5-s3").with_(duration=0.5)
+    rec = run_kr5(sc, "nominal-rhc")
+    s, m = rec.controller_stats, rec.metrics
+    assert s["replans"] == 5 and s["failures"] == 0, s
+    assert m["success"], m["reason"]
+    assert m["max_error"] < 0.025 and m["rms_error"] < 0.01, m
+
+
+def test_v2_two_model_rhc_converges_and_tracks_s1():
+    """mm-filter-nominal-rhc (38 states, square transcription) in closed loop: every replan converges
+    and the arm tracks (these 0.3 s measured max 1.0 mm; v1's settings left a6's speed limit at
+    0.235 s; over 3 s of S1 v2 measured RMS 0.9 mm, max 2.0 mm)."""
+    sc = get_scenario("kr5-s1").with_(duration=0.3)
+    rec = run_kr5(sc, "mm-filter-nominal-rhc")
+    s, m = rec.controller_stats, rec.metrics
+    assert s["replans"] == 3 and s["failures"] == 0, s
+    assert m["success"], m["reason"]
+    assert m["max_error"] < 0.004, m
