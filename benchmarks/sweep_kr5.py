@@ -4,7 +4,7 @@
         [--controllers osc,nominal-rhc] [--runs 20] [--rhc-runs 1] [--values-<kind> a,b,c]
         [--duration 6.283] [--json out.json] [--png out.png]
     .venv/bin/python benchmarks/sweep_kr5.py table [--controllers osc,nominal-rhc,mm-filter-nominal-rhc]
-        [--duration 15] [--rhc-duration 2] [--out docs/results] [--json out.json]
+        [--duration 15] [--rhc-duration 15] [--out docs/results] [--json out.json]
 
 ``sweep`` prints one row per (sweep, value, controller) — mean/std of the end-effector SSE
 over the completed runs, the success rate — and writes JSON and a Fig. 6.11-like PNG.
@@ -122,7 +122,8 @@ def main(argv=None) -> None:
     t = sub.add_parser("table", help="kr5-s1..s3 with each controller")
     t.add_argument("--controllers", default="osc,nominal-rhc,mm-filter-nominal-rhc")
     t.add_argument("--duration", type=float, default=15.0, help="run length for osc (thesis: 15 s) [s]")
-    t.add_argument("--rhc-duration", type=float, default=2.0, help="run length for the online RHCs [s]")
+    # scenarios v2: a 15 s nominal-rhc run takes about 30 s, a two-model one about 90 s (2 cores, load 2-3)
+    t.add_argument("--rhc-duration", type=float, default=15.0, help="run length for the online RHCs [s]")
     t.add_argument("--out", default="docs/results")
     t.add_argument("--json", default="")
     a = ap.parse_args(argv)
