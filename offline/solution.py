@@ -119,7 +119,7 @@ class Solution:
         return (
             f"{self.solver}: status={self.status} cost={self.cost:.6g} worst_case={self.worst_case_cost:.6g} "
             f"gap={self.gap:.3g} iterations={self.iterations} time={self.solve_time_s:.3f}s"
-        )
+        ) + (f" ({self.message})" if self.status == "failed" and self.message else "")
 
 
 def json_safe(obj):

@@ -94,6 +94,12 @@ class MCP(CollocatedSpec):
         "were added (not_certified). 0: none, the thesis's formulation. Needs certify=True.",
     )
     gap_tol: float = Field(1e-2, gt=0, lt=1, description="Gap that ends the θ(t) rounds (``theta_rounds``).")
+    gain_check: bool = Field(
+        True,
+        description="Before a cold solve, compare γ with the open-loop L2 gain from w to the cost's output along "
+        "the nominal plan (offline.gain); at or above it the inner maximisation is not concave, its first-order "
+        "conditions admit minima, and the solve is reported failed without running IPOPT. False: solve anyway.",
+    )
     saddle_tol: float = Field(
         1e-6, gt=0, lt=1,
         description="Relative tolerance of the saddle-point check: claimed ≥ calm-adversary cost − tol·max(1, |cost|) "
@@ -296,11 +302,7 @@ class MCPSolver(CollocatedSolver):
         if warm is None:
             # Cold start from the nominal optimum (w = 0, θ nominal, multipliers 0): from a
             # constant guess IPOPT failed at N = 50 on toy2d; from here it converges.
-            if self._nominal is None:
-                from offline.solvers.nominal import Nominal
-
-                self._nominal = Nominal(certify=False, max_iter=self.spec.max_iter, tol=self.spec.tol).build(self.problem)
-            nominal = self._nominal.solve(x0)
+            nominal = self._cold_nominal(x0)
             warm = nominal if nominal.success else None
         g = super()._guess(warm, x0)
         for k, sc in enumerate(self.scenarios):
@@ -312,6 +314,42 @@ class MCPSolver(CollocatedSolver):
         if "tau" in self.x.blocks and warm is not None:
             g["tau"] = np.array([[max(warm.cost, warm.worst_case_cost if np.isfinite(warm.worst_case_cost) else warm.cost)]])
         return g
+
+    def _cold_nominal(self, x0) -> Solution:
+        """The nominal solve from x0 (the cold-start guess and the gain check share it)."""
+        cached = getattr(self, "_cold", None)
+        if cached is not None and np.array_equal(cached[0], x0):
+            return cached[1]
+        if self._nominal is None:
+            from offline.solvers.nominal import Nominal
+
+            self._nominal = Nominal(certify=False, max_iter=self.spec.max_iter, tol=self.spec.tol).build(self.problem)
+        sol = self._nominal.solve(x0)
+        self._cold = (np.array(x0, float), sol)
+        return sol
+
+    def _gain_refusal(self, x0) -> Solution | None:
+        """A failed Solution when γ does not exceed the open-loop gain along the nominal plan."""
+        from offline.gain import open_loop_gain
+
+        start = time.perf_counter()
+        nominal = self._cold_nominal(x0)
+        if not nominal.success:
+            return None
+        gain = open_loop_gain(self.problem, nominal.t, nominal.x, nominal.u)
+        if gain < self.problem.gamma:
+            return None
+        sol = Solution(
+            solver=self.name, x0=x0, t=nominal.t, x=nominal.x, u=nominal.u, w=nominal.w, theta=nominal.theta,
+            cost=float("nan"), status="failed", u_bounds=nominal.u_bounds, solve_time_s=time.perf_counter() - start,
+            message=(f"gamma: {self.problem.gamma:g} is not above {gain:.3g}, the open-loop L2 gain from w to the "
+                     f"cost's output along the nominal plan from this x0: the inner maximisation over w is not "
+                     f"concave there and MCP's first-order conditions need not describe its maximum. Use the "
+                     f"exchange solver, raise gamma above {gain:.3g} (or shorten the horizon), or set "
+                     f"gain_check=False to solve anyway"),
+        )
+        sol.extras["open_loop_gain"] = gain
+        return sol
 
     def _solution(self, x0, res, stats, dt, ok):
         v = self.x.unpack(res["x"])
@@ -352,6 +390,7 @@ class MCPSolver(CollocatedSolver):
         if k not in self._siblings:
             sib = MCPSolver(self.spec, self.problem, signals=k)
             sib._nominal = self._nominal
+            sib._cold = getattr(self, "_cold", None)
             self._siblings[k] = sib
         return self._siblings[k]
 
@@ -422,6 +461,10 @@ class MCPSolver(CollocatedSolver):
 
     def _solve_once(self, x0, warm_start: Solution | None = None, sensitivity: bool = False,
                     with_certificate: bool | None = None) -> Solution:
+        if warm_start is None and self.spec.gain_check:
+            refused = self._gain_refusal(self.problem.check_x0(x0))
+            if refused is not None:
+                return refused
         sol = super().solve(x0, warm_start=warm_start, sensitivity=sensitivity, with_certificate=with_certificate)
         chk = sol.extras.get("saddle_check")
         if sol.success and chk is not None and not chk["ok"]:

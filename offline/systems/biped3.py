@@ -20,7 +20,7 @@ and R (so the short horizon stands in for an infinite one). γ = 5: the inner
 maximisation over w is concave only if γ exceeds the open-loop L2 gain from w to
 (Q^½x, P^½x(T)) over the horizon (u is fixed in the inner problem); for the upright
 linearisation (unstable poles at 8.7 and 2.9 rad/s) that gain is 0.35 for T = 0.3 s,
-2.0 for 0.5 s and 150 for 1 s (:func:`open_loop_gain`), so long horizons need huge γ. State bounds: |q₁| ≤ 0.8,
+2.0 for 0.5 s and 150 for 1 s (:func:`offline.gain.open_loop_gain` along x ≡ 0), so long horizons need huge γ. State bounds: |q₁| ≤ 0.8,
 |q₂| ≤ 1.2, |q₃| ≤ 1.0 rad, |q̇| ≤ 10 rad/s. Domain of initial states (upright
 standing with initial velocities): |qᵢ| ≤ 0.1 rad, |q̇ᵢ| ≤ 0.5 rad/s.
 
@@ -104,33 +104,6 @@ def lqr_terminal_weight(Q, R) -> np.ndarray:
     AB = ca.Function("AB", [x, u], [ca.jacobian(xd, x), ca.jacobian(xd, u)])
     A, B = (np.asarray(v) for v in AB(np.zeros(6), np.zeros(3)))
     return solve_continuous_are(A, B, np.diag(Q), np.diag(R))
-
-
-def open_loop_gain(horizon: float, Q, R, steps: int = 300) -> float:
-    """Finite-horizon L2 gain of w ↦ (Q^½x, P^½x(T)) for the upright linearisation, u = 0.
-
-    Forward-Euler/exponential discretisation with ``steps`` steps; γ above this value
-    keeps the inner maximisation (locally) concave.
-    """
-    from scipy.linalg import expm, sqrtm
-
-    m = nominal_model()
-    x, u = ca.SX.sym("x", 6), ca.SX.sym("u", 3)
-    xd = m.f(x, u, ca.DM.zeros(3), ca.DM.zeros(1), 0)
-    A, B = (np.asarray(v) for v in ca.Function("AB", [x, u], [ca.jacobian(xd, x), ca.jacobian(xd, u)])(np.zeros(6), np.zeros(3)))
-    dt = horizon / steps
-    Ad = expm(A * dt)
-    Phi = [np.eye(6)]
-    for _ in range(steps):
-        Phi.append(Ad @ Phi[-1])
-    G = np.zeros((steps * 6, steps * 3))
-    for i in range(steps):
-        for j in range(i):
-            G[i * 6:(i + 1) * 6, j * 3:(j + 1) * 3] = Phi[i - 1 - j] @ B * dt
-    GT = np.hstack([Phi[steps - 1 - j] @ B * dt for j in range(steps)])
-    Qh = np.kron(np.eye(steps), np.diag(np.sqrt(np.asarray(Q, float)))) * np.sqrt(dt)
-    Ph = np.real(sqrtm(lqr_terminal_weight(Q, R)))
-    return float(np.linalg.svd(np.vstack([Qh @ G, Ph @ GT]) / np.sqrt(dt), compute_uv=False)[0])
 
 
 def com_function() -> ca.Function:

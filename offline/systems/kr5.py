@@ -38,7 +38,13 @@ the circle within the 1 s horizon, and the two-model nominal solve did not conve
 500 iterations (N = 11 × 3, cost still 67).
 
 Cost weights: Q = 10⁴ m⁻² per axis (a 1 cm error weighs 1), R = 10⁻⁵ (100 N·m weighs
-0.1), γ = 0.05. Horizon 1 s, 30 LGL nodes. Domain of initial states: the clock over
+0.1), γ = 0.05. That γ is far below the arm's open-loop L2 gain from w to Q^½h
+(:func:`offline.gain.open_loop_gain` along the nominal plan from the reference: 33 on the
+1 s horizon, 5.8 on 0.5 s; 3.0 on 0.5 s with the closed-loop scenarios' wrist weight
+R = 10⁻² on A4–A6), so the disturbance is held back by its box |w| ≤ 5 % of the torque
+limits, not by γ: the inner maximisation is not concave, which the exchange solver
+handles and MCP refuses (its first-order conditions claimed −0.6 after 300 iterations,
+below the cost of w = 0). MCP needs γ above the gain, e.g. γ = 5 on the 0.5 s horizon. Horizon 1 s, 30 LGL nodes. Domain of initial states: the clock over
 one period and a box of ±0.05 rad, ±0.2 rad/s around the reference's inverse
 kinematics at τ = 0 (:func:`reference_state`).
 """

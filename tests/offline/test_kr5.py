@@ -94,3 +94,38 @@ def test_small_tracking_solve_tracks_and_resimulates():
                 for a, b in zip(xs, sol.x[0]))
     assert drift < 1e-4
     assert np.abs(xs[:, 6:12] - sol.x[0][:, 6:12]).max() < 5e-2
+
+
+#: the kr5 scenarios' R since their v2 (clients/sim/kr5_scenarios.py): wrist torques weigh 1e-2
+WRIST_R = [1e-5] * 3 + [1e-2] * 3
+
+
+def test_mcp_refuses_the_default_gamma_which_is_below_the_gain():
+    """kr5's γ = 0.05 is far below its open-loop gain (≈ 3–6 on a 0.5 s horizon, 33 on 1 s):
+    there MCP's first-order conditions had claimed −0.6 after 300 iterations (below the calm
+    adversary's cost); now it stops before IPOPT and says why."""
+    pr = kr5.SYSTEM.problem("single", nodes=5, horizon=0.5, R=WRIST_R)
+    sol = make_solver("mcp", certify=False).build(pr).solve(pr.extras["x_ref0"])
+    assert sol.status == "failed" and sol.iterations == 0
+    assert sol.message.startswith("gamma: 0.05 is not above") and "exchange" in sol.message
+    assert sol.extras["open_loop_gain"] > 1.0
+
+
+def test_mcp_solves_kr5_with_gamma_above_the_gain():
+    """γ = 5 on the 0.5 s horizon (gain ≈ 3.0 along the nominal plan): a saddle point with
+    θ at its vertices, each no cheaper than the calm adversary, tracking the circle."""
+    pr = kr5.SYSTEM.problem("single", nodes=8, horizon=0.5, R=WRIST_R, gamma=5.0)
+    x0 = pr.extras["x_ref0"]
+    # 3 control modes: with the default 5 the plan re-simulated 0.13 off (nominal: 0.007);
+    # meshes of 6 × 2, 5 × 3 and 5 × 2 nodes failed the saddle check
+    sol = make_solver("mcp", certify=False, max_iter=300, control_modes=3).build(pr).solve(x0)
+    assert sol.status == "optimal", sol.message
+    chk = sol.extras["saddle_check"]
+    assert chk["ok"], chk["reasons"]
+    costs = sol.extras["scenario_costs"]
+    assert len(costs) == 3  # θ nominal and the two vertices ±0.2 of the mass-matrix scale
+    assert min(costs.values()) >= chk["calm_cost"] - 1e-9
+    assert sol.cost == pytest.approx(max(costs.values()), rel=1e-6)
+    err = np.array([np.linalg.norm(np.asarray(pr.nominal.h(x)).ravel()) for x in sol.x[0]])
+    assert err.max() < 0.01
+    assert sol.defect < 0.05, sol.defect  # measured 0.030

@@ -81,9 +81,10 @@ def test_saddle_check_flags_a_claim_below_the_calm_adversary(toy, solves):
 
 
 def test_gamma_below_the_gain_is_not_reported_as_a_solution():
-    """γ = 0.3 on toy2d: the inner maximisation has no maximum; the solve must say so."""
+    """γ = 0.3 on toy2d: the inner maximisation has no maximum; with the gain check off
+    (tests/offline/test_gain.py has it on) IPOPT or the saddle check must say so."""
     prob = get_system("toy2d").problem(nodes=12, gamma=0.3)
-    sol = make_solver("mcp", certify=False, max_iter=300).build(prob).solve([1.0, 1.0])
+    sol = make_solver("mcp", certify=False, max_iter=300, gain_check=False).build(prob).solve([1.0, 1.0])
     assert sol.status == "failed", sol.message
 
 
