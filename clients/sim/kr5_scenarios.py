@@ -78,7 +78,26 @@ KR5_SETTINGS_V2 = ControllerSettings(robust_solver="exchange", solver_options={"
                                      mm_nominal_options={"transcription": "square", "control_modes": 5})
 KR5_SCENARIOS_V2 = [s.with_(version=2, problem=KR5_PROBLEM_V2, controllers=KR5_SETTINGS_V2.model_dump())
                     for s in KR5_SCENARIOS]
-for _s in KR5_SCENARIOS + KR5_SCENARIOS_V2:
+
+# kr5 v3 (all three): joint speeds in the cost, and online robust RHC by MCP.
+# * h(x) = (p_ee − p_ref, q̇) with weight KR5_QV on every joint speed
+#   (``options.joint_speed_output``). The flange position alone leaves three directions of
+#   the arm free, a6 (the flange's own axis) entirely: under v2 nominal RHC stopped at a6's
+#   ±358° range in S2 (14.5 s) and S3 (7.6 s), the two-model controller in S3 (4.4 s);
+#   with this term every 15 s run of both passed (docs/results_kr5.md).
+# * robust-rhc is MCP with γ = 5: kr5's default γ = 0.05 is far below the arm's open-loop
+#   gain (offline/gain.py; 3.0 along the first plan of this 0.5 s problem), where MCP's
+#   first-order conditions do not describe the worst case and the solver refuses; θ (the
+#   mass-matrix scale) at its vertices ±0.2, 3 control modes (with 5, the plan re-simulated
+#   0.13 off). Exchange stays out: one kr5 best response takes minutes.
+KR5_QV = 0.1
+KR5_PROBLEM_V3 = {**KR5_PROBLEM_V2, "Q": [1e4] * 3 + [KR5_QV] * 6, "options": {"joint_speed_output": 1.0}}
+KR5_SETTINGS_V3 = KR5_SETTINGS_V2.model_copy(update={
+    "robust_solver": "mcp", "mm_problem": {"options": {"joint_speed_output": 1.0}},
+    "robust_problem": {"gamma": 5.0}, "robust_options": {"control_modes": 3, "max_iter": 300}})
+KR5_SCENARIOS_V3 = [s.with_(version=3, problem=KR5_PROBLEM_V3, controllers=KR5_SETTINGS_V3.model_dump())
+                    for s in KR5_SCENARIOS]
+for _s in KR5_SCENARIOS + KR5_SCENARIOS_V2 + KR5_SCENARIOS_V3:
     register_scenario(_s)
 
 
@@ -198,7 +217,8 @@ class Kr5TruePlant(Plant):
     def h(self, x):
         self.pin.framesForwardKinematics(self.model, self.data, x[:6])
         s, c = np.sin(x[12]), np.cos(x[12])
-        return self.data.oMf[self.fid].translation - (self._centre + self._radii * np.array([s, s, c]))
+        e = self.data.oMf[self.fid].translation - (self._centre + self._radii * np.array([s, s, c]))
+        return np.concatenate([e, x[6:12]]) if self.options.get("joint_speed_output", 0.0) else e
 
 
 def build_kr5_system(scenario: Scenario, ctx=None, gravity_scale: float = 1.0) -> TrueSystem:

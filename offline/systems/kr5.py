@@ -20,7 +20,11 @@ h(x) = p_ee(q) − p_ref(τ), with p_ee the ``tool0`` (flange) position from the
 model's forward kinematics. Variant ``attractor`` adds the first-order task-space
 attractor residual ė + K_P e (e = p_ee − p_ref, ė = J(q)q̇ − ṗ_ref, ``options.kp``),
 the velocity-level part of thesis eq. 6.20 (the acceleration term depends on u and
-cannot enter h(x)).
+cannot enter h(x)). ``options.joint_speed_output = 1`` appends the joint speeds q̇ to h
+(Q then needs six more weights): the flange position leaves three directions of the arm
+unweighted, a6 (the flange's own axis) entirely, and receding-horizon plans wound a6 up to
+its ±358° range within seconds (docs/results_kr5.md); the closed-loop scenarios weigh q̇ by
+0.1 from their v3.
 
 Drives: :data:`ARMATURE` (estimated reflected rotor inertia) is added to M's diagonal.
 
@@ -138,15 +142,18 @@ def reference_state(tau: float = 0.0, options: dict | None = None) -> np.ndarray
 
 def _output(options: dict, attractor: bool):
     dyn = dynamics()
+    speeds = bool(options.get("joint_speed_output", 0.0))
 
     def h(x, qj, vj):
         p = dyn.frame_placement(qj, EE_FRAME)[1]
         p_ref, v_ref = reference(x[12], options)
-        e = p - p_ref
-        if not attractor:
-            return e
-        edot = ca.mtimes(ca.jacobian(p, qj), vj) - v_ref
-        return ca.vertcat(e, edot + options["kp"] * e)
+        out = p - p_ref
+        if attractor:
+            edot = ca.mtimes(ca.jacobian(p, qj), vj) - v_ref
+            out = ca.vertcat(out, edot + options["kp"] * out)
+        # the joint speeds as extra outputs: the only part of the cost that sees the three
+        # null-space directions of the 3-D task (a6 does not move the flange at all)
+        return ca.vertcat(out, vj) if speeds else out
 
     return h
 
@@ -179,12 +186,14 @@ def default_spec(variant: str) -> ProblemSpec:
 
 def build(spec: ProblemSpec) -> RobustProblem:
     attractor = spec.variant == "attractor"
-    nh = 6 if attractor else 3
+    o = {**DEFAULT_OPTIONS, **spec.options}
+    if o.get("joint_speed_output", 0.0) not in (0.0, 1.0):
+        raise SpecError(f"options.joint_speed_output: must be 0 or 1 (append q̇ to h), got {o['joint_speed_output']}")
+    nh = (6 if attractor else 3) + (6 if o.get("joint_speed_output", 0.0) else 0)
     if len(spec.Q) != nh:
         raise SpecError(f"Q: kr5 variant {spec.variant!r} has {nh} outputs, got {len(spec.Q)} weights")
     if len(spec.R) != 6 or len(spec.w_lb) != 6 or len(spec.theta_lb) != 1:
         raise SpecError("R/w_lb/theta_lb: kr5 has 6 controls, 6 disturbances and 1 parameter")
-    o = {**DEFAULT_OPTIONS, **spec.options}
     theta = (ParamOffset("gravity", 2, float(dynamics().gravity0[2])),) if spec.variant == "gravity" else (
         ParamOffset("mass_matrix"),)
     nom = nominal_model(o, attractor, theta)

@@ -223,16 +223,16 @@ def test_v2_settings_are_what_the_scenarios_say():
     from clients.sim.sweeps import SweepSettings, point_scenario
 
     for i in (1, 2, 3):
-        v1, v2 = get_scenario(f"kr5-s{i}@v1"), get_scenario(f"kr5-s{i}")
+        v1, v2 = get_scenario(f"kr5-s{i}@v1"), get_scenario(f"kr5-s{i}@v2")
         assert v2.version == 2 and v1.problem == KR5_PROBLEM and v1.controllers.mm_nominal_options == {}
         assert v2.problem["R"] == [1e-5] * 3 + [KR5_WRIST_R] * 3
         assert v2.controllers.mm_nominal_options == {"transcription": "square", "control_modes": 5}
         assert v1.with_(version=2) != v2  # the settings changed, so did the key
         assert Scenario.from_json(v2.to_json()) == v2
-    sc = get_scenario("kr5-s1")
+    sc = get_scenario("kr5-s1@v2")
     np.testing.assert_allclose(np.diag(controller_problem(sc).R), [1e-5] * 3 + [KR5_WRIST_R] * 3)
     np.testing.assert_allclose(np.diag(controller_problem(sc, "mm_filter").R), [1e-5] * 3 + [KR5_WRIST_R] * 3)
-    assert point_scenario("delay", 0.01, 0, SweepSettings(runs=1)).problem == sc.problem
+    assert point_scenario("delay", 0.01, 0, SweepSettings(runs=1)).problem == get_scenario("kr5-s1").problem
     ctrl = mm_filter_nominal_rhc(sc, Context())
     assert ctrl.built.spec.transcription == "square" and ctrl.built.spec.control_modes == 5
 
@@ -240,7 +240,7 @@ def test_v2_settings_are_what_the_scenarios_say():
 def test_v2_nominal_rhc_survives_the_s3_delay_that_v1_did_not():
     """v1's nominal RHC left a4's speed limit at 0.14 s of S3; v2's tracks it (these 0.5 s measured
     RMS 4.8 mm, max 12.3 mm, which is the 10 ms of zero torque at the start; over 3 s: RMS 2.0 mm)."""
-    sc = get_scenario("kr5-s3").with_(duration=0.5)
+    sc = get_scenario("kr5-s3@v2").with_(duration=0.5)
     rec = run_kr5(sc, "nominal-rhc")
     s, m = rec.controller_stats, rec.metrics
     assert s["replans"] == 5 and s["failures"] == 0, s
@@ -252,9 +252,47 @@ def test_v2_two_model_rhc_converges_and_tracks_s1():
     """mm-filter-nominal-rhc (38 states, square transcription) in closed loop: every replan converges
     and the arm tracks (these 0.3 s measured max 1.0 mm; v1's settings left a6's speed limit at
     0.235 s; over 3 s of S1 v2 measured RMS 0.9 mm, max 2.0 mm)."""
-    sc = get_scenario("kr5-s1").with_(duration=0.3)
+    sc = get_scenario("kr5-s1@v2").with_(duration=0.3)
     rec = run_kr5(sc, "mm-filter-nominal-rhc")
     s, m = rec.controller_stats, rec.metrics
     assert s["replans"] == 3 and s["failures"] == 0, s
     assert m["success"], m["reason"]
     assert m["max_error"] < 0.004, m
+
+
+def test_v3_settings_weigh_joint_speeds_and_use_mcp_above_the_gain():
+    """kr5 v3: h = (p_ee − p_ref, q̇) with Q_v on q̇ for every controller model and the true plant's
+    cost, robust RHC by MCP with γ = 5 (the default 0.05 is below the gain, where MCP refuses)."""
+    from clients.sim.kr5_scenarios import KR5_QV, KR5_WRIST_R
+    from clients.sim.runner import controller_problem
+    from clients.sim.sweeps import SweepSettings, point_scenario
+
+    for i in (1, 2, 3):
+        v2, v3 = get_scenario(f"kr5-s{i}@v2"), get_scenario(f"kr5-s{i}")
+        assert v3.version == 3 and v3.problem["Q"] == [1e4] * 3 + [KR5_QV] * 6
+        assert v3.problem["R"] == v2.problem["R"] == [1e-5] * 3 + [KR5_WRIST_R] * 3
+        assert v3.controllers.robust_solver == "mcp" and v3.controllers.robust_problem == {"gamma": 5.0}
+        assert Scenario.from_json(v3.to_json()) == v3
+    sc = get_scenario("kr5-s1")
+    x = np.asarray(KR5_X0, float).copy()
+    x[6:12] = 0.3
+    for variant, robust in (("single", False), ("mm_filter", False), ("single", True)):
+        pr = controller_problem(sc, variant, robust)
+        assert pr.nominal.nh == 9, variant
+        assert pr.gamma == (5.0 if robust else 0.05)
+        np.testing.assert_allclose(np.asarray(pr.nominal.h(x)).ravel()[3:], x[6:12])
+    assert controller_problem(sc, "mm_filter").spec.aggregate == "sum"  # the variant's own, not single's
+    plant = build_kr5_system(sc).plant
+    np.testing.assert_allclose(plant.h(x)[3:], x[6:12])
+    assert point_scenario("delay", 0.01, 0, SweepSettings(runs=1)).problem == sc.problem
+
+
+def test_v3_robust_rhc_by_mcp_tracks_s2():
+    """Online robust RHC (MCP, θ at ±0.2 of the mass scale, γ = 5) against S2's varying mass
+    matrix: every replan converges and the arm tracks (these 0.3 s measured max 0.92 mm, RMS 0.60 mm)."""
+    sc = get_scenario("kr5-s2").with_(duration=0.3)
+    rec = run_kr5(sc, "robust-rhc")
+    s, m = rec.controller_stats, rec.metrics
+    assert s["replans"] == 3 and s["failures"] == 0, s
+    assert m["success"], m["reason"]
+    assert m["max_error"] < 0.003, m

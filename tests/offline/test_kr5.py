@@ -6,6 +6,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from offline.problem import SpecError
 from offline.robot_sim import resimulate_pin
 from offline.solvers import make_solver
 from offline.systems import kr5
@@ -129,3 +130,18 @@ def test_mcp_solves_kr5_with_gamma_above_the_gain():
     err = np.array([np.linalg.norm(np.asarray(pr.nominal.h(x)).ravel()) for x in sol.x[0]])
     assert err.max() < 0.01
     assert sol.defect < 0.05, sol.defect  # measured 0.030
+
+
+def test_joint_speed_output_appends_the_joint_speeds():
+    pr = kr5.SYSTEM.problem("single", nodes=5, Q=[1e4] * 3 + [0.1] * 6, options={"joint_speed_output": 1.0})
+    x = np.asarray(pr.extras["x_ref0"], float).copy()
+    x[6:12] = np.arange(1, 7) * 0.1
+    z = np.asarray(pr.nominal.h(x)).ravel()
+    assert z.size == 9
+    np.testing.assert_allclose(z[3:], x[6:12])
+    plain = kr5.SYSTEM.problem("single", nodes=5)
+    np.testing.assert_allclose(z[:3], np.asarray(plain.nominal.h(x)).ravel(), atol=1e-12)
+    with pytest.raises(SpecError, match="Q: kr5 variant 'single' has 9 outputs"):
+        kr5.SYSTEM.problem("single", nodes=5, options={"joint_speed_output": 1.0})
+    with pytest.raises(SpecError, match="options.joint_speed_output: must be 0 or 1"):
+        kr5.SYSTEM.problem("single", nodes=5, Q=[1e4] * 3 + [0.1] * 6, options={"joint_speed_output": 2.0})
