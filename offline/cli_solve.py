@@ -21,6 +21,14 @@ def _parse_options(items: list[str]) -> dict:
         if "=" not in item:
             raise typer.BadParameter(f"expected KEY=VALUE, got {item!r}", param_hint="--option")
         k, v = item.split("=", 1)
+        if v.startswith(("[", "{")):  # a list or mapping, e.g. -p 'R=[1e-5, 1e-5]'
+            import json
+
+            try:
+                out[k] = json.loads(v)
+            except json.JSONDecodeError as exc:
+                raise typer.BadParameter(f"{k}: not valid JSON ({exc.msg}): {v!r}", param_hint="--problem") from None
+            continue
         try:
             out[k] = int(v) if v.lstrip("-").isdigit() else float(v)
         except ValueError:

@@ -112,6 +112,12 @@ def test_cli_solve_takes_problem_settings(tmp_path):
     assert res.exit_code == 0, res.output
     d = json.loads(out.read_text())
     assert len(d["t"]) == 2 * 8 + 1 and abs(d["t"][-1] - 2.5) < 1e-12
+    lists = runner.invoke(app, ["--system", "toy2d", "--solver", "nominal", "-p", "nodes=9", "-p", "intervals=2",
+                                "-p", "horizon=2.5", "-p", "R=[0.5]", "--out", str(out)])
+    assert lists.exit_code == 0, lists.output
+    assert json.loads(out.read_text())["cost"] != d["cost"]  # R = 0.5 instead of toy2d's 1 changed the cost
+    broken = runner.invoke(app, ["--system", "toy2d", "-p", "R=[0.5"])
+    assert broken.exit_code == 2 and "R: not valid JSON" in broken.output
     bad = runner.invoke(app, ["--system", "toy2d", "-p", "nodez=9"])
     assert bad.exit_code == 2 and "nodez: unknown problem setting" in bad.output
     rounds = runner.invoke(app, ["--system", "biped3", "--solver", "mcp", "-p", "theta_pieces=5", "-o", "theta_rounds=2",
