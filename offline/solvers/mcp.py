@@ -106,6 +106,17 @@ class MCP(CollocatedSpec):
         "and reduced inner Hessian eigenvalues ≤ tol·max(1, max |eigenvalue|).",
     )
 
+    def canonical(self) -> dict:
+        # Fields added after MCP libraries existed are left out at their defaults, so those
+        # libraries' configs (config_hash) keep their text; gap_tol only acts with rounds.
+        d = super().canonical()
+        if not d.get("theta_rounds"):
+            d.pop("theta_rounds", None)
+            d.pop("gap_tol", None)
+        if d.get("gain_check") is True:
+            d.pop("gain_check")
+        return d
+
     def build(self, problem: RobustProblem) -> "MCPSolver":
         pieces, intervals = problem.spec.theta_pieces, problem.spec.intervals
         if self.theta_rounds and problem.ntheta:

@@ -61,3 +61,13 @@ def test_mcp_default_gamma_passes_the_gain_check():
     sol = make_solver("mcp", certify=False).build(prob).solve([1.0, 1.0])
     assert sol.success, sol.message
     assert sol.iterations > 0
+
+
+def test_mcp_defaults_keep_the_old_config_text():
+    """theta_rounds/gap_tol (3rd session) and gain_check (4th) are left out of the library
+    config at their defaults, as the nominal solver does with its transcription fields."""
+    base = make_solver("mcp").canonical()
+    assert base == {"max_iter": 500, "tol": 1e-8, "certify": True, "certify_starts": 1, "bound_checks": 0,
+                    "kind": "mcp", "eps": 1e-6, "theta_mode": "vertices", "control_modes": 0, "saddle_tol": 1e-6}
+    d = make_solver("mcp", theta_rounds=2, gain_check=False).canonical()
+    assert d["theta_rounds"] == 2 and d["gap_tol"] == 1e-2 and d["gain_check"] is False
