@@ -11,8 +11,14 @@ equations), ∇_W ℒ = 0 (and ∇_Θ ℒ = 0), μ± ≥ 0 and the relaxed compl
 μ⁻·(W − w_lb) ≤ ε, μ⁺·(w_ub − W) ≤ ε.
 
 First-order conditions are necessary, not sufficient: the outer minimisation is free to
-pick the inner problem's minima and saddle points, and it does. Three things keep the
+pick the inner problem's minima and saddle points, and it does. Four things keep the
 result a maximum, or say that it is not one:
+
+* **γ above the open-loop gain** (``gain_check``): with u fixed, the inner problem is
+  concave in w near the plan only if γ exceeds the L2 gain from w to the cost's output
+  (:mod:`offline.gain`). A cold solve computes that gain along its nominal guess and, at
+  or above γ, reports ``failed`` without iterating: on kr5 (γ = 0.05, gain 5.8 on a 0.5 s
+  horizon) the conditions had claimed −0.62 after 300 iterations, below the cost of w = 0.
 
 * **A square transcription** (:meth:`MCPSolver._defects`). Collocating every LGL node and
   fixing x(0) over-determines the states; the disturbance then has to satisfy nx extra
