@@ -48,7 +48,8 @@ Cost weights: Q = 10⁴ m⁻² per axis (a 1 cm error weighs 1), R = 10⁻⁵ (1
 R = 10⁻² on A4–A6), so the disturbance is held back by its box |w| ≤ 5 % of the torque
 limits, not by γ: the inner maximisation is not concave, which the exchange solver
 handles and MCP refuses (its first-order conditions claimed −0.6 after 300 iterations,
-below the cost of w = 0). MCP needs γ above the gain, e.g. γ = 5 on the 0.5 s horizon. Horizon 1 s, 30 LGL nodes. Domain of initial states: the clock over
+below the cost of w = 0). MCP needs γ above the gain, e.g. γ = 5 on the 0.5 s horizon.
+Horizon 1 s, 30 LGL nodes. Domain of initial states: the clock over
 one period and a box of ±0.05 rad, ±0.2 rad/s around the reference's inverse
 kinematics at τ = 0 (:func:`reference_state`).
 """
