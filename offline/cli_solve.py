@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Annotated
 
@@ -22,8 +23,6 @@ def _parse_options(items: list[str]) -> dict:
             raise typer.BadParameter(f"expected KEY=VALUE, got {item!r}", param_hint="--option")
         k, v = item.split("=", 1)
         if v.startswith(("[", "{")):  # a list or mapping, e.g. -p 'R=[1e-5, 1e-5]'
-            import json
-
             try:
                 out[k] = json.loads(v)
             except json.JSONDecodeError as exc:

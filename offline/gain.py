@@ -98,9 +98,9 @@ def open_loop_gain(problem: RobustProblem, t_nodes, x_nodes, u_nodes, steps: int
     cache = problem.extras.setdefault("_gain_jacobians", {})
     for a, model in enumerate(problem.models):
         xs = interpolate(t_nodes, np.asarray(x_nodes[a], float), ts)
-        if a not in cache:
-            cache[a] = _jacobians(model, problem.nw, problem.ntheta).map(steps + 1)
-        lin = cache[a] if cache[a].size2_in(0) == steps + 1 else _jacobians(model, problem.nw, problem.ntheta).map(steps + 1)
+        if (a, steps) not in cache:
+            cache[a, steps] = _jacobians(model, problem.nw, problem.ntheta).map(steps + 1)
+        lin = cache[a, steps]
         Jx, Jw, Hx = (np.asarray(m) for m in lin(xs.T, us.T, np.zeros((problem.nw, steps + 1)),
                                                    np.tile(th[:, None], (1, steps + 1)), ts - t_nodes[0]))
         nx, nw = model.nx, problem.nw

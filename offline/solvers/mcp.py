@@ -175,6 +175,7 @@ class MCPSolver(CollocatedSolver):
     name = "mcp"
 
     _nominal = None
+    _cold: tuple | None = None  # (x0, nominal solution) of the last cold start
     _check_fn = None
     _calm_fn = None
 
@@ -334,9 +335,8 @@ class MCPSolver(CollocatedSolver):
 
     def _cold_nominal(self, x0) -> Solution:
         """The nominal solve from x0 (the cold-start guess and the gain check share it)."""
-        cached = getattr(self, "_cold", None)
-        if cached is not None and np.array_equal(cached[0], x0):
-            return cached[1]
+        if self._cold is not None and np.array_equal(self._cold[0], x0):
+            return self._cold[1]
         if self._nominal is None:
             from offline.solvers.nominal import Nominal
 
@@ -407,7 +407,7 @@ class MCPSolver(CollocatedSolver):
         if k not in self._siblings:
             sib = MCPSolver(self.spec, self.problem, signals=k)
             sib._nominal = self._nominal
-            sib._cold = getattr(self, "_cold", None)
+            sib._cold = self._cold
             self._siblings[k] = sib
         return self._siblings[k]
 

@@ -237,14 +237,19 @@ def test_v2_settings_are_what_the_scenarios_say():
     assert ctrl.built.spec.transcription == "square" and ctrl.built.spec.control_modes == 5
 
 
+def _short_run_converges(scenario: str, duration: float, controller: str, replans: int) -> dict:
+    """A short run in which every replan converged and the run succeeded; its metrics."""
+    rec = run_kr5(get_scenario(scenario).with_(duration=duration), controller)
+    s, m = rec.controller_stats, rec.metrics
+    assert s["replans"] == replans and s["failures"] == 0, s
+    assert m["success"], m["reason"]
+    return m
+
+
 def test_v2_nominal_rhc_survives_the_s3_delay_that_v1_did_not():
     """v1's nominal RHC left a4's speed limit at 0.14 s of S3; v2's tracks it (these 0.5 s measured
     RMS 4.8 mm, max 12.3 mm, which is the 10 ms of zero torque at the start; over 3 s: RMS 2.0 mm)."""
-    sc = get_scenario("kr5-s3@v2").with_(duration=0.5)
-    rec = run_kr5(sc, "nominal-rhc")
-    s, m = rec.controller_stats, rec.metrics
-    assert s["replans"] == 5 and s["failures"] == 0, s
-    assert m["success"], m["reason"]
+    m = _short_run_converges("kr5-s3@v2", 0.5, "nominal-rhc", replans=5)
     assert m["max_error"] < 0.025 and m["rms_error"] < 0.01, m
 
 
@@ -252,11 +257,7 @@ def test_v2_two_model_rhc_converges_and_tracks_s1():
     """mm-filter-nominal-rhc (38 states, square transcription) in closed loop: every replan converges
     and the arm tracks (these 0.3 s measured max 1.0 mm; v1's settings left a6's speed limit at
     0.235 s; over 3 s of S1 v2 measured RMS 0.9 mm, max 2.0 mm)."""
-    sc = get_scenario("kr5-s1@v2").with_(duration=0.3)
-    rec = run_kr5(sc, "mm-filter-nominal-rhc")
-    s, m = rec.controller_stats, rec.metrics
-    assert s["replans"] == 3 and s["failures"] == 0, s
-    assert m["success"], m["reason"]
+    m = _short_run_converges("kr5-s1@v2", 0.3, "mm-filter-nominal-rhc", replans=3)
     assert m["max_error"] < 0.004, m
 
 
@@ -290,9 +291,5 @@ def test_v3_settings_weigh_joint_speeds_and_use_mcp_above_the_gain():
 def test_v3_robust_rhc_by_mcp_tracks_s2():
     """Online robust RHC (MCP, θ at ±0.2 of the mass scale, γ = 5) against S2's varying mass
     matrix: every replan converges and the arm tracks (these 0.3 s measured max 0.92 mm, RMS 0.60 mm)."""
-    sc = get_scenario("kr5-s2").with_(duration=0.3)
-    rec = run_kr5(sc, "robust-rhc")
-    s, m = rec.controller_stats, rec.metrics
-    assert s["replans"] == 3 and s["failures"] == 0, s
-    assert m["success"], m["reason"]
+    m = _short_run_converges("kr5-s2", 0.3, "robust-rhc", replans=3)
     assert m["max_error"] < 0.003, m

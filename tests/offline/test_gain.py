@@ -71,3 +71,18 @@ def test_mcp_defaults_keep_the_old_config_text():
                     "kind": "mcp", "eps": 1e-6, "theta_mode": "vertices", "control_modes": 0, "saddle_tol": 1e-6}
     d = make_solver("mcp", theta_rounds=2, gain_check=False).canonical()
     assert d["theta_rounds"] == 2 and d["gap_tol"] == 1e-2 and d["gain_check"] is False
+
+
+def test_one_shared_adversary_stacks_the_models_maps():
+    """aggregate = "sum": one w drives every model, so two copies of a model double ‖Gw‖² (gain × √2);
+    "max" gives each its own adversary (the single model's gain)."""
+    import dataclasses
+
+    prob = get_system("toy2d").problem(nodes=12)
+    sol = make_solver("nominal", certify=False).build(prob).solve([1.0, 1.0])
+    single = open_loop_gain(prob, sol.t, sol.x, sol.u)
+    for aggregate, factor in (("sum", np.sqrt(2.0)), ("max", 1.0)):
+        twin = dataclasses.replace(prob, models=(prob.nominal, prob.nominal),
+                                   spec=prob.spec.model_copy(update={"aggregate": aggregate}), extras={})
+        gain = open_loop_gain(twin, sol.t, [sol.x[0], sol.x[0]], sol.u)
+        assert gain == pytest.approx(factor * single, rel=1e-9), aggregate
