@@ -2,7 +2,11 @@
 
     .venv/bin/python benchmarks/bench_robots.py [--cases biped3:single:nominal,...] [--repeats 3]
         [--nodes 30] [--certify] [--max-iter 500] [--solver-options JSON] [--problem JSON] [--chain]
-        [--json out.json]
+        [--labels JSON] [--json out.json]
+
+A case may carry a label, ``biped3:single:mcp@old``, whose extra solver options
+``--labels '{"old": {...}}'`` gives: the same case with and without them, side by side in
+one run.
 
 Each case builds its solver once and solves from ``repeats`` fixed initial states in the
 problem's domain (``--chain``: each warm-started from the previous solution, as a
@@ -92,19 +96,28 @@ def main() -> None:
     ap.add_argument("--problem", default="{}", metavar="JSON",
                     help='problem overrides for every case, e.g. \'{"nodes": 7, "intervals": 10, "theta_pieces": 5}\'')
     ap.add_argument("--chain", action="store_true", help="warm start each state from the previous solution")
+    ap.add_argument("--labels", default="{}", metavar="JSON",
+                    help='solver options per case label, e.g. \'{"old": {"ipopt": {"mu_strategy": "monotone"}}}\'')
     ap.add_argument("--json", default=str(Path(__file__).resolve().parent / "results" / "bench_robots.json"))
     a = ap.parse_args()
     options = _json_object("--solver-options", a.solver_options)
     problem = _json_object("--problem", a.problem)
+    labels = _json_object("--labels", a.labels)
     results = []
     print(f"load average {os.getloadavg()[0]:.1f}; wall and ipopt times inflate with load, cpu less so")
     print(f"{'case':32s} {'nx':>3s} {'N':>3s} {'build':>7s} {'ipopt':>8s} {'wall':>8s} {'cpu':>8s} {'iter':>5s} {'gap':>9s} {'defect':>9s} statuses")
     for case in a.cases.split(","):
+        name, _, label = case.partition("@")
         try:
-            system, variant, solver = case.split(":")
+            system, variant, solver = name.split(":")
         except ValueError:
-            raise SystemExit(f"--cases: expected system:variant:solver, got {case!r}") from None
-        r = run_case(system, variant, solver, a.nodes, a.repeats, a.certify, a.max_iter, options, problem, a.chain)
+            raise SystemExit(f"--cases: expected system:variant:solver[@label], got {case!r}") from None
+        if label and label not in labels:
+            raise SystemExit(f"--cases: label {label!r} of {case!r} is not in --labels (has: {sorted(labels)})")
+        r = run_case(system, variant, solver, a.nodes, a.repeats, a.certify, a.max_iter,
+                     {**options, **labels.get(label, {})}, problem, a.chain)
+        if label:
+            r["case"] = case
         results.append(r)
         print(f"{r['case']:32s} {r['states']:3d} {r['nodes']:3d} {r['build_s']:7.2f} {r['median_ipopt_s']:8.3f} "
               f"{r['median_wall_s']:8.3f} {r['median_cpu_s']:8.3f} {r['median_iterations']:5.0f} {r['median_gap']:9.3g} "

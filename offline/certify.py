@@ -250,11 +250,13 @@ def best_response_for(problem: RobustProblem, *, intervals: int = 150, substeps:
     return cache[key]
 
 
-def certify(problem: RobustProblem, solution: Solution, *, random_starts: int = 1) -> tuple[float, float]:
+def certify(problem: RobustProblem, solution: Solution, *, random_starts: int = 1,
+            substeps: int = 2) -> tuple[float, float]:
     """Fill ``solution.worst_case_cost`` and ``solution.gap``; return both."""
     if solution.status == "failed":
         return float("nan"), float("nan")
-    res = best_response_for(problem, random_starts=random_starts).solve(solution.x0, solution.t, solution.u)
+    br = best_response_for(problem, random_starts=random_starts, substeps=substeps)
+    res = br.solve(solution.x0, solution.t, solution.u)
     solution.worst_case_cost = res.cost
     solution.gap = relative_gap(res.cost, solution.cost)
     solution.extras["certify_time_s"] = res.solve_time_s

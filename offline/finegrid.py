@@ -11,7 +11,10 @@ Piece functions are expanded to SX (one flat instruction list per piece, whose
 derivatives are again SX functions) and may be compiled to C (``jit``): for robot
 dynamics the compiled piece and its derivatives run about ten times faster than the
 SX virtual machine (biped3, 150 pieces: Lagrangian Hessian 29 ms against 189 ms; the
-unexpanded MX piece took 302 ms).
+unexpanded MX piece took 302 ms). Not so on kr5: its piece Hessian is 50 MB of C, which
+gcc -O0 took about 3 minutes to compile and which then ran slower than the virtual
+machine (one best-response start: Hessians 189 s compiled against 117 s interpreted).
+There, one RK4 step per piece instead of two halves the work (``substeps``).
 """
 
 from __future__ import annotations

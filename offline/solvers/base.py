@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from offline.collocation import LGL, interpolate, interpolation_matrix
 from offline.problem import Model, RobustProblem
@@ -29,9 +29,58 @@ class SolverSpec(BaseModel):
         "(nominal, mcp). Exchange certifies as part of its loop and ignores this flag.",
     )
     certify_starts: int = Field(1, ge=0, le=20, description="Random starts of the best response besides the deterministic ones.")
+    certify_substeps: int = Field(
+        2, ge=1, le=20,
+        description="RK4 steps per piece of the certificate's 150-piece grid (nominal, mcp; exchange has "
+        "its own substeps). 1 halves the certificate's cost; on kr5 (0.5 s horizon) it moved the worst case "
+        "by 2e-7 relative.",
+    )
+    ipopt: dict[str, str | int | float] = Field(
+        default_factory=dict,
+        description="Extra IPOPT options for the solver's own NLPs, by IPOPT's names without the 'ipopt.' "
+        "prefix (e.g. {'mu_strategy': 'monotone'}); applied after the solver's defaults. The certificate "
+        "keeps its own settings.",
+    )
+
+    @field_validator("ipopt")
+    @classmethod
+    def _known_ipopt_options(cls, value: dict) -> dict:
+        return check_ipopt_options(value)
 
     def canonical(self) -> dict:
-        return self.model_dump(mode="json")
+        d = self.model_dump(mode="json")
+        # Left out at their defaults, so configs written before they existed keep their hash.
+        if not d.get("ipopt"):
+            d.pop("ipopt", None)
+        if d.get("certify_substeps") == 2:
+            d.pop("certify_substeps")
+        return d
+
+
+def check_ipopt_options(options: dict) -> dict:
+    """Reject option names or values IPOPT does not accept, naming them.
+
+    IPOPT reads its options only when it solves, and then stops with Invalid_Option and a
+    message on the console; a one-variable NLP with these options finds that out here.
+    """
+    if not options:
+        return options
+    prefixed = [k for k in options if k.startswith("ipopt.")]
+    if prefixed:
+        raise ValueError(f"give IPOPT option names without the 'ipopt.' prefix, got {prefixed}")
+    x = ca.SX.sym("x")
+    opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
+            **{f"ipopt.{k}": v for k, v in options.items()}}
+    try:
+        probe = ca.nlpsol("ipopt_option_check", "ipopt", {"x": x, "f": x**2}, opts)
+        probe(x0=1.0)
+        status = probe.stats().get("return_status")
+    except RuntimeError as exc:
+        raise ValueError(f"IPOPT rejected the options {options}: {str(exc).splitlines()[-1]}") from None
+    if status == "Invalid_Option":
+        raise ValueError(f"IPOPT rejected one of the options {options} (an unknown name, or a value out of "
+                         "its range); IPOPT's option list: https://coin-or.github.io/Ipopt/OPTIONS.html")
+    return options
 
 
 class Layout:
@@ -182,8 +231,12 @@ def ipopt_options(spec: SolverSpec, extra: dict | None = None) -> dict:
         "ipopt.acceptable_iter": 5,
         # QAMD ordering: 35% less CPU than MUMPS's default on the exchange NLP (N = 50).
         "ipopt.mumps_pivot_order": 6,
+        # IPOPT relaxes every bound by 1e-8·max(1, |bound|) while it iterates (5e-6 N·m on
+        # biped3's ±500); the returned point is put back inside the bounds the user gave.
+        "ipopt.honor_original_bounds": "yes",
     }
     opts.update(extra or {})
+    opts.update({f"ipopt.{k}": v for k, v in spec.ipopt.items()})
     return opts
 
 

@@ -82,7 +82,8 @@ class Exchange(SolverSpec):
     jit: bool = Field(
         False,
         description="Compile the piece functions and their derivatives to C with gcc -O0 (needs graph 'mx'): "
-        "4-10x faster Hessians, but compiling costs tens of seconds once per process.",
+        "on biped3 4-10x faster Hessians after tens of seconds of compiling once per process; on kr5 the "
+        "compiled Hessian (50 MB of C, 3 min to compile) ran slower than CasADi's SX virtual machine.",
     )
     hessian: Literal["exact", "limited-memory"] = Field(
         "exact", description="Hessian of the epigraph NLP: exact second derivatives or IPOPT's L-BFGS."
@@ -99,6 +100,13 @@ class Exchange(SolverSpec):
         fine = info.data.get("intervals", 150)
         if v and fine % v != 0:
             raise ValueError(f"scenario_intervals: must divide intervals ({fine}), got {v}")
+        return v
+
+    @field_validator("certify_substeps")
+    @classmethod
+    def _own_substeps(cls, v: int) -> int:
+        if v != 2:
+            raise ValueError("certify_substeps: exchange certifies on its own grid; set substeps instead")
         return v
 
     def build(self, problem: RobustProblem) -> "ExchangeSolver":

@@ -397,7 +397,11 @@ class MCPSolver(CollocatedSolver):
     def _ipopt_extra(self) -> dict:
         # METIS ordering: IPOPT took 1.3–2.0 s against 2.9–3.3 s with QAMD on the biped3
         # MCP NLP (10 × 7 mesh, alternating A/B runs on a quiet machine); toy2d the same.
-        return {**super()._ipopt_extra(), "ipopt.mumps_pivot_order": 5}
+        # MUMPS without its own scaling and IPOPT's adaptive barrier update: on that NLP,
+        # from the benchmark's three states, 0.74 s against 1.24 s median (10–16 iterations
+        # against 22–26), same optima; toy2d's MCP variants the same to 5 digits.
+        return {**super()._ipopt_extra(), "ipopt.mumps_pivot_order": 5, "ipopt.mumps_scaling": 0,
+                "ipopt.mu_strategy": "adaptive"}
 
     # θ(t) rounds -----------------------------------------------------------------------
     def _sibling(self, k: int) -> "MCPSolver":
@@ -434,7 +438,8 @@ class MCPSolver(CollocatedSolver):
         x0 = self.problem.check_x0(x0)
         start = time.perf_counter()
         cap = self.spec.theta_rounds
-        br = best_response_for(self.problem, random_starts=self.spec.certify_starts)
+        br = best_response_for(self.problem, random_starts=self.spec.certify_starts,
+                                substeps=self.spec.certify_substeps)
         # Θ lives on nodes 1 … n − 1 (node 0 is extrapolated); a node on a piece boundary is
         # collocated as the end of the interval before it, so it takes that side's value.
         node_t = np.maximum(self.col.t[1:] - 1e-9 * self.problem.horizon, 0.0)

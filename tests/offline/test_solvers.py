@@ -187,6 +187,36 @@ def test_bad_solver_names_and_options():
         make_solver("mcp", epsilon=1e-3)
 
 
+@pytest.mark.parametrize("options, match", [
+    ({"mu_inti": 1e-3}, "No such IPOPT option: mu_inti"),
+    ({"mu_strategy": "fast"}, "IPOPT rejected"),
+    ({"ipopt.mu_init": 0.1}, "without the 'ipopt.' prefix"),
+])
+def test_bad_ipopt_options_name_the_field(options, match):
+    with pytest.raises(SpecError, match=f"ipopt.*{match}"):
+        make_solver("nominal", ipopt=options)
+
+
+def test_ipopt_options_reach_the_solver_and_stay_out_of_the_default_config(toy):
+    assert "ipopt" not in make_solver("mcp").canonical()
+    capped = make_solver("mcp", certify=False, ipopt={"max_iter": 2}).build(toy).solve(X0)
+    assert capped.status == "failed" and capped.iterations == 2  # applied after the spec's max_iter = 500
+    assert make_solver("nominal", ipopt={"mu_init": 1e-3}).canonical()["ipopt"] == {"mu_init": 1e-3}
+
+
+def test_certify_substeps_sets_the_certificate_grid(toy, solved):
+    one = make_solver("nominal", certify_substeps=1).build(toy).solve(X0)
+    two = solved["nominal"]
+    ref = best_response_for(toy, substeps=1).solve(X0, two.t, two.u)
+    assert one.worst_case_cost == pytest.approx(ref.cost, rel=1e-9)
+    assert one.worst_case_cost != two.worst_case_cost  # a different grid, so not the same number
+    assert one.worst_case_cost == pytest.approx(two.worst_case_cost, rel=1e-3)  # RK4 with 1 or 2 steps
+    assert make_solver("nominal", certify_substeps=1).canonical()["certify_substeps"] == 1
+    assert "certify_substeps" not in make_solver("nominal").canonical()
+    with pytest.raises(SpecError, match="certify_substeps.*set substeps"):
+        make_solver("exchange", certify_substeps=1)
+
+
 def test_exchange_sensitivity_predicts_a_neighbouring_solution():
     prob = get_system("toy2d").problem(nodes=12)
     solver = make_solver("exchange").build(prob)
