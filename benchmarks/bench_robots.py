@@ -12,7 +12,9 @@ Each case builds its solver once and solves from ``repeats`` fixed initial state
 problem's domain (``--chain``: each warm-started from the previous solution, as a
 library precompute or a receding-horizon loop would); it prints median solve time
 (IPOPT only; with MCP's ``theta_rounds`` the wall time of all rounds and certificates), iterations, status counts,
-the Pinocchio re-simulation defect and, with ``--certify``, the certified gap.
+the Pinocchio re-simulation defect (max abs over states; ``rel``: each state's error over
+max(1, its largest value), so that N·m/s and radians compare) and, with ``--certify``,
+the certified gap.
 Targets (issue 3): biped3 MCP ≤ 0.5 s, kr5 single model ≤ 10 s.
 """
 
@@ -26,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from offline.robot_sim import pin_defect
+from offline.robot_sim import pin_defect, resimulate_pin
 from offline.solvers import make_solver
 from offline.systems import biped3, kr5
 
@@ -49,6 +51,18 @@ def initial_states(problem, n: int) -> list[np.ndarray]:
     return out
 
 
+def relative_defect(problem, sol) -> float:
+    """Max over models and states of the Pinocchio re-simulation error over max(1, |state|):
+    a filter's torque rates run to thousands of N·m/s, joint angles below one radian."""
+    worst = 0.0
+    for a, m in enumerate(problem.models):
+        if getattr(m, "numeric", None) is not None:
+            _, x, _ = resimulate_pin(problem, sol, a)
+            ref = sol.x[a]
+            worst = max(worst, float(np.max(np.abs(x - ref).max(axis=0) / np.maximum(1.0, np.abs(ref).max(axis=0)))))
+    return worst
+
+
 def run_case(system: str, variant: str, solver_name: str, nodes: int, repeats: int, certify: bool, max_iter: int,
              options: dict | None = None, problem: dict | None = None, chain: bool = False) -> dict:
     pr = SYSTEMS[system].problem(variant, **{"nodes": nodes, **(problem or {})})
@@ -65,12 +79,15 @@ def run_case(system: str, variant: str, solver_name: str, nodes: int, repeats: i
         wall, cpu = time.perf_counter() - t1, time.process_time() - c1
         rows.append({"status": sol.status, "ipopt_s": sol.solve_time_s, "wall_s": wall, "cpu_s": cpu, "iterations": sol.iterations,
                      "cost": sol.cost, "gap": sol.gap, "pin_defect": pin_defect(pr, sol) if sol.success else float("nan"),
+                     "relative_defect": relative_defect(pr, sol) if sol.success else float("nan"),
                      "message": sol.message})
     med = lambda k: float(np.median([r[k] for r in rows]))  # noqa: E731
     return {"case": f"{system}:{variant}:{solver_name}", "states": sum(m.nx for m in pr.models), "nodes": nodes,
             "build_s": build, "median_ipopt_s": med("ipopt_s"), "median_wall_s": med("wall_s"), "median_cpu_s": med("cpu_s"), "options": options or {},
             "median_iterations": med("iterations"), "statuses": [r["status"] for r in rows],
             "median_gap": med("gap"), "max_pin_defect": float(np.nanmax([r["pin_defect"] for r in rows])) if any(
+                r["status"] != "failed" for r in rows) else float("nan"),
+            "max_relative_defect": float(np.nanmax([r["relative_defect"] for r in rows])) if any(
                 r["status"] != "failed" for r in rows) else float("nan"), "runs": rows}
 
 
@@ -105,7 +122,7 @@ def main() -> None:
     labels = _json_object("--labels", a.labels)
     results = []
     print(f"load average {os.getloadavg()[0]:.1f}; wall and ipopt times inflate with load, cpu less so")
-    print(f"{'case':32s} {'nx':>3s} {'N':>3s} {'build':>7s} {'ipopt':>8s} {'wall':>8s} {'cpu':>8s} {'iter':>5s} {'gap':>9s} {'defect':>9s} statuses")
+    print(f"{'case':32s} {'nx':>3s} {'N':>3s} {'build':>7s} {'ipopt':>8s} {'wall':>8s} {'cpu':>8s} {'iter':>5s} {'gap':>9s} {'defect':>9s} {'rel':>9s} statuses")
     for case in a.cases.split(","):
         name, _, label = case.partition("@")
         try:
@@ -121,7 +138,7 @@ def main() -> None:
         results.append(r)
         print(f"{r['case']:32s} {r['states']:3d} {r['nodes']:3d} {r['build_s']:7.2f} {r['median_ipopt_s']:8.3f} "
               f"{r['median_wall_s']:8.3f} {r['median_cpu_s']:8.3f} {r['median_iterations']:5.0f} {r['median_gap']:9.3g} "
-              f"{r['max_pin_defect']:9.2g} {','.join(r['statuses'])}", flush=True)
+              f"{r['max_pin_defect']:9.2g} {r['max_relative_defect']:9.2g} {','.join(r['statuses'])}", flush=True)
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)
     with open(a.json, "w") as fh:
         json.dump(results, fh, indent=1, default=float)
