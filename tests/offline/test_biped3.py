@@ -121,6 +121,40 @@ def test_two_model_filter_design_solves_and_both_models_resimulate():
         assert resimulate_pin(pr, sol, a)[2] < 5e-3
 
 
+def _relative_resim_error(pr, sol, a):
+    """Pinocchio re-simulation error of model a, per state over max(1, its largest value)."""
+    _, x, _ = resimulate_pin(pr, sol, a)
+    return float(np.max(np.abs(x - sol.x[a]).max(axis=0) / np.maximum(1.0, np.abs(sol.x[a]).max(axis=0))))
+
+
+@pytest.fixture(scope="module")
+def two_model_mesh():
+    return biped3.SYSTEM.problem("mm_filter", nodes=7, intervals=10, theta_pieces=5)
+
+
+def test_two_model_design_on_a_mesh_needs_the_square_transcription(two_model_mesh):
+    pr = two_model_mesh
+    full = make_solver("nominal", certify=False, max_iter=150).build(pr).solve(X0S[0])
+    assert full.status == "failed"  # creeps: the shared control absorbs 18 conditions per interval (README)
+    sol = make_solver("nominal", certify=False, transcription="square").build(pr).solve(X0S[0])
+    assert sol.status == "optimal" and sol.iterations < 30, sol.message
+    # measured 1e-4 on the joints, 0.25 % of the filter's torque rates (which reach 2500 N·m/s)
+    for a in (0, 1):
+        assert _relative_resim_error(pr, sol, a) < 1e-2
+
+
+@pytest.mark.slow
+def test_robust_two_model_mcp_converges_with_three_control_modes(two_model_mesh):
+    pr = two_model_mesh
+    sol = make_solver("mcp", certify=False, control_modes=3).build(pr).solve(X0S[0])
+    assert sol.status == "optimal", sol.message
+    assert sol.extras["saddle_check"]["ok"], sol.extras["saddle_check"]
+    nominal = make_solver("nominal", certify=False, transcription="square").build(pr).solve(X0S[0])
+    assert sol.cost > nominal.cost  # the claim is against the worst w and θ, above the calm cost
+    for a in (0, 1):
+        assert _relative_resim_error(pr, sol, a) < 2e-2
+
+
 def test_coarse_to_fine_warm_start_reduces_iterations():
     coarse = biped3.SYSTEM.problem("single", nodes=8)
     fine = biped3.SYSTEM.problem("single", nodes=30)
