@@ -22,7 +22,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import cached_property
 
+import atexit
+import os
 import shutil
+import tempfile
 
 import casadi as ca
 import numpy as np
@@ -69,8 +72,18 @@ class FineGrid:
         return np.minimum((np.asarray(t) / self.dt).astype(int), self.intervals - 1)
 
 
-#: Compiler settings for ``jit`` piece functions: gcc through CasADi's shell importer.
-JIT_OPTIONS = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O0"], "verbose": False}}
+_JIT_DIR: list[str] = []  # this process's scratch directory for generated C and objects
+
+
+def jit_options() -> dict:
+    """Compiler settings for ``jit`` piece functions: gcc -O0 through CasADi's shell
+    importer. Its sources, objects and libraries go to one temporary directory per process
+    (removed at exit), not to the working directory, where CasADi puts them by default."""
+    if not _JIT_DIR:
+        _JIT_DIR.append(tempfile.mkdtemp(prefix="rtlib-jit-"))
+        atexit.register(shutil.rmtree, _JIT_DIR[0], True)
+    return {"jit": True, "compiler": "shell",
+            "jit_options": {"flags": ["-O0"], "verbose": False, "directory": _JIT_DIR[0] + os.sep}}
 
 
 def jit_available() -> bool:
@@ -125,7 +138,7 @@ def interval_function(problem: RobustProblem, model: Model, grid: FineGrid, jit:
     # A fresh name per compiled function: CasADi's shell importer names files by function.
     name = f"phi_{model.name}_{grid.intervals}x{grid.substeps}".replace(":", "_")
     name = "".join(c if c.isalnum() or c == "_" else "_" for c in name)
-    return ca.Function(name, phi.sx_in(), phi.call(phi.sx_in()), phi.name_in(), phi.name_out(), JIT_OPTIONS)
+    return ca.Function(name, phi.sx_in(), phi.call(phi.sx_in()), phi.name_in(), phi.name_out(), jit_options())
 
 
 @dataclass
