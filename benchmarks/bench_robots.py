@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from offline.robot_sim import pin_defect, resimulate_pin
+from offline.robot_sim import pin_defect, relative_pin_defect
 from offline.solvers import make_solver
 from offline.systems import biped3, kr5
 
@@ -51,18 +51,6 @@ def initial_states(problem, n: int) -> list[np.ndarray]:
     return out
 
 
-def relative_defect(problem, sol) -> float:
-    """Max over models and states of the Pinocchio re-simulation error over max(1, |state|):
-    a filter's torque rates run to thousands of N·m/s, joint angles below one radian."""
-    worst = 0.0
-    for a, m in enumerate(problem.models):
-        if getattr(m, "numeric", None) is not None:
-            _, x, _ = resimulate_pin(problem, sol, a)
-            ref = sol.x[a]
-            worst = max(worst, float(np.max(np.abs(x - ref).max(axis=0) / np.maximum(1.0, np.abs(ref).max(axis=0)))))
-    return worst
-
-
 def run_case(system: str, variant: str, solver_name: str, nodes: int, repeats: int, certify: bool, max_iter: int,
              options: dict | None = None, problem: dict | None = None, chain: bool = False) -> dict:
     pr = SYSTEMS[system].problem(variant, **{"nodes": nodes, **(problem or {})})
@@ -79,7 +67,7 @@ def run_case(system: str, variant: str, solver_name: str, nodes: int, repeats: i
         wall, cpu = time.perf_counter() - t1, time.process_time() - c1
         rows.append({"status": sol.status, "ipopt_s": sol.solve_time_s, "wall_s": wall, "cpu_s": cpu, "iterations": sol.iterations,
                      "cost": sol.cost, "gap": sol.gap, "pin_defect": pin_defect(pr, sol) if sol.success else float("nan"),
-                     "relative_defect": relative_defect(pr, sol) if sol.success else float("nan"),
+                     "relative_defect": relative_pin_defect(pr, sol) if sol.success else float("nan"),
                      "message": sol.message})
     med = lambda k: float(np.median([r[k] for r in rows]))  # noqa: E731
     return {"case": f"{system}:{variant}:{solver_name}", "states": sum(m.nx for m in pr.models), "nodes": nodes,

@@ -16,17 +16,18 @@ def _parse_x0(text: str) -> list[float]:
         raise typer.BadParameter(f"expected comma-separated numbers like 1.0,1.0, got {text!r}", param_hint="--x0") from None
 
 
-def _parse_options(items: list[str]) -> dict:
+def _parse_options(items: list[str], flag: str) -> dict:
+    """KEY=VALUE items of ``flag`` (--problem or --option) as numbers, booleans, JSON or text."""
     out = {}
     for item in items:
         if "=" not in item:
-            raise typer.BadParameter(f"expected KEY=VALUE, got {item!r}", param_hint="--option")
+            raise typer.BadParameter(f"expected KEY=VALUE, got {item!r}", param_hint=flag)
         k, v = item.split("=", 1)
         if v.startswith(("[", "{")):  # a list or mapping, e.g. -p 'R=[1e-5, 1e-5]'
             try:
                 out[k] = json.loads(v)
             except json.JSONDecodeError as exc:
-                raise typer.BadParameter(f"{k}: not valid JSON ({exc.msg}): {v!r}", param_hint="--problem") from None
+                raise typer.BadParameter(f"{k}: not valid JSON ({exc.msg}): {v!r}", param_hint=flag) from None
             continue
         try:
             out[k] = int(v) if v.lstrip("-").isdigit() else float(v)
@@ -54,11 +55,11 @@ def solve(
     from offline.systems import get_system
 
     try:
-        overrides = _parse_options(problem_opt)
+        overrides = _parse_options(problem_opt, "--problem")
         if nodes is not None:
             overrides["nodes"] = nodes
         problem = get_system(system).problem(variant, **overrides)
-        built = make_solver(solver, **_parse_options(option)).build(problem)
+        built = make_solver(solver, **_parse_options(option, "--option")).build(problem)
         sol = built.solve(_parse_x0(x0), sensitivity=sensitivity)
     except SpecError as exc:
         typer.echo(f"error: {exc}", err=True)

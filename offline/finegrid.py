@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import atexit
+import functools
 import os
 import shutil
 import tempfile
@@ -72,18 +73,19 @@ class FineGrid:
         return np.minimum((np.asarray(t) / self.dt).astype(int), self.intervals - 1)
 
 
-_JIT_DIR: list[str] = []  # this process's scratch directory for generated C and objects
+@functools.cache
+def _jit_dir() -> str:
+    """This process's scratch directory for generated C and objects, removed at exit."""
+    path = tempfile.mkdtemp(prefix="rtlib-jit-")
+    atexit.register(shutil.rmtree, path, True)
+    return path + os.sep
 
 
 def jit_options() -> dict:
     """Compiler settings for ``jit`` piece functions: gcc -O0 through CasADi's shell
-    importer. Its sources, objects and libraries go to one temporary directory per process
-    (removed at exit), not to the working directory, where CasADi puts them by default."""
-    if not _JIT_DIR:
-        _JIT_DIR.append(tempfile.mkdtemp(prefix="rtlib-jit-"))
-        atexit.register(shutil.rmtree, _JIT_DIR[0], True)
-    return {"jit": True, "compiler": "shell",
-            "jit_options": {"flags": ["-O0"], "verbose": False, "directory": _JIT_DIR[0] + os.sep}}
+    importer. Its sources, objects and libraries go to :func:`_jit_dir`, not to the
+    working directory, where CasADi puts them by default."""
+    return {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O0"], "verbose": False, "directory": _jit_dir()}}
 
 
 def jit_available() -> bool:

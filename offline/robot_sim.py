@@ -47,6 +47,22 @@ def resimulate_pin(problem: RobustProblem, sol: Solution, model_index: int = 0, 
     return tt, x, float(np.max(np.abs(x - ref)))
 
 
+def relative_pin_defect(problem: RobustProblem, sol: Solution, model_index: int | None = None) -> float:
+    """:func:`resimulate_pin`'s error per state over max(1, the state's largest value), the
+    max over states (and over all models with a Pinocchio twin when ``model_index`` is None).
+
+    A filter's torque rates run to thousands of N·m/s and joint angles stay below one
+    radian, so the absolute max of :func:`pin_defect` mostly measures the filter."""
+    indices = [model_index] if model_index is not None else [
+        a for a, m in enumerate(problem.models) if getattr(m, "numeric", None) is not None]
+    worst = 0.0
+    for a in indices:
+        _, x, _ = resimulate_pin(problem, sol, a)
+        ref = sol.x[a]
+        worst = max(worst, float(np.max(np.abs(x - ref).max(axis=0) / np.maximum(1.0, np.abs(ref).max(axis=0)))))
+    return worst
+
+
 def pin_defect(problem: RobustProblem, sol: Solution, rtol: float = 1e-10) -> float:
     """Max over all models with a Pinocchio twin of :func:`resimulate_pin`'s defect."""
     worst = 0.0

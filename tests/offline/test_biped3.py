@@ -7,7 +7,7 @@ import pinocchio as pin
 import pytest
 
 from offline.certify import certify
-from offline.robot_sim import resimulate_pin
+from offline.robot_sim import relative_pin_defect, resimulate_pin
 from offline.solvers import make_solver
 from offline.systems import biped3
 
@@ -121,12 +121,6 @@ def test_two_model_filter_design_solves_and_both_models_resimulate():
         assert resimulate_pin(pr, sol, a)[2] < 5e-3
 
 
-def _relative_resim_error(pr, sol, a):
-    """Pinocchio re-simulation error of model a, per state over max(1, its largest value)."""
-    _, x, _ = resimulate_pin(pr, sol, a)
-    return float(np.max(np.abs(x - sol.x[a]).max(axis=0) / np.maximum(1.0, np.abs(sol.x[a]).max(axis=0))))
-
-
 @pytest.fixture(scope="module")
 def two_model_mesh():
     return biped3.SYSTEM.problem("mm_filter", nodes=7, intervals=10, theta_pieces=5)
@@ -140,7 +134,7 @@ def test_two_model_design_on_a_mesh_needs_the_square_transcription(two_model_mes
     assert sol.status == "optimal" and sol.iterations < 30, sol.message
     # measured 1e-4 on the joints, 0.25 % of the filter's torque rates (which reach 2500 N·m/s)
     for a in (0, 1):
-        assert _relative_resim_error(pr, sol, a) < 1e-2
+        assert relative_pin_defect(pr, sol, a) < 1e-2
 
 
 @pytest.mark.slow
@@ -152,7 +146,7 @@ def test_robust_two_model_mcp_converges_with_three_control_modes(two_model_mesh)
     nominal = make_solver("nominal", certify=False, transcription="square").build(pr).solve(X0S[0])
     assert sol.cost > nominal.cost  # the claim is against the worst w and θ, above the calm cost
     for a in (0, 1):
-        assert _relative_resim_error(pr, sol, a) < 2e-2
+        assert relative_pin_defect(pr, sol, a) < 2e-2
 
 
 def test_coarse_to_fine_warm_start_reduces_iterations():
