@@ -68,11 +68,14 @@ class BestResponse:
     theta_pieces:
         θ(t) is piecewise constant on this many equal pieces (must divide ``intervals``);
         ``None``: the problem's ``theta_pieces``, where 0 means one value per grid piece.
+    ipopt:
+        Extra IPOPT options by IPOPT's names (no 'ipopt.' prefix), applied after the defaults
+        (checked by :func:`offline.solvers.base.check_ipopt_options` where a spec carries them).
     """
 
     def __init__(self, problem: RobustProblem, *, intervals: int = 150, substeps: int = 2,
                  random_starts: int = 1, max_iter: int = 200, seed: int = 0, graph: str = "auto",
-                 jit: bool | None = None, theta_pieces: int | None = None) -> None:
+                 jit: bool | None = None, theta_pieces: int | None = None, ipopt: dict | None = None) -> None:
         if intervals < 150:
             raise ValueError(f"intervals: the certificate needs a fine grid of ≥ 150 pieces, got {intervals}")
         if graph not in ("auto", "sx", "mx"):
@@ -90,6 +93,7 @@ class BestResponse:
         self.fms = fine_models(problem, self.grid, jit=self.jit)
         self.random_starts = random_starts
         self.max_iter = max_iter
+        self.ipopt = dict(ipopt or {})
         self.rng = np.random.default_rng(seed)
         self.w_lb, self.w_ub = problem.bounds("w")
         self.th_lb, self.th_ub = problem.bounds("theta")
@@ -129,6 +133,7 @@ class BestResponse:
         params = ca.vertcat(x0, ca.vec(U), ca.vec(th_fixed))
         nlp = {"x": xvec, "p": params, "f": -J, "g": ca.vertcat(*g_eq)}
         opts = dict(IPOPT_QUIET, **{"ipopt.max_iter": self.max_iter, "ipopt.tol": 1e-8, "expand": self.graph == "sx"})
+        opts.update({f"ipopt.{k}": v for k, v in self.ipopt.items()})
         solver = ca.nlpsol("best_response", "ipopt", nlp, opts)
         inf = np.inf
         lbx = [np.tile(self.w_lb[:, None], (1, M)).ravel(order="F")]
@@ -239,23 +244,24 @@ class BestResponse:
 
 
 def best_response_for(problem: RobustProblem, *, intervals: int = 150, substeps: int = 2,
-                      random_starts: int = 1, graph: str = "auto", jit: bool | None = None) -> BestResponse:
+                      random_starts: int = 1, graph: str = "auto", jit: bool | None = None,
+                      ipopt: dict | None = None) -> BestResponse:
     """The problem's best-response workspace for these grid settings, built on first use
     and cached on the problem (one per distinct setting)."""
     cache = problem.extras.setdefault("_best_response", {})
-    key = (intervals, substeps, random_starts, graph, jit)
+    key = (intervals, substeps, random_starts, graph, jit, tuple(sorted((ipopt or {}).items())))
     if key not in cache:
         cache[key] = BestResponse(problem, intervals=intervals, substeps=substeps, random_starts=random_starts,
-                                  graph=graph, jit=jit)
+                                  graph=graph, jit=jit, ipopt=ipopt)
     return cache[key]
 
 
 def certify(problem: RobustProblem, solution: Solution, *, random_starts: int = 1,
-            substeps: int = 2) -> tuple[float, float]:
+            substeps: int = 2, ipopt: dict | None = None) -> tuple[float, float]:
     """Fill ``solution.worst_case_cost`` and ``solution.gap``; return both."""
     if solution.status == "failed":
         return float("nan"), float("nan")
-    br = best_response_for(problem, random_starts=random_starts, substeps=substeps)
+    br = best_response_for(problem, random_starts=random_starts, substeps=substeps, ipopt=ipopt)
     res = br.solve(solution.x0, solution.t, solution.u)
     solution.worst_case_cost = res.cost
     solution.gap = relative_gap(res.cost, solution.cost)

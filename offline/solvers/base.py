@@ -39,10 +39,16 @@ class SolverSpec(BaseModel):
         default_factory=dict,
         description="Extra IPOPT options for the solver's own NLPs, by IPOPT's names without the 'ipopt.' "
         "prefix (e.g. {'mu_strategy': 'monotone'}); applied after the solver's defaults. The certificate "
-        "keeps its own settings.",
+        "has its own: certify_ipopt.",
+    )
+    certify_ipopt: dict[str, str | int | float] = Field(
+        default_factory=dict,
+        description="Extra IPOPT options for the certificate's best responses (and exchange's), as for ipopt. "
+        "On kr5, {'mumps_scaling': 0, 'mu_strategy': 'adaptive'} halved the iterations of a best response "
+        "(45 against 87); on biped3 it took 40 against 35.",
     )
 
-    @field_validator("ipopt")
+    @field_validator("ipopt", "certify_ipopt")
     @classmethod
     def _known_ipopt_options(cls, value: dict) -> dict:
         return check_ipopt_options(value)
@@ -50,8 +56,9 @@ class SolverSpec(BaseModel):
     def canonical(self) -> dict:
         d = self.model_dump(mode="json")
         # Left out at their defaults, so configs written before they existed keep their hash.
-        if not d.get("ipopt"):
-            d.pop("ipopt", None)
+        for key in ("ipopt", "certify_ipopt"):
+            if not d.get(key):
+                d.pop(key, None)
         if d.get("certify_substeps") == 2:
             d.pop("certify_substeps")
         return d

@@ -126,7 +126,8 @@ class ExchangeSolver:
             raise ValueError("jit: compiled piece functions need graph='mx' (an SX graph inlines every piece)")
         self.jit = bool(spec.jit)
         self.br = best_response_for(problem, intervals=spec.intervals, substeps=spec.substeps,
-                                    random_starts=spec.certify_starts, graph=self.graph, jit=self.jit)
+                                    random_starts=spec.certify_starts, graph=self.graph, jit=self.jit,
+                                    ipopt=spec.certify_ipopt)
         self.grid = self.br.grid
         # Scenario grid of the epigraph NLP: the fine grid itself, or coarse pieces that are
         # unions of ``ratio`` fine pieces.

@@ -155,7 +155,8 @@ class CollocatedSolver:
         if ok:
             sol.defect = resimulate_defect(self.problem, sol)
             if self.spec.certify if with_certificate is None else with_certificate:
-                certify(self.problem, sol, random_starts=self.spec.certify_starts, substeps=self.spec.certify_substeps)
+                certify(self.problem, sol, random_starts=self.spec.certify_starts, substeps=self.spec.certify_substeps,
+                        ipopt=self.spec.certify_ipopt)
         return sol
 
     def _guess(self, warm: Solution | None, x0: np.ndarray) -> dict:

@@ -204,6 +204,21 @@ def test_ipopt_options_reach_the_solver_and_stay_out_of_the_default_config(toy):
     assert make_solver("nominal", ipopt={"mu_init": 1e-3}).canonical()["ipopt"] == {"mu_init": 1e-3}
 
 
+def test_certify_ipopt_options_reach_the_best_response(toy, solved):
+    nominal = solved["nominal"]
+    capped = make_solver("nominal", certify_ipopt={"max_iter": 1}).build(toy).solve(X0)
+    ref = best_response_for(toy, ipopt={"max_iter": 1}).solve(X0, nominal.t, nominal.u)
+    assert ref.iterations == ref.starts  # one iteration per start
+    assert capped.worst_case_cost == pytest.approx(ref.cost, rel=1e-9)
+    assert capped.worst_case_cost < nominal.worst_case_cost * (1 - 1e-3)  # stopped short of the worst case
+    assert capped.cost == pytest.approx(nominal.cost, rel=1e-9)  # the solver's own NLP is untouched
+    assert "certify_ipopt" not in make_solver("mcp").canonical()
+    assert make_solver("mcp", certify_ipopt={"mu_strategy": "adaptive"}).canonical()["certify_ipopt"] == {
+        "mu_strategy": "adaptive"}
+    with pytest.raises(SpecError, match="certify_ipopt.*No such IPOPT option: mu_inti"):
+        make_solver("mcp", certify_ipopt={"mu_inti": 1e-3})
+
+
 def test_certify_substeps_sets_the_certificate_grid(toy, solved):
     one = make_solver("nominal", certify_substeps=1).build(toy).solve(X0)
     two = solved["nominal"]
