@@ -6,7 +6,8 @@
 
 A case may carry a label, ``biped3:single:mcp@old``, whose extra solver options
 ``--labels '{"old": {...}}'`` gives: the same case with and without them, side by side in
-one run.
+one run. A label's ``"problem"`` entry changes the problem instead, on top of ``--problem``:
+``--labels '{"coarse": {"problem": {"intervals": 5}}}'``.
 
 Each case builds its solver once and solves from ``repeats`` fixed initial states in the
 problem's domain (``--chain``: each warm-started from the previous solution, as a
@@ -119,8 +120,12 @@ def main() -> None:
             raise SystemExit(f"--cases: expected system:variant:solver[@label], got {case!r}") from None
         if label and label not in labels:
             raise SystemExit(f"--cases: label {label!r} of {case!r} is not in --labels (has: {sorted(labels)})")
+        extra = dict(labels.get(label, {}))
+        extra_problem = extra.pop("problem", {})
+        if not isinstance(extra_problem, dict):
+            raise SystemExit(f"--labels: {label}.problem must be a JSON object, got {extra_problem!r}")
         r = run_case(system, variant, solver, a.nodes, a.repeats, a.certify, a.max_iter,
-                     {**options, **labels.get(label, {})}, problem, a.chain)
+                     {**options, **extra}, {**problem, **extra_problem}, a.chain)
         if label:
             r["case"] = case
         results.append(r)
