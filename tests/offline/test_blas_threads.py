@@ -31,5 +31,7 @@ def _run(env_value: str | None) -> list[str]:
 def test_one_blas_thread_by_default_and_the_users_choice_kept():
     status, value, threads = _run(None)
     assert (status, value, int(threads)) == ("optimal", "1", 1)
+    if (os.cpu_count() or 1) < 2:
+        return  # OpenBLAS caps its threads at the cores it sees
     status, value, threads = _run("2")
     assert (status, value) == ("optimal", "2") and int(threads) > 1
