@@ -256,12 +256,12 @@ def best_response_for(problem: RobustProblem, *, intervals: int = 150, substeps:
     return cache[key]
 
 
-def certify(problem: RobustProblem, solution: Solution, *, random_starts: int = 1,
-            substeps: int = 2, ipopt: dict | None = None) -> tuple[float, float]:
-    """Fill ``solution.worst_case_cost`` and ``solution.gap``; return both."""
+def certify(problem: RobustProblem, solution: Solution, **settings) -> tuple[float, float]:
+    """Fill ``solution.worst_case_cost`` and ``solution.gap``; return both. ``settings``:
+    those of :func:`best_response_for` (a solver spec's :meth:`~offline.solvers.base.SolverSpec.certificate`)."""
     if solution.status == "failed":
         return float("nan"), float("nan")
-    br = best_response_for(problem, random_starts=random_starts, substeps=substeps, ipopt=ipopt)
+    br = best_response_for(problem, **settings)
     res = br.solve(solution.x0, solution.t, solution.u)
     solution.worst_case_cost = res.cost
     solution.gap = relative_gap(res.cost, solution.cost)

@@ -56,12 +56,14 @@ class SolverSpec(BaseModel):
     def canonical(self) -> dict:
         d = self.model_dump(mode="json")
         # Left out at their defaults, so configs written before they existed keep their hash.
-        for key in ("ipopt", "certify_ipopt"):
-            if not d.get(key):
-                d.pop(key, None)
-        if d.get("certify_substeps") == 2:
-            d.pop("certify_substeps")
+        for key, default in (("ipopt", {}), ("certify_ipopt", {}), ("certify_substeps", 2)):
+            if d.get(key) == default:
+                d.pop(key)
         return d
+
+    def certificate(self) -> dict:
+        """Keyword arguments of :func:`offline.certify.best_response_for` for this spec's certificate."""
+        return {"random_starts": self.certify_starts, "substeps": self.certify_substeps, "ipopt": self.certify_ipopt}
 
 
 def check_ipopt_options(options: dict) -> dict:

@@ -125,9 +125,9 @@ class ExchangeSolver:
         if spec.jit and self.graph == "sx":
             raise ValueError("jit: compiled piece functions need graph='mx' (an SX graph inlines every piece)")
         self.jit = bool(spec.jit)
-        self.br = best_response_for(problem, intervals=spec.intervals, substeps=spec.substeps,
-                                    random_starts=spec.certify_starts, graph=self.graph, jit=self.jit,
-                                    ipopt=spec.certify_ipopt)
+        # its own grid: substeps replaces certify_substeps, which the spec keeps at its default
+        self.br = best_response_for(problem, **{**spec.certificate(), "substeps": spec.substeps},
+                                    intervals=spec.intervals, graph=self.graph, jit=self.jit)
         self.grid = self.br.grid
         # Scenario grid of the epigraph NLP: the fine grid itself, or coarse pieces that are
         # unions of ``ratio`` fine pieces.

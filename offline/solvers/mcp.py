@@ -438,8 +438,7 @@ class MCPSolver(CollocatedSolver):
         x0 = self.problem.check_x0(x0)
         start = time.perf_counter()
         cap = self.spec.theta_rounds
-        br = best_response_for(self.problem, random_starts=self.spec.certify_starts,
-                                substeps=self.spec.certify_substeps, ipopt=self.spec.certify_ipopt)
+        br = best_response_for(self.problem, **self.spec.certificate())
         # Θ lives on nodes 1 … n − 1 (node 0 is extrapolated); a node on a piece boundary is
         # collocated as the end of the interval before it, so it takes that side's value.
         node_t = np.maximum(self.col.t[1:] - 1e-9 * self.problem.horizon, 0.0)

@@ -155,8 +155,7 @@ class CollocatedSolver:
         if ok:
             sol.defect = resimulate_defect(self.problem, sol)
             if self.spec.certify if with_certificate is None else with_certificate:
-                certify(self.problem, sol, random_starts=self.spec.certify_starts, substeps=self.spec.certify_substeps,
-                        ipopt=self.spec.certify_ipopt)
+                certify(self.problem, sol, **self.spec.certificate())
         return sol
 
     def _guess(self, warm: Solution | None, x0: np.ndarray) -> dict:
