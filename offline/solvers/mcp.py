@@ -50,7 +50,11 @@ control's worst case from 0.36 (θ constant) to 1.9 (nominal control: 2.03). Aft
 solve, the certificate's worst θ(t) joins the scenarios as a fixed signal with its own
 w adversary and the game is solved again, until the gap is below ``gap_tol``. The signals
 are piecewise constant on the problem's ``theta_pieces``, which must divide the mesh, so
-the collocation sees every step at an interval boundary.
+the collocation sees every step at an interval boundary. Each round starts from the one
+before: the old scenarios from their own values, the new one from the certificate's best
+response (its w and states) with the costates and multipliers of its group's costliest
+scenario. On biped3's two-model problem the second round had stopped at 500 iterations
+when the new scenario started from the reported scenario's states and zero costates.
 
 With ``aggregate = "max"`` every model gets its own adversary (max_w max_α J_α =
 max_α max_w J_α); with ``sum`` one adversary acts on the concatenated models (thesis
@@ -60,6 +64,7 @@ eq. 5.36).
 from __future__ import annotations
 
 import itertools
+import re
 import time
 from dataclasses import dataclass
 from typing import Literal
@@ -150,6 +155,7 @@ class _Scenario:
     dyn: object = None
     z_blocks: tuple[str, ...] = ()  # layout blocks of the inner variables (X…, W, Θ)
     free_blocks: tuple[str, ...] = ()  # bounded adversary blocks among them
+    blocks: dict | None = None  # every layout block of the scenario, by its name without the index
     signal: bool = False  # θ(t) fixed at the nodes through the variable bounds (theta_rounds)
 
 
@@ -178,6 +184,7 @@ class MCPSolver(CollocatedSolver):
     _cold: tuple | None = None  # (x0, nominal solution) of the last cold start
     _check_fn = None
     _calm_fn = None
+    _signal_hint: dict | None = None  # see _guess_missing_scenarios
 
     def __init__(self, spec: MCP, problem: RobustProblem, signals: int = 0) -> None:
         self._signals = signals  # θ(t) signal scenarios per model group (theta_rounds)
@@ -219,8 +226,14 @@ class MCPSolver(CollocatedSolver):
         return [[a] for a in range(n)] if self.problem.spec.aggregate == "max" else [list(range(n))]
 
     def _scenarios(self) -> list[_Scenario]:
+        """Constant-θ scenarios of every group, then the θ(t) signals, signal by signal.
+
+        Signals come last so that a sibling with one more signal keeps every earlier
+        scenario's index, and with it the names of its blocks: a warm start from the
+        previous round then hands each scenario its own values.
+        """
         pr = self.problem
-        out = []
+        out, signal_groups = [], []
         for group in self._groups():
             uses_theta = any(pr.models[a].uses_theta for a in group)
             if not uses_theta:
@@ -231,7 +244,9 @@ class MCPSolver(CollocatedSolver):
                 for th in theta_vertices(pr):
                     out.append(_Scenario(group, th, f"theta={np.round(th, 6).tolist()}"))
             if uses_theta:
-                out += [_Scenario(group, None, f"theta(t) #{j + 1}", signal=True) for j in range(self._signals)]
+                signal_groups.append(group)
+        for j in range(self._signals):
+            out += [_Scenario(group, None, f"theta(t) #{j + 1}", signal=True) for group in signal_groups]
         return out
 
     def _bounded(self, name: str, var, lo: np.ndarray, hi: np.ndarray, g, lbg, ubg):
@@ -269,6 +284,7 @@ class MCPSolver(CollocatedSolver):
         self._limit_modes(U, square_control_modes(pr.transcription.nodes, self.spec.control_modes), g, lbg, ubg)
         self.scenarios = self._scenarios()
         for k, sc in enumerate(self.scenarios):
+            first_block = len(self.x.blocks)
             W = self.x.add(f"W{k}", pr.nw, n1, w_lo, w_hi)
             if sc.theta is None:
                 # a θ(t) signal is this block with lbx = ubx (IPOPT drops fixed variables)
@@ -304,6 +320,8 @@ class MCPSolver(CollocatedSolver):
             free_th = (f"TH{k}",) if sc.theta is None and not sc.signal else ()
             sc.z_blocks = tuple(f"X{a}s{k}" for a in sc.group) + (f"W{k}",) + free_th
             sc.free_blocks = (f"W{k}",) + free_th
+            # generic name (the scenario index dropped: "LAM1s4" → "LAM1", "MULW4" → "MULW") → block
+            sc.blocks = {re.fullmatch(rf"(.*?)s?{k}", nm).group(1): nm for nm in list(self.x.blocks)[first_block:]}
         if len(self.scenarios) == 1:
             f = self.scenarios[0].cost
         else:
@@ -323,15 +341,56 @@ class MCPSolver(CollocatedSolver):
             nominal = self._cold_nominal(x0)
             warm = nominal if nominal.success else None
         g = super()._guess(warm, x0)
+        own = warm is not None and warm.solver == self.name and np.array_equal(warm.t, self.col.t)
+        raw = warm.extras.get("raw", {}) if own else {}
+        fade = (1.0 - self.col.t / self.col.t[-1])[None, :]
+        for k, sc in enumerate(self.scenarios):
+            for a in sc.group:
+                name = f"X{a}s{k}"
+                if name in raw and name in g:
+                    # the scenario's own states in the warm solve, moved to the new x0 as X{a} is
+                    g[name] = raw[name] + (self.problem.models[a].lift @ (x0 - warm.x0))[:, None] * fade
+                else:
+                    g[name] = g[f"X{a}"]
+        self._guess_missing_scenarios(g, raw, warm)
         for k, sc in enumerate(self.scenarios):
             g.setdefault(f"W{k}", g["W"][:, 1:])
             if sc.theta is None:
                 g.setdefault(f"TH{k}", g["TH"][:, 1:])  # a signal's block is then clipped to its value
-            for a in sc.group:
-                g.setdefault(f"X{a}s{k}", g[f"X{a}"])
         if "tau" in self.x.blocks and warm is not None:
             g["tau"] = np.array([[max(warm.cost, warm.worst_case_cost if np.isfinite(warm.worst_case_cost) else warm.cost)]])
         return g
+
+    def _guess_missing_scenarios(self, g: dict, raw: dict, warm) -> None:
+        """Guesses for scenarios the warm solve did not have (a new θ(t) signal).
+
+        The adversary and states come from ``self._signal_hint`` when it describes the
+        scenario's signal: the certificate's best response, which is the inner problem's
+        maximiser against the warm control. Multipliers and costates are copied from the
+        warm solve's costliest scenario of the same model group; left at zero, the new
+        scenario's costates start far from their values, which are as large as the others'.
+        """
+        costs = list(warm.extras.get("scenario_costs", {}).values()) if raw else []
+        hint = self._signal_hint or {}
+        signal_no: dict[tuple, int] = {}
+        for k, sc in enumerate(self.scenarios):
+            j = None
+            if sc.signal:
+                j = signal_no.get(tuple(sc.group), 0)
+                signal_no[tuple(sc.group)] = j + 1
+            if not raw or f"W{k}" in raw:
+                continue
+            donors = [d for d in range(min(k, len(costs))) if self.scenarios[d].group == sc.group]
+            if donors:
+                donor = self.scenarios[max(donors, key=lambda d: costs[d])]
+                for gen, nm in sc.blocks.items():
+                    src = donor.blocks.get(gen)
+                    if src in g and np.shape(g[src]) == self.x.blocks[nm][1:]:
+                        g[nm] = np.array(g[src], float)
+            if j is not None and j == hint.get("signal"):
+                g[f"W{k}"] = hint["w"]
+                for a in sc.group:
+                    g[f"X{a}s{k}"] = hint["states"][a]
 
     def _cold_nominal(self, x0) -> Solution:
         """The nominal solve from x0 (the cold-start guess and the gain check share it)."""
@@ -447,11 +506,16 @@ class MCPSolver(CollocatedSolver):
         signals = [np.asarray(v, float) for v in seeds if np.shape(v) == shape][-cap:]
         seen: list = []  # worst scenarios so far: extra starts of the next best response
         rounds = []
+        hint = None  # the last best response, as a guess for its signal's scenario
         for r in range(cap + 1):
             solver = self._sibling(len(signals))
             solver._fix_signals(signals)
+            solver._signal_hint = hint
             t_round = time.perf_counter()
-            sol = solver._solve_once(x0, warm, sensitivity, with_certificate=False)  # certified below
+            try:
+                sol = solver._solve_once(x0, warm, sensitivity, with_certificate=False)  # certified below
+            finally:
+                solver._signal_hint = None
             t_round = time.perf_counter() - t_round
             if not sol.success:
                 break
@@ -473,12 +537,20 @@ class MCPSolver(CollocatedSolver):
             signals = (signals + [new])[-cap:]
             seen.append(best.scenario)
             warm = sol
+            hint = self._best_response_hint(br, best, len(signals) - 1, node_t)
         sol.extras["theta_signals"] = signals
         sol.extras["theta_rounds"] = rounds
         sol.extras["certify_time_s"] = sum(rd["certify_s"] for rd in rounds)
         sol.solve_time_s = time.perf_counter() - start
         sol.iterations = sum(rd["iterations"] for rd in rounds) or sol.iterations
         return sol
+
+    def _best_response_hint(self, br, best, signal: int, node_t: np.ndarray) -> dict:
+        """A best response on the certificate's grid as node values of the MCP transcription."""
+        grid_t = np.append(br.grid.starts, self.problem.horizon)
+        states = {a: np.array([np.interp(self.col.t, grid_t, xs[:, i]) for i in range(xs.shape[1])])
+                  for a, xs in enumerate(best.states)}
+        return {"signal": signal, "w": best.scenario.w[br.grid.piece_of(node_t)].T, "states": states}
 
     def _solve_once(self, x0, warm_start: Solution | None = None, sensitivity: bool = False,
                     with_certificate: bool | None = None) -> Solution:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from typing import Literal
 
 from pydantic import Field
@@ -191,7 +192,8 @@ class CollocatedSolver:
             solve_time_s=dt,
             message=str(stats.get("return_status", "")),
             u_bounds=pr.bounds("u"),
-            extras={"raw": {k: val for k, val in v.items() if k not in ("U",) and not k.startswith("X")}},
+            # every block but the ones a warm start rebuilds from the fields above (U, X0, X1, …)
+            extras={"raw": {k: val for k, val in v.items() if k != "U" and not re.fullmatch(r"X\d+", k)}},
         )
 
 

@@ -5,6 +5,8 @@ On biped3 the vertex-only MCP control was certified against constant θ (0.356 a
 a claim of 0.355) but one torso-mass switch after 0.1 s raised its worst case to 1.9,
 about the nominal control's 2.03 (issue 3)."""
 
+import os
+
 import numpy as np
 import pytest
 
@@ -93,6 +95,75 @@ def test_mcp_rounds_hand_their_signals_to_a_warm_start(biped_rounds):
     assert len(second.extras["theta_rounds"]) < len(first.extras["theta_rounds"])
     assert second.extras["theta_rounds"][0]["signals"] == len(first.extras["theta_signals"])
     assert second.status == "certified", second.message
+
+
+def _toy_two_groups():
+    # two models, each with its own adversary ("max"), both depending on θ
+    return get_system("toy2d").problem("mm_filter", nodes=6, intervals=3, theta_pieces=3, aggregate="max")
+
+
+def test_signal_scenarios_come_last_so_earlier_scenarios_keep_their_blocks():
+    from offline.solvers.mcp import MCPSolver
+
+    pr = _toy_two_groups()
+    spec = make_solver("mcp", theta_rounds=2)
+    one, two = MCPSolver(spec, pr, signals=1), MCPSolver(spec, pr, signals=2)
+    n = len(one.scenarios)
+    assert len(two.scenarios) == n + 2  # one more signal for each of the two groups
+    for a, b in zip(one.scenarios, two.scenarios):
+        assert (a.tag, a.group, a.blocks) == (b.tag, b.group, b.blocks)
+    assert all(sc.signal for sc in two.scenarios[n:])
+    assert one.scenarios[-1].blocks["W"] == f"W{n - 1}" and one.scenarios[-1].blocks["LAM1"] == f"LAM1s{n - 1}"
+
+
+def test_a_new_signal_scenario_starts_from_the_best_response_and_its_groups_costliest_multipliers():
+    pr = _toy_two_groups()
+    solver = make_solver("mcp", certify=False).build(pr)
+    x0 = np.array([1.0, 1.0])
+    warm = solver.solve(x0)
+    assert warm.success, warm.message
+    raw, costs = warm.extras["raw"], list(warm.extras["scenario_costs"].values())
+    sib = solver._sibling(1)
+    n, n1 = sib.col.n, sib.col.n - 1
+    rng = np.random.default_rng(1)
+    hint = {"signal": 0, "w": rng.uniform(-1, 1, (pr.nw, n1)),
+            "states": {a: rng.uniform(-1, 1, (m.nx, n)) for a, m in enumerate(pr.models)}}
+    sib._signal_hint = hint
+    g = sib._guess(warm, x0 + 0.1)
+    fade = 1.0 - sib.col.t / sib.col.t[-1]
+    signals = [k for k, sc in enumerate(sib.scenarios) if sc.signal]
+    assert len(signals) == 2
+    for k, sc in enumerate(sib.scenarios):
+        (a,) = sc.group
+        if not sc.signal:
+            # an old scenario keeps its own states, moved to the new x0 like the reported plan
+            shift = pr.models[a].lift @ np.full(2, 0.1)
+            np.testing.assert_allclose(g[f"X{a}s{k}"], raw[f"X{a}s{k}"] + shift[:, None] * fade[None, :])
+            continue
+        np.testing.assert_array_equal(g[f"W{k}"], hint["w"])
+        np.testing.assert_array_equal(g[f"X{a}s{k}"], hint["states"][a])
+        same = [d for d in range(len(costs)) if sib.scenarios[d].group == sc.group]
+        donor = sib.scenarios[max(same, key=lambda d: costs[d])]
+        for name in (f"LAM{a}", f"NU{a}"):
+            assert np.abs(raw[donor.blocks[name]]).max() > 0
+            np.testing.assert_array_equal(g[sc.blocks[name]], raw[donor.blocks[name]])
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(os.environ.get("RTLIB_ROBOT_ROUNDS") != "1",
+                    reason="biped3 two-model θ(t) rounds take about 8 minutes; set RTLIB_ROBOT_ROUNDS=1")
+def test_mcp_rounds_certify_the_two_model_biped_control():
+    # the first of bench_robots.py's states (4 digits); its second round had stopped at 500
+    # iterations when the new scenario started from zero costates
+    x0 = np.array([0.0219, -0.0368, -0.0734, -0.3868, 0.2506, 0.3302])
+    pr = get_system("biped3").problem("mm_filter", nodes=7, intervals=10, theta_pieces=5)
+    sol = make_solver("mcp", control_modes=3, theta_rounds=3).build(pr).solve(x0)
+    rounds = sol.extras["theta_rounds"]
+    assert sol.status == "certified", (sol.message, rounds)
+    assert len(rounds) >= 2 and rounds[0]["gap"] > 0.1, rounds
+    nominal = make_solver("nominal", transcription="square").build(pr).solve(x0)
+    assert nominal.worst_case_cost > 1.2 * sol.worst_case_cost, (nominal.worst_case_cost, sol.worst_case_cost)
+    assert sol.extras["saddle_check"]["ok"]
 
 
 def test_cli_solve_takes_problem_settings(tmp_path):
