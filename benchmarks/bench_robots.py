@@ -15,7 +15,8 @@ library precompute or a receding-horizon loop would); it prints median solve tim
 (IPOPT only; with MCP's ``theta_rounds`` the wall time of all rounds and certificates), iterations, status counts,
 the Pinocchio re-simulation defect (max abs over states; ``rel``: each state's error over
 max(1, its largest value), so that N·m/s and radians compare) and, with ``--certify``,
-the certified gap.
+the certified gap. The JSON's ``runs`` also hold each state's certified worst case and, with
+``theta_rounds``, the IPOPT iterations of every round.
 Targets (issue 3): biped3 MCP ≤ 0.5 s, kr5 single model ≤ 10 s.
 """
 
@@ -67,7 +68,9 @@ def run_case(system: str, variant: str, solver_name: str, nodes: int, repeats: i
         prev = sol if chain and sol.success else None
         wall, cpu = time.perf_counter() - t1, time.process_time() - c1
         rows.append({"status": sol.status, "ipopt_s": sol.solve_time_s, "wall_s": wall, "cpu_s": cpu, "iterations": sol.iterations,
-                     "cost": sol.cost, "gap": sol.gap, "pin_defect": pin_defect(pr, sol) if sol.success else float("nan"),
+                     "cost": sol.cost, "worst_case": sol.worst_case_cost, "gap": sol.gap,
+                     "round_iterations": [rd["iterations"] for rd in sol.extras.get("theta_rounds", [])],
+                     "pin_defect": pin_defect(pr, sol) if sol.success else float("nan"),
                      "relative_defect": relative_pin_defect(pr, sol) if sol.success else float("nan"),
                      "message": sol.message})
     med = lambda k: float(np.median([r[k] for r in rows]))  # noqa: E731

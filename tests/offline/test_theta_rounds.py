@@ -151,11 +151,11 @@ def test_a_new_signal_scenario_starts_from_the_best_response_and_its_groups_cost
 
 @pytest.mark.slow
 @pytest.mark.skipif(os.environ.get("RTLIB_ROBOT_ROUNDS") != "1",
-                    reason="biped3 two-model θ(t) rounds take about 8 minutes; set RTLIB_ROBOT_ROUNDS=1")
+                    reason="biped3 two-model θ(t) rounds take about 3 minutes; set RTLIB_ROBOT_ROUNDS=1")
 def test_mcp_rounds_certify_the_two_model_biped_control():
-    # the first of bench_robots.py's states (4 digits); its second round had stopped at 500
+    # the third of bench_robots.py's states (4 digits); its second round had stopped at 500
     # iterations when the new scenario started from zero costates
-    x0 = np.array([0.0219, -0.0368, -0.0734, -0.3868, 0.2506, 0.3302])
+    x0 = np.array([0.0572, -0.0746, 0.0367, -0.2595, 0.2905, 0.0332])
     pr = get_system("biped3").problem("mm_filter", nodes=7, intervals=10, theta_pieces=5)
     sol = make_solver("mcp", control_modes=3, theta_rounds=3).build(pr).solve(x0)
     rounds = sol.extras["theta_rounds"]
