@@ -464,10 +464,18 @@ class MCPSolver(CollocatedSolver):
 
     # θ(t) rounds -----------------------------------------------------------------------
     def _sibling(self, k: int) -> "MCPSolver":
-        """The solver of this problem with k θ(t) signal scenarios (built once, then reused)."""
+        """The solver of this problem with k θ(t) signal scenarios.
+
+        Only the last one built is kept: a round moves on to k + 1 and does not come back,
+        and the next initial state of a chain starts where the last one ended (its signals
+        are handed over). Keeping them all had cost kr5's 5 × 8 mesh its process: each
+        expanded NLP holds gigabytes (9.6 GB peak to build the one with 3 signals), and
+        the three siblings together ran the 24 GB machine out of memory.
+        """
         if k == self._signals:
             return self
         if k not in self._siblings:
+            self._siblings.clear()
             sib = MCPSolver(self.spec, self.problem, signals=k)
             sib._nominal = self._nominal
             sib._cold = self._cold
@@ -508,6 +516,7 @@ class MCPSolver(CollocatedSolver):
         rounds = []
         hint = None  # the last best response, as a guess for its signal's scenario
         for r in range(cap + 1):
+            solver = None  # let the last round's sibling go before the next one is built
             solver = self._sibling(len(signals))
             solver._fix_signals(signals)
             solver._signal_hint = hint

@@ -116,6 +116,20 @@ def test_signal_scenarios_come_last_so_earlier_scenarios_keep_their_blocks():
     assert one.scenarios[-1].blocks["W"] == f"W{n - 1}" and one.scenarios[-1].blocks["LAM1"] == f"LAM1s{n - 1}"
 
 
+def test_rounds_keep_one_sibling_solver_alive():
+    # an expanded robot NLP holds gigabytes; on kr5 (5 × 8 nodes) three siblings ran 24 GB out
+    import gc
+    import weakref
+
+    solver = make_solver("mcp", certify=False).build(_toy_two_groups())
+    first = weakref.ref(solver._sibling(1))
+    assert solver._sibling(1) is first()  # reused while it is the last one built
+    second = solver._sibling(2)
+    gc.collect()
+    assert first() is None and list(solver._siblings.values()) == [second]
+    assert solver._sibling(0) is solver
+
+
 def test_a_new_signal_scenario_starts_from_the_best_response_and_its_groups_costliest_multipliers():
     pr = _toy_two_groups()
     solver = make_solver("mcp", certify=False).build(pr)
