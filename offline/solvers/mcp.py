@@ -367,8 +367,9 @@ class MCPSolver(CollocatedSolver):
         The adversary and states come from ``self._signal_hint`` when it describes the
         scenario's signal: the certificate's best response, which is the inner problem's
         maximiser against the warm control. Multipliers and costates are copied from the
-        warm solve's costliest scenario of the same model group; left at zero, the new
-        scenario's costates start far from their values, which are as large as the others'.
+        warm solve's costliest scenario of the same model group. Left at zero they start
+        far from their solution: on biped3's two-model problem the round then stopped at
+        500 iterations, with or without the best-response guess.
         """
         costs = list(warm.extras.get("scenario_costs", {}).values()) if raw else []
         hint = self._signal_hint or {}
