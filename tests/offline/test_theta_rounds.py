@@ -165,7 +165,7 @@ def test_a_new_signal_scenario_starts_from_the_best_response_and_its_groups_cost
 
 @pytest.mark.slow
 @pytest.mark.skipif(os.environ.get("RTLIB_ROBOT_ROUNDS") != "1",
-                    reason="biped3 two-model θ(t) rounds take about 3 minutes; set RTLIB_ROBOT_ROUNDS=1")
+                    reason="biped3 two-model θ(t) rounds take about 4 minutes; set RTLIB_ROBOT_ROUNDS=1")
 def test_mcp_rounds_certify_the_two_model_biped_control():
     # the third of bench_robots.py's states (4 digits); its second round had stopped at 500
     # iterations when the new scenario started from zero costates
