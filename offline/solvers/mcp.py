@@ -156,7 +156,11 @@ class _Scenario:
     z_blocks: tuple[str, ...] = ()  # layout blocks of the inner variables (X…, W, Θ)
     free_blocks: tuple[str, ...] = ()  # bounded adversary blocks among them
     blocks: dict | None = None  # every layout block of the scenario, by its name without the index
-    signal: bool = False  # θ(t) fixed at the nodes through the variable bounds (theta_rounds)
+    signal_no: int | None = None  # which θ(t) signal, fixed at the nodes through the variable bounds (theta_rounds)
+
+    @property
+    def signal(self) -> bool:
+        return self.signal_no is not None
 
 
 def theta_vertices(problem: RobustProblem) -> list[np.ndarray]:
@@ -246,7 +250,7 @@ class MCPSolver(CollocatedSolver):
             if uses_theta:
                 signal_groups.append(group)
         for j in range(self._signals):
-            out += [_Scenario(group, None, f"theta(t) #{j + 1}", signal=True) for group in signal_groups]
+            out += [_Scenario(group, None, f"theta(t) #{j + 1}", signal_no=j) for group in signal_groups]
         return out
 
     def _bounded(self, name: str, var, lo: np.ndarray, hi: np.ndarray, g, lbg, ubg):
@@ -373,12 +377,7 @@ class MCPSolver(CollocatedSolver):
         """
         costs = list(warm.extras.get("scenario_costs", {}).values()) if raw else []
         hint = self._signal_hint or {}
-        signal_no: dict[tuple, int] = {}
         for k, sc in enumerate(self.scenarios):
-            j = None
-            if sc.signal:
-                j = signal_no.get(tuple(sc.group), 0)
-                signal_no[tuple(sc.group)] = j + 1
             if not raw or f"W{k}" in raw:
                 continue
             donors = [d for d in range(min(k, len(costs))) if self.scenarios[d].group == sc.group]
@@ -388,7 +387,7 @@ class MCPSolver(CollocatedSolver):
                     src = donor.blocks.get(gen)
                     if src in g and np.shape(g[src]) == self.x.blocks[nm][1:]:
                         g[nm] = np.array(g[src], float)
-            if j is not None and j == hint.get("signal"):
+            if sc.signal and sc.signal_no == hint.get("signal"):
                 g[f"W{k}"] = hint["w"]
                 for a in sc.group:
                     g[f"X{a}s{k}"] = hint["states"][a]
@@ -486,14 +485,10 @@ class MCPSolver(CollocatedSolver):
     def _fix_signals(self, values: list[np.ndarray]) -> None:
         """Hold each signal scenario's Θ block at its node values (lbx = ubx)."""
         names = list(self.x.blocks)
-        count: dict[tuple, int] = {}
         for k, sc in enumerate(self.scenarios):
-            if not sc.signal:
-                continue
-            j = count.get(tuple(sc.group), 0)
-            count[tuple(sc.group)] = j + 1
-            i = names.index(f"TH{k}")
-            self.x.lbs[i] = self.x.ubs[i] = np.asarray(values[j], float).ravel(order="F")
+            if sc.signal:
+                i = names.index(f"TH{k}")
+                self.x.lbs[i] = self.x.ubs[i] = np.asarray(values[sc.signal_no], float).ravel(order="F")
 
     def _solve_rounds(self, x0, warm: Solution | None, sensitivity: bool) -> Solution:
         """Solve, certify, add the certificate's θ(t) as a signal scenario, repeat (``theta_rounds``).
