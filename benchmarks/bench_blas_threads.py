@@ -1,8 +1,8 @@
 """BLAS threads per solver process when several solvers share the cores.
 
 A library build runs one solver per core. IPOPT's MUMPS calls CasADi's OpenBLAS, which by
-default starts one thread per core; ``offline/__init__.py`` asks for one thread unless
-``OPENBLAS_NUM_THREADS`` is set. This benchmark starts ``--workers`` copies of
+default starts one thread per core; rtlib's entry points that start solver processes ask
+for one thread unless ``OPENBLAS_NUM_THREADS`` is set. This benchmark starts ``--workers`` copies of
 ``bench_robots.py`` at once, for each thread count in ``--threads``, and prints the median
 per-solve times over all copies and the ratio to the first thread count:
 

@@ -25,7 +25,7 @@ from offline.solvers import make_solver  # noqa: E402
 from offline.systems import get_system  # noqa: E402
 
 X0S = [(1.0, 1.0), (-0.8, 0.5), (0.3, -1.2)]
-TARGETS = {("mcp", 50): 0.05, ("exchange", 50): 0.5}  # seconds, issue #2
+TARGETS = {("mcp", 50): 0.05, ("exchange", 50): 0.5}  # seconds: the solve-time targets per (solver, N)
 
 
 def run(nodes: list[int], repeats: int, solvers: list[str]) -> list[dict]:

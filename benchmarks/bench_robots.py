@@ -1,4 +1,4 @@
-"""Robot section of the optimiser benchmark (issue 3): biped3 and kr5 solve times.
+"""Robot section of the optimiser benchmark: biped3 and kr5 solve times.
 
     .venv/bin/python benchmarks/bench_robots.py [--cases biped3:single:nominal,...] [--repeats 3]
         [--nodes 30] [--certify] [--max-iter 500] [--solver-options JSON] [--problem JSON] [--chain]
@@ -17,7 +17,7 @@ the Pinocchio re-simulation defect (max abs over states; ``rel``: each state's e
 max(1, its largest value), so that N·m/s and radians compare) and, with ``--certify``,
 the certified gap. The JSON's ``runs`` also hold each state's certified worst case and, with
 ``theta_rounds``, the IPOPT iterations of every round.
-Targets (issue 3): biped3 MCP ≤ 0.5 s, kr5 single model ≤ 10 s.
+Targets: biped3 MCP ≤ 0.5 s, kr5 single model ≤ 10 s.
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@
 (c) One online robust solve (Exchange, built once, solved from a fresh state) against
     one library query, measured in the same run: toy2d, and biped3 if registered.
 
-Targets (issue 5): in-process p50 ≤ 50 µs at 10⁴; HTTP p99 ≤ 3 ms and ≥ 1000 q/s;
+Targets: in-process p50 ≤ 50 µs at 10⁴; HTTP p99 ≤ 3 ms and ≥ 1000 q/s;
 library query ≥ 1000× faster than an online robust solve.
 
     .venv/bin/python benchmarks/bench_server.py            # full run (a few minutes)

@@ -350,7 +350,7 @@ def write_markdown(path: Path, rows, work: Path, info, report, cfg, args, wall: 
                      "it and is labelled as such.")
     if "robust-rhc" not in ran:
         lines.append("- biped3 `robust-rhc` (online robust solver): not run in this report.")
-    lines += ["- kr5 S1–S3 (Table 6.4) and the Fig. 6.11 sweeps: see [results_kr5.md](results_kr5.md) (helper D).", ""]
+    lines += ["- kr5 S1–S3 (Table 6.4) and the Fig. 6.11 sweeps: see [results_kr5.md](results_kr5.md).", ""]
     path.write_text("\n".join(lines))
 
 
@@ -389,18 +389,18 @@ def biped3_findings(work: Path, rows=()) -> list[str]:
           f"{'not finished' if r.aborted else (r.reason or ('stands' if r.success else 'falls'))}"
           for r in rows if r.controller == "mm-filter-nominal-rhc" and r.scenario.startswith("biped3")]
     return [
-        "**biped3 against Table 6.2.** Where we agree: LQR fails S1 and nominal RHC stands in S1. Where we do "
+        "**biped3 against Table 6.2.** Where the results agree: LQR fails S1 and nominal RHC stands in S1. Where they do "
         "not: LQR and nominal RHC stand in S2, S3 and S4, where the thesis has LQR failing everywhere and nominal "
-        "RHC failing S3/S4. Why, as far as we can tell: (i) S2: with |u| ≤ 500 N·m the robot rides out the joint "
+        "RHC failing S3/S4. Why, as far as the measurements show: (i) S2: with |u| ≤ 500 N·m the robot rides out the joint "
         "disturbance A·sin(2πt) with both controllers up to A = 200 N·m (sweep below); the thesis gives no "
-        "amplitude. (ii) S3/S4: the open-loop worst case of our game is tiny — the stored exchange solve's "
+        "amplitude. (ii) S3/S4: the open-loop worst case of this game is tiny — the stored exchange solve's "
         f"max |w| per joint is {wmax or '?'} N·m — because the game charges γ²‖w‖² with γ = 5 and w in N·m "
         "against Q = 100 on angles in rad, and one N·m moves a 90 kg robot's joints very little, so disturbance "
         "energy does not pay for the adversary (γ must exceed the open-loop L2 gain, 2.0 for the 0.5 s horizon, "
         "offline/systems/biped3.py, so it cannot be made much smaller); "
         "the ±10 kg torso-mass variation and the 10 Hz input filter are then small perturbations for both "
         "LQR and nominal RHC. The thesis's γ and disturbance size for S3 are not stated. (iii) The two-model design "
-        "solved without an adversary (`mm-filter-nominal-rhc`, our stand-in for multi-model RHC): "
+        "solved without an adversary (`mm-filter-nominal-rhc`, the stand-in for multi-model RHC): "
         + ("; ".join(mm) or "not run") + "; a failed replan is retried at the next replan time while the last "
         "plan (or zero torque, before the first) plays on." + _robust_note(work),
     ]
@@ -439,15 +439,15 @@ def fig55b_note() -> list[str]:
     return [
         "## toy2d Fig. 5.5b: why set 1 and set 2 look alike here", "",
         "The thesis reports that the three-model set 1 (θ signals) fails on the plant with a 10 Hz input low-pass "
-        "filter and the two-model set 2 (which models that filter) stabilises it. Our toy2d-mm-true runs show no such "
+        "filter and the two-model set 2 (which models that filter) stabilises it. The toy2d-mm-true runs here show no such "
         "split, and not only because the 5 s runs are too short for the 0.1 end tolerance (LQR misses it too). The "
         f"filter is far faster than the loop: toy2d near the origin oscillates at 1 rad/s, where the filter's phase lag "
         f"is {lag_deg:.1f}° (a group delay of about {delay_ms:.0f} ms, a third of one 0.1 s replan period). In the "
         "tables above every controller's max‖x‖∞ and end error on the filtered plant (toy2d-mm-true) are within "
         "0.01 of its values on the unfiltered one (toy2d-mm-nominal): the unmodelled dynamics do not reach the "
         "closed loop, so there is nothing for set 2 to fix. Longer runs would not change that; a set-1 failure "
-        "needs a filter slow enough to matter (cutoff near the loop's frequency) or a much faster loop. We did not "
-        "re-run with such a filter: it would be a different experiment from the thesis's stated 10 Hz.", "",
+        "needs a filter slow enough to matter (cutoff near the loop's frequency) or a much faster loop. No run with "
+        "such a filter was made: it would be a different experiment from the thesis's stated 10 Hz.", "",
     ]
 
 
