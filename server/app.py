@@ -43,6 +43,7 @@ from server.schemas import (
     TrajectoryResponse,
 )
 from server.settings import Settings
+from server.ui import router as ui_router
 
 log = logging.getLogger("rtlib.server")
 
@@ -286,6 +287,7 @@ def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
             metrics.trajectories.labels(name).set(entry.n_trajectories)
         return Response(generate_latest(metrics.registry), media_type=CONTENT_TYPE_LATEST)
 
+    app.include_router(ui_router)
     # outermost first: metrics see the 413s of the body limit too
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(MetricsMiddleware, metrics=metrics, routes=lambda: app.routes)
