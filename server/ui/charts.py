@@ -56,15 +56,20 @@ def _span(lo: float, hi: float) -> tuple[float, float]:
     return lo, hi
 
 
+def _padded(lo: float, hi: float, pad: float) -> tuple[float, float]:
+    """[lo, hi] widened by ``pad`` of its width on each side (marks on the edge stay visible)."""
+    return lo - pad * (hi - lo), hi + pad * (hi - lo)
+
+
 class _Frame:
     """Linear map from data (x, y) to the pixel box of one chart."""
 
-    def __init__(self, x_range, y_range, width=WIDTH, height=HEIGHT) -> None:
+    def __init__(self, x_range, y_range, width=WIDTH, height=HEIGHT, *, pad_x: float = 0.0, pad_y: float = 0.0) -> None:
         self.width, self.height = width, height
         self.x0, self.x1 = MARGIN["left"], width - MARGIN["right"]
         self.y0, self.y1 = height - MARGIN["bottom"], MARGIN["top"]
-        self.xlo, self.xhi = _span(*x_range)
-        self.ylo, self.yhi = _span(*y_range)
+        self.xlo, self.xhi = _padded(*_span(*x_range), pad_x)
+        self.ylo, self.yhi = _padded(*_span(*y_range), pad_y)
 
     def px(self, x: float) -> float:
         return round(self.x0 + (x - self.xlo) / (self.xhi - self.xlo) * (self.x1 - self.x0), 2)
@@ -97,7 +102,7 @@ def ramp(f: float) -> str:
 
 def scatter(xs, ys, *, x_range, y_range, x_label: str, y_label: str, marks: list[dict], radius: float = 5.0) -> dict:
     """A 2-D map: ``marks[i]`` (``colour``, ``title``, ``href``, ``id``, ...) drawn at (xs[i], ys[i])."""
-    frame = _Frame(x_range, y_range)
+    frame = _Frame(x_range, y_range, pad_x=0.04, pad_y=0.04)
     chart = frame.axes(x_label, y_label)
     chart["points"] = [{**m, "cx": frame.px(float(x)), "cy": frame.py(float(y)), "r": radius} for x, y, m in zip(xs, ys, marks)]
     chart["frame"] = frame
@@ -112,13 +117,14 @@ def line_chart(t, series: list[tuple[str, np.ndarray]], *, y_label: str, x_label
     values = np.concatenate([np.asarray(v, dtype=float).ravel() for _, v in series])
     finite = values[np.isfinite(values)]
     y_range = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
-    frame = _Frame((float(t[0]), float(t[-1])), y_range, height=height)
+    frame = _Frame((float(t[0]), float(t[-1])), y_range, height=height, pad_y=0.05)
     chart = frame.axes(x_label, y_label)
     chart["lines"] = [
         {
             "label": label,
             "colour": SERIES_COLOURS[i % len(SERIES_COLOURS)],
             "points": " ".join(f"{frame.px(a)},{frame.py(b)}" for a, b in zip(t, np.asarray(v, dtype=float)) if math.isfinite(b)),
+            "nodes": [{"x": frame.px(a), "y": frame.py(b)} for a, b in zip(t, np.asarray(v, dtype=float)) if math.isfinite(b)],
         }
         for i, (label, v) in enumerate(series)
     ]
@@ -133,7 +139,7 @@ def histogram(values, *, x_label: str, bins: int = 12, height: int = 200) -> dic
         return None
     lo, hi = _span(float(v.min()), float(v.max()))
     counts, edges = np.histogram(v, bins=bins, range=(lo, hi))
-    frame = _Frame((lo, hi), (0.0, float(counts.max())), height=height)
+    frame = _Frame((lo, hi), (0.0, float(counts.max())), height=height, pad_y=0.0)
     chart = frame.axes(x_label, "count")
     chart["y_ticks"] = [tk for tk, val in zip(chart["y_ticks"], nice_ticks(frame.ylo, frame.yhi)) if float(val).is_integer()]
     chart["bars"] = [

@@ -217,3 +217,19 @@ def test_overview_and_points_queries_match_the_stored_rows(setup, tmp_path):
     with pytest.raises(NotFound, match="library: unknown library 'z'"):
         library_overview(engine, "z")
     engine.dispose()
+
+
+def test_chart_geometry():
+    from server.ui import charts
+
+    assert charts.nice_ticks(-1.5, 1.5) == [-1.0, 0.0, 1.0] and charts.nice_ticks(-1.5, 1.5, n=8) == [-1.5, -1.0, -0.5, 0.0, 0.5, 1.0, 1.5]
+    assert charts.nice_ticks(0.0, 0.0073) == [0.0, 0.002, 0.004, 0.006]
+    assert charts.ramp(0.0) == "#440154" and charts.ramp(1.0) == "#fde725" and charts.ramp(2.0) == "#fde725"
+    h = charts.histogram([0.0, 1.0, 1.0, 2.0, float("nan")], x_label="v", bins=2)
+    assert h["n"] == 4 and [b["title"].split(": ")[1] for b in h["bars"]] == ["1", "3"]
+    assert h["bars"][1]["h"] == pytest.approx(3 * h["bars"][0]["h"], abs=0.02)  # pixels, rounded to 0.01
+    assert charts.histogram([float("nan")], x_label="v") is None
+    s = charts.scatter([0.0, 1.0], [0.0, 1.0], x_range=(0, 1), y_range=(0, 1), x_label="a", y_label="b", marks=[{}, {}])
+    (p, q), box = s["points"], s["box"]
+    assert box["x"] < p["cx"] < q["cx"] < box["x"] + box["w"]  # edge points sit inside the padded box
+    assert box["y"] < q["cy"] < p["cy"] < box["y"] + box["h"]
