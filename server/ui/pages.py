@@ -7,8 +7,9 @@ exactly what ``POST /libraries/{name}/query`` answers. Charts are SVG drawn here
 (:mod:`server.ui.charts`); Jinja's autoescaping escapes every name and message. The
 one script (``static/ui.js``) only turns a click on a map into a state and navigates.
 
-The pages make no requests of their own to the JSON API, so an API token checked by a
-dependency on the JSON routes can be added to this router's dependencies the same way.
+The pages send no requests to the JSON API, so there is no token header to forward: an
+API-token dependency goes on this router as on the JSON routes (a browser, which cannot
+set headers when it navigates, would present the token as a cookie).
 """
 
 from __future__ import annotations
@@ -52,6 +53,15 @@ def _served(request: Request, name: str):
         known = ", ".join(sorted(registry.snapshot.entries)) or "(none)"
         raise HTTPException(404, detail=f"name: unknown library {name!r}; known: {known}")
     return entry
+
+
+def _stored(request: Request, name: str):
+    """The registry entry of ``name`` or None (stored but not indexed, e.g. every point failed);
+    404 when the server is told not to serve ``name``. The database lookup 404s unknown names."""
+    registry = _registry(request)
+    if registry.names is not None and name not in registry.names:
+        raise HTTPException(404, detail=f"name: library {name!r} is not served; served: {', '.join(sorted(registry.names))}")
+    return registry.get(name)
 
 
 def _page(request: Request, template: str, status_code: int = 200, **context) -> HTMLResponse:
@@ -162,7 +172,7 @@ def library_page(
 ):
     from library_db.ui_queries import library_overview
 
-    entry = _served(request, name)
+    entry = _stored(request, name)
     points = _points(request, name)
     overview = library_overview(_engine(request), name)
     d = len(points.state_names)
@@ -197,7 +207,7 @@ def trajectory_page(request: Request, name: str, id: int):
     from library_db import NotFound, get_trajectory
     from library_db.ui_queries import library_overview
 
-    _served(request, name)
+    _stored(request, name)
     try:
         rec = get_trajectory(_engine(request), name, id)
     except NotFound as exc:

@@ -64,6 +64,7 @@ def setup(tmp_path_factory):
     engine = init_db(make_engine(db))
     x0 = tensor_grid(2, 4)
     ids, plan, t = write_library(engine, NAME, x0, failed=FAILED)
+    write_library(engine, "allfail", tensor_grid(2, 2), failed=(0, 1, 2, 3))
     with writer_session(engine) as s, s.begin():  # a message with markup, and spread gaps
         s.execute(update(Trajectory).where(Trajectory.id == ids[FAILED[0]]).values(message=EVIL))
         for j, tid in enumerate(ids):
@@ -71,6 +72,7 @@ def setup(tmp_path_factory):
                 s.execute(update(Trajectory).where(Trajectory.id == tid).values(gap=0.01 * j))
     engine.dispose()
     with TestClient(create_app(Settings(db=str(db), reload_interval_s=0))) as c:
+        c.db = db
         yield c, ids, x0, plan
 
 
@@ -190,11 +192,38 @@ def test_query_page_outside_the_domain_and_bad_input(setup):
 def test_unknown_library_and_static_files(setup):
     c, _, _, _ = setup
     r = c.get("/ui/libraries/nope")
+    assert r.status_code == 404 and r.json()["detail"].startswith("library: unknown library 'nope'")
+    r = c.get("/ui/libraries/nope/query")
     assert r.status_code == 404 and r.json()["detail"].startswith("name: unknown library 'nope'")
     js = c.get("/ui/static/ui.js")
     assert js.status_code == 200 and "javascript" in js.headers["content-type"] and "pickFromMap" in js.text
     assert c.get("/ui/static/ui.css").headers["content-type"].startswith("text/css")
     assert c.get("/ui/static/app.py").status_code == 404
+
+
+def test_a_library_with_no_usable_point_still_shows_its_failures(setup):
+    c, _, _, _ = setup
+    html = c.get("/ui").text
+    row = html.split('data-name="allfail"')[1].split("</tr>")[0]
+    assert '<td class="num">4</td>\n<td class="num">0</td>' in row and "failed 4" in row  # 4 points, 0 indexed
+    page = c.get("/ui/libraries/allfail")
+    assert page.status_code == 200 and "Failed points (4)" in page.text and "4 points, 0 indexed" in page.text
+    assert len(marks(page.text).circles) == 4 and 'id="query-link"' not in page.text and "data-pick-url" not in page.text
+    r = c.get("/ui/libraries/allfail/query")
+    assert r.status_code == 404 and "no usable trajectories" in r.json()["detail"]
+
+
+def test_only_the_served_libraries_are_shown(setup):
+    from server.app import create_app
+    from server.settings import Settings
+
+    c, _, _, _ = setup
+    with TestClient(create_app(Settings(db=str(c.db), reload_interval_s=0, libraries=["allfail"]))) as only:
+        html = only.get("/ui").text
+        assert 'data-name="allfail"' in html and "syn&lt;b" not in html
+        r = only.get(lib_url(only))
+        assert r.status_code == 404 and r.json()["detail"] == f"name: library {NAME!r} is not served; served: allfail"
+        assert only.get(lib_url(only, "/trajectories/1")).status_code == 404
 
 
 def test_overview_and_points_queries_match_the_stored_rows(setup, tmp_path):

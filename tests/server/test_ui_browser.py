@@ -170,12 +170,16 @@ def test_library_map_has_one_mark_per_point_and_a_click_opens_its_trajectory(ser
     assert page.problems == []
 
 
-def test_changing_the_map_axes_and_colour_redraws_it(server, page):
+def test_changing_the_map_axes_and_colour_redraws_it(server, page, shots):
     base, _ = server
     page.goto(f"{base}/ui/libraries/{NAME}")
+    by_status = page.locator("#coverage-map circle.point").evaluate_all("els => els.map(e => e.getAttribute('fill'))")
     with page.expect_navigation():
         page.select_option("select[name=colour]", "gap")
     assert "colour=gap" in page.url
+    by_gap = page.locator("#coverage-map circle.point").evaluate_all("els => els.map(e => e.getAttribute('fill'))")
+    assert len(set(by_status)) == 1 and len(set(by_gap)) > 1  # all certified, gaps differ
+    page.screenshot(path=str(shots / "library-gap.png"), full_page=True)
     with page.expect_navigation():
         page.select_option("select[name=ax]", "1")
     assert "ax=1" in page.url and page.locator("#coverage-map").get_attribute("data-ax") == "1"
