@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from offline.robot_sim import pin_defect, relative_pin_defect
+from offline.simulate import pin_defect, relative_pin_defect
 from offline.solvers import make_solver
 from offline.systems import biped3, kr5
 

@@ -1,20 +1,18 @@
-"""Fine uniform-grid integration shared by certification and the exchange solver.
+"""Fine uniform-grid integration shared by certification and the exchange solver
+(thesis §4.3, eq. 4.24).
 
 The control is the LGL interpolant of the solution's node values; disturbance w and
 parameter θ are piecewise constant on ``intervals`` equal pieces of the horizon; each
-piece is integrated by ``substeps`` classical RK4 steps with the running cost as an
-extra state. The best response (:mod:`offline.certify`) always runs on a fine grid
-(≥ 150 pieces); the exchange solver's scenarios may use the same grid or a coarser one
-whose pieces are unions of fine pieces (see :mod:`offline.solvers.exchange`).
+piece is integrated by ``substeps`` classical RK4 steps (:func:`offline.simulate.rk4_step`)
+with the running cost integrated alongside. The best response (:mod:`offline.certify`)
+always runs on a fine grid (≥ 150 pieces); the exchange solver's scenarios may use the
+same grid or a coarser one whose pieces are unions of fine pieces.
 
 Piece functions are expanded to SX (one flat instruction list per piece, whose
-derivatives are again SX functions) and may be compiled to C (``jit``): for robot
-dynamics the compiled piece and its derivatives run about ten times faster than the
-SX virtual machine (biped3, 150 pieces: Lagrangian Hessian 29 ms against 189 ms; the
-unexpanded MX piece took 302 ms). Not so on kr5: its piece Hessian is 50 MB of C, which
-gcc -O0 took about 3 minutes to compile and which then ran slower than the virtual
-machine (one best-response start: Hessians 189 s compiled against 117 s interpreted).
-There, one RK4 step per piece instead of two halves the work (``substeps``).
+derivatives are again SX functions) and may be compiled to C (``jit``), which pays off
+for moderately sized robot pieces; for very large pieces the generated C costs more to
+compile and run than the SX virtual machine does, and fewer ``substeps`` are the cheaper
+lever.
 """
 
 from __future__ import annotations
@@ -32,6 +30,7 @@ import casadi as ca
 import numpy as np
 
 from offline.problem import Model, RobustProblem
+from offline.simulate import rk4_step
 
 
 @dataclass(frozen=True)
@@ -124,16 +123,12 @@ def interval_function(problem: RobustProblem, model: Model, grid: FineGrid, jit:
 
     xk, ck = x, 0
     for j in range(grid.substeps):
-        ua = us[(2 * j) * m : (2 * j + 1) * m]
-        ub = us[(2 * j + 1) * m : (2 * j + 2) * m]
-        uc = us[(2 * j + 2) * m : (2 * j + 3) * m]
-        tj = t0 + j * h
-        k1, l1 = rhs(xk, ua, w, th, tj)
-        k2, l2 = rhs(xk + h / 2 * k1, ub, w, th, tj + h / 2)
-        k3, l3 = rhs(xk + h / 2 * k2, ub, w, th, tj + h / 2)
-        k4, l4 = rhs(xk + h * k3, uc, w, th, tj + h)
-        xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        ck = ck + h / 6 * (l1 + 2 * l2 + 2 * l3 + l4)
+        def stage_rhs(xx, tt, stage, j=j):  # the stage's control: column 2j + stage of U_stage
+            col = 2 * j + stage
+            return tuple(rhs(xx, us[col * m : (col + 1) * m], w, th, tt))
+
+        xk, dc = rk4_step(stage_rhs, xk, t0 + j * h, h)
+        ck = ck + dc
     phi = ca.Function("phi", [x, us, w, th, t0], [xk, ck], ["x", "U", "w", "theta", "t0"], ["xf", "cost"]).expand()
     if not jit:
         return phi
@@ -196,9 +191,8 @@ def simulate_cost(
 def auto_graph(problem: RobustProblem, grid: FineGrid) -> str:
     """'sx' when a scenario inlined on ``grid`` stays below 200k instructions, else 'mx'.
 
-    Per scenario on the 150 × 2 grid, toy2d inlines about 3·10⁴ instructions and biped3
-    about 2.6·10⁵; a biped3 exchange solve on fully inlined SX graphs did not finish in
-    20 min, while a map of one piece function builds in seconds.
+    Fully inlined SX graphs of robot scenarios grow too large to build and differentiate
+    in reasonable time, while a map of one piece function builds in seconds.
     """
     per_eval = sum(int(m.f.expand().n_instructions()) for m in problem.models)
     inlined = per_eval * grid.intervals * grid.substeps * 4

@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from clients.sim.signals import Signal
+from offline.models.augment import lowpass_matrices
+from offline.simulate import rk4_numeric, signal_time
 
 
 class Plant(ABC):
@@ -70,16 +72,6 @@ class Toy2dPlant(Plant):
         return x[1:2]
 
 
-def lowpass_matrices(cutoff_hz: float, zeta: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """G(s) = ω²/(s² + 2ζωs + ω²), ω = 2π·cutoff, as ξ̇ = Aξ + Bu, y = Cξ (unit DC gain)."""
-    if not cutoff_hz > 0:
-        raise ValueError(f"lowpass_hz: must be > 0, got {cutoff_hz}")
-    if not zeta > 0:
-        raise ValueError(f"lowpass_zeta: must be > 0, got {zeta}")
-    om = 2.0 * math.pi * cutoff_hz
-    return np.array([[0.0, 1.0], [-(om**2), -2.0 * zeta * om]]), np.array([0.0, om**2]), np.array([1.0, 0.0])
-
-
 @dataclass
 class Actuator:
     """What happens between the controller's command and the plant input.
@@ -99,7 +91,7 @@ class Actuator:
         self.u_lb = np.asarray(self.u_lb, float)
         self.u_ub = np.asarray(self.u_ub, float)
         if self.lowpass_hz is not None:
-            self.A, self.B, self.C = lowpass_matrices(self.lowpass_hz, self.lowpass_zeta)
+            self.A, self.B, self.C = lowpass_matrices(self.lowpass_hz, self.lowpass_zeta, fields=("lowpass_hz", "lowpass_zeta"))
 
     @property
     def n_filter(self) -> int:
@@ -174,7 +166,7 @@ class TrueSystem:
         # Signals are read strictly inside the current segment: at a segment's end a
         # piecewise-constant signal already holds its next value, which the RK4 stage
         # at the end point must not see (it would cost an O(h) error per jump).
-        ts = t if seg is None else min(max(t, seg[0] + 1e-7 * (seg[1] - seg[0])), seg[1] - 1e-7 * (seg[1] - seg[0]))
+        ts = t if seg is None else signal_time(t, seg[0], seg[1], 1e-7)
         x = y[:nx]
         if nf:
             xi = y[nx : nx + nf].reshape(self.plant.nu, 2)
@@ -212,13 +204,7 @@ class TrueSystem:
             u_in = self._delayed(0.5 * (a + b))
             n = max(1, math.ceil((b - a) / self.max_step - 1e-9))
             h = (b - a) / n
-            for i in range(n):
-                s = a + i * h
-                k1 = self._rhs(s, y, u_in, u_cmd, (a, b))
-                k2 = self._rhs(s + h / 2, y + h / 2 * k1, u_in, u_cmd, (a, b))
-                k3 = self._rhs(s + h / 2, y + h / 2 * k2, u_in, u_cmd, (a, b))
-                k4 = self._rhs(s + h, y + h * k3, u_in, u_cmd, (a, b))
-                y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            y = rk4_numeric(lambda s, yy: self._rhs(s, yy, u_in, u_cmd, (a, b)), a, y, h, n)
         n = xfull.size
         return y[:n], StepResult(float(y[n]), float(y[n + 1]), float(y[n + 2]))
 

@@ -12,7 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from offline.collocation import LGL, interpolate, interpolation_matrix
 from offline.problem import Model, RobustProblem
-from offline.resim import simulate
+from offline.simulate import simulate
 from offline.solution import Solution
 
 

@@ -54,7 +54,7 @@ from offline.certify import Scenario, best_response_for
 from offline.finegrid import FineGrid, auto_graph, fine_models, simulate_cost, stage_controls
 from offline.collocation import interpolate
 from offline.problem import RobustProblem
-from offline.resim import simulate
+from offline.simulate import simulate
 from offline.solution import Solution, relative_gap
 from offline.solvers.base import Layout, SolverSpec, ipopt_options, run_ipopt, succeeded
 

@@ -1,10 +1,16 @@
-"""System registry: ``get_system("toy2d")`` by name; unknown names list the known ones."""
+"""System registry: ``get_system("toy2d")`` by name; unknown names list the known ones.
+
+Every problem a system builds passes the multi-model checks of
+:func:`offline.models.multi_model.check_models` (shared u, w, θ and output sizes,
+consistent shapes and lifts, unique names), whichever way the system assembled it.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from offline.models.multi_model import check_models
 from offline.problem import ProblemSpec, RobustProblem, SpecError
 
 
@@ -16,8 +22,14 @@ class System:
     description: str
     variants: tuple[str, ...]
     default_spec: Callable[..., ProblemSpec]
-    build: Callable[[ProblemSpec], RobustProblem]
+    builder: Callable[[ProblemSpec], RobustProblem]
     extras: dict = field(default_factory=dict)
+
+    def build(self, spec: ProblemSpec) -> RobustProblem:
+        """The problem ``builder`` makes of ``spec``, its models checked as a multi-model set."""
+        problem = self.builder(spec)
+        check_models(problem.models, spec.aggregate)
+        return problem
 
     def spec(self, variant: str = "single", **overrides) -> ProblemSpec:
         """The system's default spec for ``variant`` with ``overrides`` applied."""

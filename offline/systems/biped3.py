@@ -41,11 +41,10 @@ import casadi as ca
 import numpy as np
 from scipy.linalg import solve_continuous_are
 
-from offline.augment_robot import (
-    ParamOffset, RobotDescription, RobotModel, multi_model, robot_model, with_parameter_signal,
-    with_robot_input_filter,
-)
 from offline.dynamics import RigidBodyDynamics
+from offline.models.augment import with_parameter_signal, with_robot_input_filter
+from offline.models.multi_model import multi_model
+from offline.models.robot import ParamOffset, RobotDescription, RobotModel, robot_model
 from offline.problem import ProblemSpec, RobustProblem, SpecError
 from offline.systems import System
 
@@ -160,5 +159,5 @@ SYSTEM = System(
     description="planar three-link biped, standing balance (thesis §6.2)",
     variants=("single", "mm_filter", "mm_theta"),
     default_spec=default_spec,
-    build=build,
+    builder=build,
 )

@@ -62,10 +62,10 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from offline.augment_robot import (
-    ParamOffset, RobotDescription, RobotModel, multi_model, robot_model, with_robot_input_filter,
-)
 from offline.dynamics import RigidBodyDynamics
+from offline.models.augment import with_robot_input_filter
+from offline.models.multi_model import multi_model
+from offline.models.robot import ParamOffset, RobotDescription, RobotModel, robot_model
 from offline.problem import ProblemSpec, RobustProblem, SpecError
 from offline.systems import System
 
@@ -221,5 +221,5 @@ SYSTEM = System(
     description="KUKA KR 5 sixx R650 operational-space circle tracking (thesis §6.3)",
     variants=("single", "attractor", "mm_filter", "gravity"),
     default_spec=default_spec,
-    build=build,
+    builder=build,
 )

@@ -18,7 +18,8 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from offline.augment import with_input_filter, with_theta_signal
+from offline.models.augment import with_input_filter, with_theta_signal
+from offline.models.multi_model import multi_model
 from offline.problem import Model, ProblemSpec, RobustProblem
 from offline.systems import System
 
@@ -72,15 +73,16 @@ def default_spec(variant: str) -> ProblemSpec:
 
 def build(spec: ProblemSpec) -> RobustProblem:
     nom = nominal_model()
-    models: list[Model] = [nom]
+    augmented: list[Model] = []
     if spec.variant == "mm_theta":
-        models.append(with_theta_signal(nom, lambda t: 0.5 * ca.sin(t + 5.0), "toy2d:theta=0.5sin(t+5)"))
-        models.append(with_theta_signal(nom, lambda t: 0.5 * ca.sin(t - 5.0), "toy2d:theta=0.5sin(t-5)"))
+        augmented.append(with_theta_signal(nom, lambda t: 0.5 * ca.sin(t + 5.0), "toy2d:theta=0.5sin(t+5)"))
+        augmented.append(with_theta_signal(nom, lambda t: 0.5 * ca.sin(t - 5.0), "toy2d:theta=0.5sin(t-5)"))
     elif spec.variant == "mm_filter":
-        models.append(with_input_filter(nom, spec.options.get("cutoff_hz", 10.0), spec.options.get("zeta", 1.0)))
+        augmented.append(with_input_filter(nom, spec.options.get("cutoff_hz", 10.0), spec.options.get("zeta", 1.0)))
+    ms = multi_model(nom, augmented, spec.aggregate)
     return RobustProblem(
         spec=spec,
-        models=tuple(models),
+        models=ms.models,
         control_names=("u",),
         disturbance_names=("w",),
         theta_names=("theta",),
@@ -94,5 +96,5 @@ SYSTEM = System(
     description="2-D uncertain system of thesis §3.4/§4.4/§5.5",
     variants=("single", "mm_theta", "mm_filter"),
     default_spec=default_spec,
-    build=build,
+    builder=build,
 )

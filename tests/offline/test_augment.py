@@ -1,4 +1,4 @@
-"""Augmentations: low-pass filter, Padé delay, parameter offsets and signals, multi-model sets."""
+"""Augmentations: low-pass filter, Padé delay, parameter offsets and signals."""
 
 from __future__ import annotations
 
@@ -10,10 +10,10 @@ import pinocchio as pin
 import pytest
 from scipy.integrate import solve_ivp
 
-from offline.augment_robot import (
-    ParamOffset, multi_model, pade_matrices, with_input_delay, with_parameter_offsets, with_parameter_signal,
-    with_robot_input_filter,
+from offline.models.augment import (
+    pade_matrices, with_input_delay, with_parameter_offsets, with_parameter_signal, with_robot_input_filter,
 )
+from offline.models.robot import ParamOffset
 from offline.problem import Model, SpecError
 from offline.systems import biped3, toy2d
 
@@ -160,19 +160,6 @@ def test_parameter_signal_replaces_theta():
                                np.asarray(nom.f(x, u, w, 5 * np.sin(0.7), 0.7)).ravel(), rtol=1e-12)
     with pytest.raises(SpecError, match="signals: expected 1 signals"):
         with_parameter_signal(nom, [lambda t: t, lambda t: t], "two")
-
-
-# --- multi-model sets ---------------------------------------------------------------------------
-def test_multi_model_checks_sizes_names_and_aggregate():
-    nom = biped3.nominal_model()
-    ms = multi_model(nom, [with_robot_input_filter(nom, 10.0)], aggregate="sum")
-    assert ms.nx_total == 18 and ms.aggregate == "sum" and ms.nominal is nom
-    with pytest.raises(SpecError, match="augmented: model names must be unique"):
-        multi_model(nom, [nom])
-    with pytest.raises(SpecError, match=r"augmented\[0\]: model 'toy2d' has \(nu, nw, ntheta\)"):
-        multi_model(nom, [toy2d.nominal_model()])
-    with pytest.raises(SpecError, match="aggregate: must be 'max' or 'sum'"):
-        multi_model(nom, [], aggregate="mean")
 
 
 def test_gravity_held_filter_starts_holding_and_passes_u_at_steady_state():

@@ -7,7 +7,7 @@ import pinocchio as pin
 import pytest
 
 from offline.certify import certify
-from offline.robot_sim import relative_pin_defect, resimulate_pin
+from offline.simulate import relative_pin_defect, resimulate_pin
 from offline.solvers import make_solver
 from offline.systems import biped3
 

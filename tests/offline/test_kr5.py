@@ -7,7 +7,7 @@ import pinocchio as pin
 import pytest
 
 from offline.problem import SpecError
-from offline.robot_sim import resimulate_pin
+from offline.simulate import resimulate_pin
 from offline.solvers import make_solver
 from offline.systems import kr5
 

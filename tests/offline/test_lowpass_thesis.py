@@ -12,7 +12,7 @@ import math
 import numpy as np
 from scipy import signal
 
-from offline.augment import lowpass_matrices
+from offline.models.augment import lowpass_matrices
 
 THESIS_A = np.array([[1.9112, -0.9150], [1.0, 0.0]])
 THESIS_B = np.array([[1.0], [0.0]])

@@ -139,7 +139,7 @@ def biped_mm():
 def _model_defects(pr, sol) -> list[np.ndarray]:
     """Per model, per state: max over the nodes of |collocated − re-simulated| (RK4)."""
     from offline.collocation import interpolate
-    from offline.resim import simulate
+    from offline.simulate import simulate
 
     lo, hi = pr.bounds("u")
     out = []
@@ -155,7 +155,7 @@ def test_biped3_mm_filter_solve_converges_and_resimulates(biped_mm, x0):
     """The 18-state solve converges in few iterations, and both models' plans re-simulate
     close to the collocated states: the robot's angles and rates (the nominal model also
     through pin.aba), and the filtered torques."""
-    from offline.robot_sim import resimulate_pin
+    from offline.simulate import resimulate_pin
 
     pr, solver = biped_mm
     sol = solver.solve(np.asarray(x0, float))

@@ -12,7 +12,7 @@ import pytest
 
 from offline.certify import BestResponse
 from offline.problem import SpecError
-from offline.robot_sim import resimulate_pin
+from offline.simulate import resimulate_pin
 from offline.solvers import make_solver
 from offline.systems import get_system
 
