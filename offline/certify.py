@@ -64,7 +64,7 @@ class BestResponse:
         function over the grid (robots); 'auto' chooses by size (:func:`offline.finegrid.auto_graph`).
     jit:
         Compile the piece function and its derivatives to C (only with an 'mx' graph; gcc
-        -O0). ``None`` means False: compiling costs tens of seconds once per process.
+        -O0). ``None`` means False: compiling is a noticeable one-off cost per process.
     theta_pieces:
         θ(t) is piecewise constant on this many equal pieces (must divide ``intervals``);
         ``None``: the problem's ``theta_pieces``, where 0 means one value per grid piece.

@@ -1,5 +1,5 @@
 """Multi-model sets: a nominal model, its augmented copies and how their costs combine
-(thesis §5.4, eq. 5.45–5.46).
+(thesis Def. 5.1–5.2, eq. 5.11–5.12; transcribed as in §5.4).
 
 The models of one robust problem share the control u, the disturbance w, the parameter
 θ and the output weights Q, and each starts from the nominal initial state through its

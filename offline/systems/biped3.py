@@ -18,10 +18,10 @@ Cost: h(x) = x with Q = (100, 100, 100, 1, 1, 1), R = 10⁻⁴ I (100 N·m costs
 0.5 s. Terminal weight P: the LQR Riccati solution of the upright linearisation for Q
 and R (so the short horizon stands in for an infinite one). γ = 5: the inner
 maximisation over w is concave only if γ exceeds the open-loop L2 gain from w to
-(Q^½x, P^½x(T)) over the horizon (u is fixed in the inner problem); for the upright
-linearisation (unstable poles at 8.7 and 2.9 rad/s) that gain is 0.35 for T = 0.3 s,
-2.0 for 0.5 s and 150 for 1 s (:func:`offline.gain.open_loop_gain` along x ≡ 0), so long horizons need huge γ. State bounds: |q₁| ≤ 0.8,
-|q₂| ≤ 1.2, |q₃| ≤ 1.0 rad, |q̇| ≤ 10 rad/s. Domain of initial states (upright
+(Q^½x, P^½x(T)) over the horizon (u is fixed in the inner problem); the upright
+linearisation is unstable, so that gain (:func:`offline.gain.open_loop_gain` along
+x ≡ 0) grows fast with the horizon and long horizons need huge γ. State bounds:
+|q₁| ≤ 0.8, |q₂| ≤ 1.2, |q₃| ≤ 1.0 rad, |q̇| ≤ 10 rad/s. Domain of initial states (upright
 standing with initial velocities): |qᵢ| ≤ 0.1 rad, |q̇ᵢ| ≤ 0.5 rad/s.
 
 Variants:

@@ -6,8 +6,8 @@ the six joint torques, disturbances w act on the same joints.
 
 Tracking. The thesis's reference X = 0.6 sin t, Y = 0.15 sin t, Z = 0.6 cos t (eq. 6.27)
 has a 0.6 m radius about the robot base, beyond this arm's reach around its shoulder.
-We keep the axes and the shape, scale it by ``options.ref_scale`` (default 0.25, so a
-0.15 m radius) and centre it at (``ref_cx``, ``ref_cy``, ``ref_cz``) = (0.45, 0, 0.45) m
+The axes and the shape are kept, scaled by ``options.ref_scale`` (default 0.25, so a
+0.15 m radius) and centred at (``ref_cx``, ``ref_cy``, ``ref_cz``) = (0.45, 0, 0.45) m
 in the base frame, in front of the robot:
 
     p_ref(τ) = c + s · (0.6 sin τ, 0.15 sin τ, 0.6 cos τ).
@@ -22,9 +22,8 @@ attractor residual ė + K_P e (e = p_ee − p_ref, ė = J(q)q̇ − ṗ_ref, ``o
 the velocity-level part of thesis eq. 6.20 (the acceleration term depends on u and
 cannot enter h(x)). ``options.joint_speed_output = 1`` appends the joint speeds q̇ to h
 (Q then needs six more weights): the flange position leaves three directions of the arm
-unweighted, a6 (the flange's own axis) entirely, and receding-horizon plans wound a6 up to
-its ±358° range within seconds (docs/results_kr5.md); the closed-loop scenarios weigh q̇ by
-0.1 from their v3.
+unweighted, a6 (the flange's own axis) entirely, so without it receding-horizon plans
+may wind a6 up to its joint limit.
 
 Drives: :data:`ARMATURE` (estimated reflected rotor inertia) is added to M's diagonal.
 
@@ -35,20 +34,15 @@ the URDF's estimated efforts; |w| ≤ 5 % of those. Uncertainty θ (variant depe
 ``mm_filter`` adds a copy with a 10 Hz 2nd-order low-pass on all six inputs
 (13 + 25 = 38 states; the thesis's 36 plus one clock per model). With
 ``options.filter_hold = 1`` (default) the filter acts on the deviation from the gravity
-torque (:func:`offline.augment_robot.with_robot_input_filter`, ``hold_gravity``), so the
-filtered arm starts held; with 0 it starts at zero torque and falls: the single-model
-optimal control (N = 11 × 3) fed through such a filter left the end effector 0.43 m off
-the circle within the 1 s horizon, and the two-model nominal solve did not converge in
-500 iterations (N = 11 × 3, cost still 67).
+torque (:func:`offline.models.augment.with_robot_input_filter`, ``hold_gravity``), so the
+filtered arm starts held; with 0 it starts at zero torque and the arm falls under
+gravity while the filter rises, far off the circle within the horizon.
 
 Cost weights: Q = 10⁴ m⁻² per axis (a 1 cm error weighs 1), R = 10⁻⁵ (100 N·m weighs
 0.1), γ = 0.05. That γ is far below the arm's open-loop L2 gain from w to Q^½h
-(:func:`offline.gain.open_loop_gain` along the nominal plan from the reference: 33 on the
-1 s horizon, 5.8 on 0.5 s; 3.0 on 0.5 s with the closed-loop scenarios' wrist weight
-R = 10⁻² on A4–A6), so the disturbance is held back by its box |w| ≤ 5 % of the torque
-limits, not by γ: the inner maximisation is not concave, which the exchange solver
-handles and MCP refuses (its first-order conditions claimed −0.6 after 300 iterations,
-below the cost of w = 0). MCP needs γ above the gain, e.g. γ = 5 on the 0.5 s horizon.
+(:func:`offline.gain.open_loop_gain`), so the disturbance is held back by its box
+|w| ≤ 5 % of the torque limits, not by γ: the inner maximisation is not concave, which
+the exchange solver handles and MCP refuses; MCP needs γ above that gain.
 Horizon 1 s, 30 LGL nodes. Domain of initial states: the clock over
 one period and a box of ±0.05 rad, ±0.2 rad/s around the reference's inverse
 kinematics at τ = 0 (:func:`reference_state`).
@@ -82,9 +76,9 @@ TORQUE_MAX = np.array([300.0, 400.0, 200.0, 50.0, 50.0, 30.0])
 DEFAULT_OPTIONS = {"ref_scale": 0.25, "ref_cx": 0.45, "ref_cy": 0.0, "ref_cz": 0.45, "kp": 5.0,
                    "cutoff_hz": 10.0, "zeta": 1.0, "filter_hold": 1.0}
 Q_SEED = np.array([0.0, -1.2, 1.2, 0.0, 0.0, 0.0])
-#: Reflected motor-rotor inertia per axis (kg·m²), an rtlib estimate: rotor inertias of
-#: 0.05–0.3·10⁻⁴ kg·m² through gear ratios of about 80–120. URDF cannot carry it; without it
-#: the wrist (link6 I_xx ≈ 0.002 kg·m²) makes the dynamics needlessly stiff.
+#: Reflected motor-rotor inertia per axis (kg·m²), an estimate from typical rotor inertias
+#: and gear ratios. URDF cannot carry it; without it the light wrist links make the
+#: dynamics needlessly stiff.
 ARMATURE = np.array([0.4, 0.4, 0.2, 0.05, 0.05, 0.03])
 
 

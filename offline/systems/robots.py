@@ -1,7 +1,6 @@
 """Registration of the robot systems (Pinocchio-based; loaded lazily on first use).
 
-The lead wires this in with ``import offline.systems.robots  # noqa: F401`` at the end of
-``offline/systems/__init__.py``; importing it does not import pinocchio.
+:mod:`offline.systems` imports this module once; importing it does not import pinocchio.
 """
 
 from __future__ import annotations

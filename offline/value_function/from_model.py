@@ -15,7 +15,7 @@ admissible uncertainty (eq. 1.10) to first order in θ with F = (θ − θ₀)/�
 That factorisation is exact only when ∂f/∂θ and ∂g₂/∂θ lie in the range of g₂ (true for a
 fully actuated mechanism such as biped3, where θ changes M(q) and G(q) only); otherwise
 :func:`game_from_model` raises.  Other splittings H₂ → σH₂, E₁ → E₁/σ are equally
-admissible and trade the two bound terms of eq. 3.14; σ = 1 is our choice, not the thesis's.
+admissible and trade the two bound terms of eq. 3.14; σ = 1 is rtlib's choice, not the thesis's.
 """
 
 from __future__ import annotations

@@ -65,8 +65,8 @@ class GalerkinSettings(BaseModel):
         1,
         ge=1,
         le=1000,
-        description="Number of starts. The Galerkin system is quadratic and has spurious roots (the "
-        "eq. 3.60 system has one at w = (0.58, 0.048, -0.034, 0.66, 0.69)); start 1 is `initial`, the "
+        description="Number of starts. The Galerkin system is quadratic and may have spurious roots "
+        "(the eq. 3.60 system has one); start 1 is `initial`, the "
         "others add N(0, start_scale²) noise to it, and the root with the smallest RMS HJI residual wins.",
     )
     start_scale: float = Field(1.0, gt=0, description="Standard deviation of the extra starts' perturbation.")
@@ -94,10 +94,10 @@ class GalerkinProblem:
     The Galerkin domain is the quadrature's box, deliberately separate from a Fourier
     basis's scaling box: every cos(π c·x̃) has zero slope on the faces of its own box, so a
     value function whose gradient is non-zero on the domain boundary (toy2d: V_x = x) is
-    only representable if the basis box is larger than the domain.  For toy2d we fit on
+    only representable if the basis box is larger than the domain.  For toy2d the fit is on
     [0, L]² with the basis box [0, 2L]² (a half-period of the cosines covers the domain
-    and V_x(0) = 0 holds by construction); with the basis box equal to the domain the
-    projection of the exact V already leaves an RMS residual of 0.19 on [0, 1]².
+    and V_x(0) = 0 holds by construction); with the basis box equal to the domain even
+    the projection of the exact V leaves a large residual.
     """
 
     def __init__(self, game: ControlAffineGame, basis: Basis, quadrature: Quadrature):

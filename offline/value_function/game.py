@@ -40,8 +40,8 @@ solve of R = 0 no longer returns it).  Hence:
 
 Both the HJI and u* use the same S, which is how the thesis pairs them.  Note also that
 minimising the bound (3.18) over u with the cost ½‖u‖² would give the quadratic term
-−½V_x g₂ S Sᵀ g₂ᵀ V_xᵀ rather than −½V_x g₂ S g₂ᵀ V_xᵀ; we follow the thesis's equations,
-not a re-derivation.
+−½V_x g₂ S Sᵀ g₂ᵀ V_xᵀ rather than −½V_x g₂ S g₂ᵀ V_xᵀ; this module follows the thesis's
+equations, not a re-derivation.
 """
 
 from __future__ import annotations

@@ -17,7 +17,7 @@ def toy2d_game(control_weight: ControlWeight = "example") -> ControlAffineGame:
     E₁ = x₂,  E₂ = 1,  h = x₂,  F = θ,  β = γ = 1.
 
     Caveat (thesis inconsistency): with these matrices Δf = H₂θE₁ = −θx₂³, whereas the
-    dynamics eq. 3.46 (and :mod:`offline.systems.toy2d`) have −θx₂⁵.  We keep H₂ and E₁
+    dynamics eq. 3.46 (and :mod:`offline.systems.toy2d`) have −θx₂⁵.  H₂ and E₁ are kept
     as printed because they are what produces the HJI eq. 3.53 and the exact solution
     V = ½(x₁² + x₂²); closed-loop simulations use the true plant :func:`toy2d_plant`.
     """
