@@ -24,7 +24,8 @@ from library_db.models import Job, Trajectory
 from library_db.write import ConfigMismatch
 from offline.grid import parse_grid
 from library_db.jobs import register_points
-from offline.precompute import Neighbours, PrecomputeSettings, run_precompute
+from offline.precompute import PrecomputeSettings, run_precompute
+from offline.precompute.neighbours import Neighbours
 from offline.solvers import make_solver
 from offline.systems import get_system
 
@@ -201,6 +202,30 @@ def test_neighbours_match_brute_force():
 
 
 # --------------------------------------------------------------------------- subprocess tests
+POOL_ENV = """
+import os
+from offline.precompute.backends import LocalBackend
+os.environ.pop("OPENBLAS_NUM_THREADS", None)
+if os.environ.get("USER_VALUE"):
+    os.environ["OPENBLAS_NUM_THREADS"] = os.environ["USER_VALUE"]
+pool = LocalBackend(1)
+seen = pool.submit(os.getenv, "OPENBLAS_NUM_THREADS").result()
+pool.close()
+print(seen, os.environ.get("OPENBLAS_NUM_THREADS", "unset"))
+"""
+
+
+@pytest.mark.parametrize("user_value, worker_sees", [("", "1"), ("3", "3")])
+def test_local_pool_workers_start_with_one_blas_thread_unless_the_user_chose(user_value, worker_sees):
+    """A fresh process (its own forkserver) whose environment lacks the variable when the pool starts."""
+    env = dict(os.environ, PYTHONPATH=REPO, USER_VALUE=user_value)
+    out = subprocess.run([sys.executable, "-c", POOL_ENV], cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    seen, parent = out.stdout.split()[-2:]
+    assert seen == worker_sees
+    assert parent == (user_value or "unset")  # the coordinator's own environment is left as it was
+
+
 def _cli(args: list[str]) -> list[str]:
     code = "import typer\nfrom offline.cli_precompute import precompute\ntyper.run(precompute)\n"
     return [sys.executable, "-c", code, *args]
@@ -313,7 +338,7 @@ def test_cli_resume_from_the_stored_config(tmp_path):
 
 
 def test_run_file_with_flag_overrides(tmp_path):
-    from offline.cli_precompute import load_run_file, resolve
+    from offline.precompute.runfile import load_run_file, resolve
     from offline.problem import SpecError
 
     run = tmp_path / "run.toml"

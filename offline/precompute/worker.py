@@ -1,0 +1,104 @@
+"""What runs in a worker process: build the solver once, then solve grid points.
+
+:func:`solve_task` is the task function of every backend. A worker builds the CasADi
+problem and solver on its first task of a library and keeps it for the following ones
+(description apart from workspace: one build, many solves); a task carries the initial
+state and, for a warm start, the solution of a solved neighbour.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+import traceback
+from dataclasses import dataclass
+
+import numpy as np
+
+from offline.problem import ProblemSpec
+from offline.solution import Solution
+
+#: Environment a solver process starts with unless the user set the variable. IPOPT's
+#: MUMPS calls the OpenBLAS bundled with CasADi, which starts one thread per core when
+#: the IPOPT plugin first loads; a precompute's parallelism is one solve per process,
+#: so further BLAS threads only compete with the other workers.
+SOLVER_ENV = {"OPENBLAS_NUM_THREADS": "1"}
+
+
+def limit_blas_threads() -> None:
+    """Set :data:`SOLVER_ENV` in this process where the user has not set a value.
+
+    Effective when called before the first solver is built in the process (that is
+    when CasADi loads IPOPT and its BLAS reads the variable); later it changes nothing.
+    """
+    for key, value in SOLVER_ENV.items():
+        os.environ.setdefault(key, value)
+
+
+@dataclass(frozen=True)
+class WorkerConfig:
+    """What a worker needs to build its solver: JSON texts, cheap to ship to any host."""
+
+    key: str  # the library's config hash
+    problem_json: str
+    solver: dict
+    sensitivity: bool = False
+
+
+@dataclass
+class Task:
+    """One solve of one grid point."""
+
+    grid_index: int
+    x0: np.ndarray
+    attempt: int
+    warm: Solution | None
+    guess: str  # "neighbour", "cold" or "decay" (for the report and the stored message)
+
+
+@dataclass
+class TaskResult:
+    """A task's outcome: a solution, or the text of the exception the worker raised."""
+
+    grid_index: int
+    attempt: int
+    guess: str
+    solution: Solution | None
+    error: str | None
+    pid: int
+    build_time_s: float
+    cpu_time_s: float = 0.0  # worker CPU time of this task …
+    wall_time_s: float = 0.0  # … and its wall time: wall ≫ CPU means the cores are shared
+
+
+_BUILT: dict[str, object] = {}
+
+
+def built_solver(cfg: WorkerConfig):
+    """The built solver of ``cfg``, built on first use and kept for this process's next tasks."""
+    if cfg.key not in _BUILT:
+        from offline.solvers import solver_from_dict
+        from offline.systems import build_problem
+
+        problem = build_problem(ProblemSpec.from_json(cfg.problem_json))
+        _BUILT.clear()  # one library per worker process at a time
+        _BUILT[cfg.key] = solver_from_dict(cfg.solver).build(problem)
+    return _BUILT[cfg.key]
+
+
+def solve_task(cfg: WorkerConfig, task: Task) -> TaskResult:
+    """Solve one grid point; an exception becomes a result carrying its text, never a lost point."""
+    limit_blas_threads()  # a Dask worker gets no pool initializer: set it before the first build
+    t0, c0 = time.perf_counter(), time.process_time()
+    fresh = cfg.key not in _BUILT
+    try:
+        built = built_solver(cfg)
+        build = time.perf_counter() - t0 if fresh else 0.0
+        sol = built.solve(task.x0, warm_start=task.warm, sensitivity=cfg.sensitivity)
+        return TaskResult(task.grid_index, task.attempt, task.guess, sol, None, os.getpid(), build, time.process_time() - c0, time.perf_counter() - t0)
+    except Exception as exc:  # stored as a failed point with this text
+        tb = traceback.format_exception_only(type(exc), exc)[-1].strip()
+        return TaskResult(task.grid_index, task.attempt, task.guess, None, tb, os.getpid(), 0.0, time.process_time() - c0, time.perf_counter() - t0)
+
+
+__all__ = ["SOLVER_ENV", "limit_blas_threads", "WorkerConfig", "Task", "TaskResult", "built_solver", "solve_task"]
