@@ -1,4 +1,4 @@
-"""Grids of initial states for a trajectory library (DESIGN.md, "Precompute").
+"""Grids of initial states for a trajectory library.
 
 A grid is an ordered ``(n, nx)`` array of nominal initial states inside a box domain
 (by default the system's ``domain_low``/``domain_high``). Order is deterministic, so
