@@ -204,25 +204,38 @@ def test_neighbours_match_brute_force():
 # --------------------------------------------------------------------------- subprocess tests
 POOL_ENV = """
 import os
+import numpy as np
 from offline.precompute.backends import LocalBackend
+from offline.precompute.worker import Task, WorkerConfig, solve_task
+from offline.solvers import make_solver
+from offline.systems import get_system
 os.environ.pop("OPENBLAS_NUM_THREADS", None)
 if os.environ.get("USER_VALUE"):
     os.environ["OPENBLAS_NUM_THREADS"] = os.environ["USER_VALUE"]
+spec = get_system("toy2d").spec("single", nodes=8)
+cfg = WorkerConfig("k", spec.canonical_json(), make_solver("nominal", certify_starts=0).canonical())
 pool = LocalBackend(1)
 seen = pool.submit(os.getenv, "OPENBLAS_NUM_THREADS").result()
+res = pool.submit(solve_task, cfg, Task(0, np.array([0.3, -0.2]), 1, None, "cold")).result()
+threads = len(pool.submit(os.listdir, "/proc/self/task").result())  # the same worker, after IPOPT loaded its BLAS
 pool.close()
-print(seen, os.environ.get("OPENBLAS_NUM_THREADS", "unset"))
+print(res.solution.status, seen, threads, os.environ.get("OPENBLAS_NUM_THREADS", "unset"))
 """
 
 
+@pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="counts threads through /proc")
 @pytest.mark.parametrize("user_value, worker_sees", [("", "1"), ("3", "3")])
 def test_local_pool_workers_start_with_one_blas_thread_unless_the_user_chose(user_value, worker_sees):
     """A fresh process (its own forkserver) whose environment lacks the variable when the pool starts."""
     env = dict(os.environ, PYTHONPATH=REPO, USER_VALUE=user_value)
-    out = subprocess.run([sys.executable, "-c", POOL_ENV], cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+    out = subprocess.run([sys.executable, "-c", POOL_ENV], cwd=REPO, env=env, capture_output=True, text=True, timeout=180)
     assert out.returncode == 0, out.stderr
-    seen, parent = out.stdout.split()[-2:]
-    assert seen == worker_sees
+    status, seen, threads, parent = out.stdout.split()[-4:]
+    assert (status, seen) == ("optimal", worker_sees)
+    if not user_value:
+        assert int(threads) == 1  # set before CasADi's OpenBLAS started its threads
+    elif (os.cpu_count() or 1) >= 2:
+        assert int(threads) > 1  # OpenBLAS caps its threads at the cores it sees
     assert parent == (user_value or "unset")  # the coordinator's own environment is left as it was
 
 
