@@ -51,7 +51,7 @@ class CostEvaluator:
     """J(plan) from x0 for a plan given at the library's node times."""
 
     def __init__(self, problem, kind: str) -> None:
-        from offline.collocation import interpolate
+        from library_db.trajectory import interpolate
         from offline.finegrid import FineGrid, fine_models
 
         self.problem, self.kind, self.interp = problem, kind, interpolate

@@ -1,10 +1,13 @@
-"""SQLAlchemy 2.0 ORM schema of a trajectory library (DESIGN.md, "The library database").
+"""SQLAlchemy 2.0 ORM schema of a trajectory library.
 
 Three tables:
 
 * ``libraries`` — one row per named library, pinned to the canonical config (problem
-  spec + solver spec) and its SHA-256 hash. ``revision`` is bumped by the writer on every
-  committed batch so readers (the server's hot reload) can poll one cheap integer.
+  spec + solver spec, :mod:`library_db.identity`) and its SHA-256 hash. What a reader
+  needs to use the stored plans is in typed columns: the LGL mesh (``horizon``,
+  ``nodes`` per interval, ``intervals``), the control bounds ``u_lb``/``u_ub`` (empty:
+  unknown) and the domain box. ``revision`` is bumped by the writer on every committed
+  batch so readers (the server's hot reload) can poll one cheap integer.
 * ``trajectories`` — one stored solve per grid point (unique ``(library_id,
   grid_index)``): scalars as columns, node arrays as float64 little-endian blobs with a
   JSON shape (:mod:`library_db.codec`). States of all models share one blob ``x`` with
@@ -59,6 +62,10 @@ class Library(Base):
     config_json: Mapped[str] = mapped_column(Text, nullable=False)
     config_hash: Mapped[str] = mapped_column(String(64), nullable=False, index=True)
     horizon: Mapped[float] = mapped_column(Float, nullable=False)
+    nodes: Mapped[int | None] = mapped_column(Integer, nullable=True)  # LGL nodes per interval; None: unknown
+    intervals: Mapped[int] = mapped_column(Integer, nullable=False, default=1)
+    u_lb: Mapped[list] = mapped_column(JSON, nullable=False, default=list)
+    u_ub: Mapped[list] = mapped_column(JSON, nullable=False, default=list)
     n_models: Mapped[int] = mapped_column(Integer, nullable=False, default=1)
     state_names: Mapped[list] = mapped_column(JSON, nullable=False)
     control_names: Mapped[list] = mapped_column(JSON, nullable=False)

@@ -4,6 +4,10 @@
 * :func:`load_library` — a library's metadata and its usable trajectories stacked into
   numpy arrays (:class:`LibraryData`), read in one snapshot transaction.
 * :func:`get_trajectory` — one stored trajectory, all models, any status.
+* :func:`solved_trajectories` — every usable trajectory of a library as records
+  (the precompute's warm starts after a resume).
+* :func:`trajectory_ids`, :func:`job_counts`, :func:`failure_messages` — what an
+  inspection of a library lists.
 * :func:`max_trajectory_id`, :func:`library_revision`, :func:`change_token` — cheap
   polling for hot reload: the writer bumps ``libraries.revision`` in every committed batch.
 
@@ -21,7 +25,7 @@ from sqlalchemy import Engine, func, select
 from sqlalchemy.orm import Session
 
 from library_db.codec import CodecError, decode, decode_many, none_to_nan
-from library_db.models import OK_STATUSES, Library, Trajectory
+from library_db.models import OK_STATUSES, Job, Library, Trajectory
 
 
 class NotFound(LookupError):
@@ -53,6 +57,10 @@ class LibraryData:
     ``sensitivity`` ∂u/∂x₀ (n, N, m, nx) or ``None`` unless every trajectory has one,
     ``cost``, ``worst_case_cost``, ``gap``, ``defect`` (n,) with NaN where unknown,
     ``status`` (n,) strings. Rows are ordered by trajectory id.
+
+    The mesh of the node times ``t`` is ``intervals`` equal LGL intervals of ``nodes``
+    nodes each (``nodes`` None: not recorded); ``u_lb``/``u_ub`` (m,) are the control
+    bounds, empty when not recorded.
     """
 
     id: int
@@ -63,6 +71,10 @@ class LibraryData:
     config: dict
     config_hash: str
     horizon: float
+    nodes: int | None
+    intervals: int
+    u_lb: np.ndarray
+    u_ub: np.ndarray
     n_models: int
     state_names: tuple[str, ...]
     control_names: tuple[str, ...]
@@ -230,6 +242,10 @@ def load_library(engine: Engine, name: str, *, statuses: tuple[str, ...] = OK_ST
             config=json.loads(lib.config_json),
             config_hash=lib.config_hash,
             horizon=float(lib.horizon),
+            nodes=None if lib.nodes is None else int(lib.nodes),
+            intervals=int(lib.intervals),
+            u_lb=np.asarray(lib.u_lb, dtype=float),
+            u_ub=np.asarray(lib.u_ub, dtype=float),
             n_models=int(lib.n_models),
             state_names=tuple(lib.state_names),
             control_names=tuple(lib.control_names),
@@ -308,6 +324,46 @@ def get_trajectory(engine: Engine, name: str, trajectory_id: int) -> TrajectoryR
         return _record(row, lib.name)
 
 
+def solved_trajectories(engine: Engine, library_id: int) -> list[TrajectoryRecord]:
+    """Usable trajectories (status in ``OK_STATUSES``, arrays stored) of library ``library_id``, by id."""
+    with Session(engine) as s, s.begin():
+        lib = s.get(Library, int(library_id))
+        if lib is None:
+            raise NotFound(f"library_id: no library with id {library_id}")
+        rows = s.scalars(
+            select(Trajectory)
+            .where(Trajectory.library_id == lib.id, Trajectory.status.in_(OK_STATUSES), Trajectory.u.is_not(None))
+            .order_by(Trajectory.id)
+        ).all()
+        return [_record(r, lib.name) for r in rows]
+
+
+def trajectory_ids(engine: Engine, name: str, *, include_failed: bool = True) -> list[int]:
+    """Ids of library ``name``'s trajectories, ascending (failed ones only when asked)."""
+    with Session(engine) as s, s.begin():
+        lib = _library(s, name)
+        q = select(Trajectory.id).where(Trajectory.library_id == lib.id).order_by(Trajectory.id)
+        if not include_failed:
+            q = q.where(Trajectory.status != "failed")
+        return [int(i) for i in s.scalars(q)]
+
+
+def job_counts(engine: Engine, name: str) -> dict[str, int]:
+    """``{state: count}`` of library ``name``'s precompute jobs (pending, running, done, failed)."""
+    with Session(engine) as s, s.begin():
+        lib = _library(s, name)
+        rows = s.execute(select(Job.state, func.count()).where(Job.library_id == lib.id).group_by(Job.state)).all()
+        return {str(state): int(n) for state, n in rows}
+
+
+def failure_messages(engine: Engine, name: str) -> list[str]:
+    """The stored message of every failed trajectory of library ``name``, by id."""
+    with Session(engine) as s, s.begin():
+        lib = _library(s, name)
+        q = select(Trajectory.message).where(Trajectory.library_id == lib.id, Trajectory.status == "failed").order_by(Trajectory.id)
+        return [m or "" for m in s.scalars(q)]
+
+
 def max_trajectory_id(engine: Engine, name: str) -> int:
     """Largest trajectory id of library ``name`` (0 when empty); grows with every insert."""
     with Session(engine) as s, s.begin():
@@ -348,6 +404,10 @@ __all__ = [
     "list_libraries",
     "load_library",
     "get_trajectory",
+    "solved_trajectories",
+    "trajectory_ids",
+    "job_counts",
+    "failure_messages",
     "max_trajectory_id",
     "library_revision",
     "change_token",

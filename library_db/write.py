@@ -7,7 +7,6 @@ plain arrays (:func:`trajectory_row`).
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from collections.abc import Sequence
@@ -18,20 +17,12 @@ from sqlalchemy.orm import Session
 
 from library_db.codec import encode, encode_many, float_or_none
 from library_db.engine import writer_session
+from library_db.identity import canonical_json, config_hash
 from library_db.models import TRAJECTORY_STATUSES, Library, Trajectory, utcnow
 
 
 class ConfigMismatch(ValueError):
     """An existing library name was asked to take points from a different config."""
-
-
-def canonical_json(config: dict) -> str:
-    """Sorted keys, compact separators: equal configs give equal text (and hash)."""
-    return json.dumps(config, sort_keys=True, separators=(",", ":"), allow_nan=True)
-
-
-def config_hash(config: dict) -> str:
-    return hashlib.sha256(canonical_json(config).encode()).hexdigest()
 
 
 def _flatten(obj, prefix: str = "") -> dict[str, object]:
@@ -81,11 +72,21 @@ def ensure_library(
     theta_names: Sequence[str] = (),
     grid_spec: str | None = None,
     code_version: str = "",
+    nodes: int | None = None,
+    intervals: int | None = None,
+    u_lb: Sequence[float] | None = None,
+    u_ub: Sequence[float] | None = None,
 ) -> tuple[Library, bool]:
     """Get library ``name`` or create it; returns ``(library, created)``.
 
     An existing library must have the same config hash; otherwise :class:`ConfigMismatch`
     lists every differing field with the stored and the requested value.
+
+    ``nodes`` (LGL nodes per interval), ``intervals`` and the control bounds
+    ``u_lb``/``u_ub`` become typed columns of a new library. Left out, they are read
+    from the ``problem`` part of a config laid out by
+    :func:`library_db.identity.library_config` (``intervals`` 1, ``nodes`` and the
+    bounds unknown when it has none).
     """
     if not name or not name.strip():
         raise ValueError("name: a library needs a non-empty name")
@@ -105,6 +106,7 @@ def ensure_library(
     lo, hi = np.asarray(domain_low, dtype=float).ravel(), np.asarray(domain_high, dtype=float).ravel()
     if lo.shape != (len(state_names),) or hi.shape != lo.shape:
         raise ValueError(f"domain_low/domain_high: expected {len(state_names)} values each, got {lo.size} and {hi.size}")
+    nodes, intervals, ulb, uub = _mesh(config, nodes, intervals, u_lb, u_ub, len(control_names))
     lib = Library(
         name=name,
         system=system,
@@ -113,6 +115,10 @@ def ensure_library(
         config_json=canonical_json(config),
         config_hash=digest,
         horizon=float(horizon),
+        nodes=nodes,
+        intervals=intervals,
+        u_lb=ulb,
+        u_ub=uub,
         n_models=int(n_models),
         state_names=list(state_names),
         control_names=list(control_names),
@@ -127,6 +133,36 @@ def ensure_library(
     session.add(lib)
     session.flush()
     return lib, True
+
+
+def _count(value, field: str, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValueError(f"{field}: must be an integer ≥ {minimum}, got {value!r}")
+    return int(value)
+
+
+def _mesh(config: dict, nodes, intervals, u_lb, u_ub, m: int) -> tuple[int | None, int, list[float], list[float]]:
+    """The typed mesh and bound columns of a new library, given or from ``config["problem"]``."""
+    problem = config.get("problem") if isinstance(config, dict) else None
+    problem = problem if isinstance(problem, dict) else {}
+    if intervals is None:
+        intervals = problem.get("intervals", 1)
+    if nodes is None:
+        nodes = problem.get("nodes")
+    intervals = _count(intervals, "intervals", 1)
+    nodes = None if nodes is None else _count(nodes, "nodes", 2)
+    if u_lb is None and u_ub is None:
+        lb, ub = problem.get("u_lb"), problem.get("u_ub")
+        ok = isinstance(lb, list) and isinstance(ub, list) and len(lb) == len(ub) == m
+        u_lb, u_ub = (lb, ub) if ok else ([], [])  # a config without usable bounds: unknown
+    lb = np.asarray([] if u_lb is None else u_lb, dtype=float).ravel()
+    ub = np.asarray([] if u_ub is None else u_ub, dtype=float).ravel()
+    if lb.size or ub.size:
+        if lb.shape != (m,) or ub.shape != (m,):
+            raise ValueError(f"u_lb/u_ub: expected {m} values each (one per control), got {lb.size} and {ub.size}")
+        if np.isnan(lb).any() or np.isnan(ub).any() or (lb > ub).any():
+            raise ValueError(f"u_lb/u_ub: bounds must be ordered numbers (±inf allowed), got {lb.tolist()} and {ub.tolist()}")
+    return nodes, intervals, lb.tolist(), ub.tolist()
 
 
 def trajectory_row(
@@ -202,8 +238,6 @@ def add_trajectories(engine: Engine, library_name: str, rows: Sequence[dict]) ->
 
 __all__ = [
     "ConfigMismatch",
-    "canonical_json",
-    "config_hash",
     "config_diff",
     "ensure_library",
     "trajectory_row",

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from offline.collocation import interpolate
+from library_db.trajectory import interpolate
 from offline.finegrid import FineGrid, FineModel, auto_graph, fine_models, simulate_cost, stage_controls
 from offline.problem import RobustProblem
 from offline.solution import Solution, relative_gap

@@ -22,7 +22,7 @@ import casadi as ca
 import numpy as np
 from scipy.linalg import expm
 
-from offline.collocation import interpolate
+from library_db.trajectory import interpolate
 from offline.problem import Model, RobustProblem
 
 

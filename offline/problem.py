@@ -3,7 +3,8 @@
 Two layers, kept apart on purpose:
 
 * :class:`ProblemSpec` — every number of a problem in one pydantic model. It
-  round-trips through canonical JSON and its SHA-256 names a library.
+  round-trips through canonical JSON, the problem part of a library's identity
+  (:mod:`library_db.identity`).
 * :class:`Model` / :class:`RobustProblem` — the built, immutable objects with CasADi
   functions that solvers consume. ``build_problem(spec)`` turns the first into the
   second through the system registry (:mod:`offline.systems`).
@@ -18,8 +19,6 @@ states, thesis eq. 5.36).
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
 from dataclasses import dataclass, field
 from typing import Literal
@@ -28,6 +27,7 @@ import casadi as ca
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from library_db import identity
 from offline.collocation import LGL
 
 
@@ -98,19 +98,16 @@ class ProblemSpec(BaseModel):
         return self
 
     def canonical_json(self) -> str:
-        """Sorted-key, compact JSON; the same problem always gives the same text.
+        """Every field, defaults included, as canonical JSON (:func:`library_db.identity.canonical_json`).
 
-        ``theta_pieces`` is left out at its default (0), so the problems (and library
-        hashes) from before it existed keep their text.
+        This dict is the ``problem`` part of a library's config
+        (:func:`library_db.identity.library_config`), so both spell a problem alike.
         """
-        d = self.model_dump(mode="json")
-        if not d["theta_pieces"]:
-            del d["theta_pieces"]
-        return json.dumps(d, sort_keys=True, separators=(",", ":"), allow_nan=True)
+        return identity.canonical_json(self.model_dump(mode="json"))
 
     def config_hash(self) -> str:
         """SHA-256 of :meth:`canonical_json`."""
-        return hashlib.sha256(self.canonical_json().encode()).hexdigest()
+        return identity.config_hash(self.model_dump(mode="json"))
 
     @classmethod
     def from_json(cls, text: str) -> "ProblemSpec":

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from offline.collocation import interpolate
+from library_db.trajectory import interpolate
 from offline.problem import RobustProblem, SpecError
 from offline.solution import Solution
 

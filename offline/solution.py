@@ -8,7 +8,7 @@ from typing import Literal
 
 import numpy as np
 
-from offline.collocation import interpolate
+from library_db.trajectory import interpolate
 
 Status = Literal["optimal", "certified", "not_certified", "failed"]
 

@@ -1,4 +1,4 @@
-"""FastAPI application: the HTTP contract of DESIGN.md ("The server").
+"""FastAPI application: the HTTP contract of the library server.
 
 ``create_app(settings)`` wires the pieces: a :class:`server.registry.Registry` loaded
 once at start-up and refreshed by a background task (hot reload), pydantic request
@@ -27,6 +27,10 @@ from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from starlette.concurrency import run_in_threadpool
 from starlette.responses import Response
 
+from library_db.engine import make_engine
+from library_db.migrate import current_revision
+from library_db.read import NotFound, get_trajectory
+from library_db.trajectory import interpolate
 from server.index import LibraryIndex, QueryError
 from server.middleware import BodyLimitMiddleware, Metrics, MetricsMiddleware
 from server.registry import Entry, Registry
@@ -135,12 +139,8 @@ def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI):
-        from library_db.engine import make_engine
-
         own_engine = engine is None
         eng = make_engine(settings.db) if own_engine else engine
-        from library_db.migrate import current_revision
-
         if await asyncio.to_thread(current_revision, eng) is None:
             raise RuntimeError(f"db: {settings.db!r} holds no rtlib library schema (build a library with `rtlib precompute` first)")
         registry = Registry(eng, options=settings.index_options(), names=settings.libraries)
@@ -247,8 +247,6 @@ def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
         id: Annotated[int, Path(description="Trajectory id.")],
         samples: Annotated[int | None, Query(ge=2, description="Evaluate on this many uniform times with the trajectory's interpolant.")] = None,
     ):
-        from library_db.read import NotFound, get_trajectory
-
         if samples is not None and samples > settings.max_samples:
             raise HTTPException(422, detail=f"samples: at most {settings.max_samples}, got {samples}")
         try:
@@ -258,9 +256,7 @@ def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
         t, u, w, theta = rec.t, rec.u, rec.w, rec.theta
         x = rec.x[0] if rec.x else None
         if samples is not None and t is not None:
-            from offline.collocation import interpolate
-
-            intervals = _intervals(entry)
+            intervals = entry.info.intervals
             tt = np.linspace(t[0], t[-1], samples)
             u, w, theta, x = (None if a is None else interpolate(t, a, tt, intervals=intervals) for a in (u, w, theta, x))
             t = tt
@@ -290,14 +286,6 @@ def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(MetricsMiddleware, metrics=metrics, routes=lambda: app.routes)
     return app
-
-
-def _intervals(entry: Entry) -> int:
-    if entry.index is not None:
-        return entry.index._intervals
-    from server.options import find_key
-
-    return int(find_key(entry.info.config, "intervals") or 1)
 
 
 def _refresh(registry: Registry, metrics: Metrics) -> None:

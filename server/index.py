@@ -39,9 +39,9 @@ from typing import Any
 
 import numpy as np
 
-from offline.collocation import interpolation_matrix_mesh
+from library_db.trajectory import interpolation_matrix_mesh
 from server.neighbors import ScaledNeighbors
-from server.options import METHODS, IndexOptions, LibraryInfo, Method, find_key
+from server.options import METHODS, IndexOptions, LibraryInfo, Method
 
 _EXACT = 1e-12  # scaled distance below which a query "is" a stored state
 
@@ -196,15 +196,19 @@ class LibraryIndex:
 
     @classmethod
     def from_library(cls, data, options: IndexOptions | None = None) -> "LibraryIndex":
-        """Index a :class:`library_db.read.LibraryData` (duck-typed: only attributes are read)."""
-        config = dict(data.config or {})
-        intervals = find_key(config, "intervals") or 1
-        lb, ub = find_key(config, "u_lb"), find_key(config, "u_ub")
+        """Index a :class:`library_db.read.LibraryData` (duck-typed: only attributes are read).
+
+        The mesh comes from ``data.intervals``; ``data.u_lb``/``data.u_ub`` (one per
+        control, else ignored) clip the ``tangent`` blend.
+        """
+        lb, ub = np.asarray(data.u_lb, dtype=float).ravel(), np.asarray(data.u_ub, dtype=float).ravel()
         m = len(data.control_names)
-        bounds = None
-        if isinstance(lb, list) and isinstance(ub, list) and len(lb) == len(ub) == m:
-            bounds = (np.asarray(lb, dtype=float), np.asarray(ub, dtype=float))
+        bounds = (lb, ub) if lb.shape == ub.shape == (m,) else None
         info = LibraryInfo.from_library(data)
+        if info.nodes is not None and info.intervals * (info.nodes - 1) + 1 != np.asarray(data.t).size:
+            raise ValueError(
+                f"nodes: library {info.name!r} records {info.intervals} x {info.nodes} LGL nodes but stores {np.asarray(data.t).size} node times"
+            )
         return cls.build(
             info=info,
             ids=data.ids,
@@ -213,7 +217,7 @@ class LibraryIndex:
             u=data.u,
             x=data.x,
             sensitivity=data.sensitivity,
-            intervals=int(intervals),
+            intervals=info.intervals,
             u_bounds=bounds,
             options=options,
         )
@@ -234,6 +238,16 @@ class LibraryIndex:
     @property
     def horizon(self) -> float:
         return self._horizon
+
+    @property
+    def intervals(self) -> int:
+        """LGL intervals of the mesh of the node times."""
+        return self._intervals
+
+    @property
+    def nodes(self) -> int:
+        """LGL nodes per interval."""
+        return self._nodes
 
     @property
     def has_sensitivity(self) -> bool:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Literal
 
 from server.neighbors import ALGORITHMS, METRICS
 
@@ -29,9 +29,8 @@ class IndexOptions:
         library stored without sensitivities.
     idw_k, tangent_k:
         Neighbours blended by ``idw`` / ``tangent`` when a request gives no ``k`` (capped
-        at the library size); ``nearest`` uses 1. The defaults are the measured best of
-        ``benchmarks/bench_interpolation.py`` on toy2d (idw: 4; tangent: 1 and 2 tie on
-        the median cost excess, 2 has the smaller worst case).
+        at the library size); ``nearest`` uses 1. The defaults come from
+        ``benchmarks/bench_interpolation.py`` on toy2d.
     idw_power:
         Exponent p of the inverse-distance weights.
     coverage_factor:
@@ -73,7 +72,11 @@ class IndexOptions:
 
 @dataclass(frozen=True)
 class LibraryInfo:
-    """Metadata of an indexed library (what the HTTP routes describe)."""
+    """Metadata of an indexed library (what the HTTP routes describe).
+
+    ``nodes`` per interval (None: not recorded) and ``intervals`` give the LGL mesh of
+    the stored node times.
+    """
 
     name: str
     system: str = ""
@@ -82,6 +85,8 @@ class LibraryInfo:
     state_names: tuple[str, ...] = ()
     control_names: tuple[str, ...] = ()
     horizon: float = 0.0
+    nodes: int | None = None
+    intervals: int = 1
     domain_low: tuple[float, ...] = ()
     domain_high: tuple[float, ...] = ()
     config: dict = field(default_factory=dict)
@@ -101,6 +106,8 @@ class LibraryInfo:
             state_names=tuple(data.state_names),
             control_names=tuple(data.control_names),
             horizon=float(data.horizon),
+            nodes=getattr(data, "nodes", None),
+            intervals=int(getattr(data, "intervals", 1)),
             domain_low=tuple(float(v) for v in data.domain_low),
             domain_high=tuple(float(v) for v in data.domain_high),
             config=dict(data.config or {}),
@@ -108,22 +115,3 @@ class LibraryInfo:
             revision=int(getattr(data, "revision", 0)),
             n_failed=int(counts.get("failed", 0)),
         )
-
-
-def find_key(tree: Any, key: str) -> Any:
-    """First value stored under ``key`` anywhere in a nested dict/list (config lookups)."""
-    if isinstance(tree, dict):
-        if key in tree:
-            return tree[key]
-        for v in tree.values():
-            found = find_key(v, key)
-            if found is not None:
-                return found
-    elif isinstance(tree, list):
-        for v in tree:
-            found = find_key(v, key)
-            if found is not None:
-                return found
-    return None
-
-

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from offline.collocation import interpolate
+from library_db.trajectory import interpolate
 
 
 def plan_values(t_nodes: np.ndarray, values: np.ndarray, t) -> np.ndarray:

@@ -110,7 +110,7 @@ class _Table(Signal):
         self.clip = None if clip is None else (np.asarray(clip[0], float), np.asarray(clip[1], float))
 
     def value(self, t, x):
-        from offline.collocation import interpolate
+        from library_db.trajectory import interpolate
 
         if t > self.T:
             if self.after == "zero":

@@ -10,7 +10,8 @@ import casadi as ca
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from offline.collocation import LGL, interpolate, interpolation_matrix
+from library_db.trajectory import interpolate, interpolation_matrix
+from offline.collocation import LGL
 from offline.problem import Model, RobustProblem
 from offline.resim import simulate
 from offline.solution import Solution

@@ -52,7 +52,7 @@ from pydantic import Field, field_validator
 
 from offline.certify import Scenario, best_response_for
 from offline.finegrid import FineGrid, auto_graph, fine_models, simulate_cost, stage_controls
-from offline.collocation import interpolate
+from library_db.trajectory import interpolate
 from offline.problem import RobustProblem
 from offline.resim import simulate
 from offline.solution import Solution, relative_gap

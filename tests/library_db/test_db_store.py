@@ -22,7 +22,8 @@ from library_db.codec import CodecError
 from library_db.engine import to_url, writer_session
 from library_db.migrate import current_revision, downgrade, head_revision
 from library_db.models import Base, Trajectory
-from library_db.write import ConfigMismatch, add_trajectories, config_diff, config_hash, ensure_library
+from library_db.identity import config_hash
+from library_db.write import ConfigMismatch, add_trajectories, config_diff, ensure_library
 
 from libdb_helpers import CONFIG, fake_rows, make_library
 
@@ -189,7 +190,7 @@ def test_alembic_head_matches_the_orm(tmp_path):
     eng = make_engine(tmp_path / "m.sqlite")
     assert current_revision(eng) is None
     init_db(eng)
-    assert current_revision(eng) == head_revision() == "0001"
+    assert current_revision(eng) == head_revision() == "0002"
     init_db(eng)  # idempotent
     with eng.connect() as conn:
         diff = compare_metadata(MigrationContext.configure(conn, opts={"compare_type": True}), Base.metadata)

@@ -5,7 +5,8 @@ import pytest
 from numpy.polynomial import legendre as L
 from numpy.polynomial import polynomial as P
 
-from offline.collocation import LGL, interpolate, mesh_intervals, lgl_nodes, lgl_weights, differentiation_matrix, interpolation_matrix
+from library_db.trajectory import interpolate, interpolation_matrix, lgl_nodes, mesh_intervals
+from offline.collocation import LGL, differentiation_matrix, lgl_weights
 
 
 @pytest.mark.parametrize("n", [3, 5, 10, 30, 50])

@@ -138,7 +138,7 @@ def biped_mm():
 
 def _model_defects(pr, sol) -> list[np.ndarray]:
     """Per model, per state: max over the nodes of |collocated − re-simulated| (RK4)."""
-    from offline.collocation import interpolate
+    from library_db.trajectory import interpolate
     from offline.resim import simulate
 
     lo, hi = pr.bounds("u")

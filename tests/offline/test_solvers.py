@@ -6,7 +6,7 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import minimize
 
 from offline.certify import Scenario, best_response_for
-from offline.collocation import interpolate
+from library_db.trajectory import interpolate
 from offline.problem import SpecError
 from offline.solvers import make_solver
 from offline.systems import get_system

@@ -7,7 +7,7 @@ must equal its hand-computed weighted mean.
 
 import numpy as np
 
-from offline.collocation import LGL
+from library_db.trajectory import mesh_times
 from server.index import IndexOptions, LibraryIndex, LibraryInfo
 
 HORIZON = 3.0
@@ -15,7 +15,7 @@ HORIZON = 3.0
 
 def linear_family(d: int, m: int, N: int = 7, seed: int = 0):
     rng = np.random.default_rng(seed)
-    t = LGL(nodes=N).times(HORIZON)
+    t = mesh_times(N, 1, HORIZON)
     K = rng.standard_normal((N, m, d))
     c = rng.standard_normal((N, m))
     Phi = rng.standard_normal((N, d, d))

@@ -7,7 +7,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from library_db import init_db, make_engine
-from offline.collocation import interpolate
+from library_db.trajectory import interpolate
 from server.app import create_app
 from server.settings import Settings
 from server_helpers import HORIZON, add_rows, linear_family, tensor_grid, write_library

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from offline.collocation import interpolate
+from library_db.trajectory import interpolate
 from server.index import IndexOptions, LibraryIndex, LibraryInfo, QueryError
 from server_helpers import synthetic_index, tensor_grid
 
