@@ -58,3 +58,22 @@ def test_multi_model_variants_have_thesis_state_counts():
     assert sum(m.nx for m in sys.problem("mm_theta").models) == 6
     assert sum(m.nx for m in sys.problem("mm_filter").models) == 6
     assert [m.uses_theta for m in sys.problem("mm_theta").models] == [True, False, False]
+
+
+def test_canonical_form_is_the_problem_part_of_a_library_config():
+    from library_db import canonical_json, config_hash, library_config
+
+    spec = get_system("toy2d").spec("mm_filter", nodes=20)
+    problem = library_config(spec.model_dump(mode="json"), {"kind": "nominal"})["problem"]
+    assert spec.canonical_json() == canonical_json(problem)
+    assert spec.config_hash() == config_hash(problem)
+
+
+def test_theta_pieces_is_kept_at_its_default():
+    toy = get_system("toy2d")
+    base = toy.spec()
+    assert '"theta_pieces":0' in base.canonical_json()  # every field is written; the schema versions the layout
+    assert toy.spec(theta_pieces=0).config_hash() == base.config_hash()
+    five = toy.spec(theta_pieces=5)
+    assert '"theta_pieces":5' in five.canonical_json()
+    assert five.config_hash() != base.config_hash()
