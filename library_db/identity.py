@@ -9,7 +9,7 @@ and ``solver`` the solver spec's canonical dict, both taken as given. ``schema``
 numbers the layout of this dict; it changes when the meaning of a stored config does,
 instead of fields being left out at their defaults to keep old hashes. The hash is the
 SHA-256 of :func:`canonical_json` (sorted keys, compact separators), so equal configs
-give equal text and equal hashes (thesis §6.5 builds one library per problem).
+give equal text and equal hashes.
 
 A library written before ``schema`` existed keeps the config and hash it was stored
 with; readers use what is stored and never recompute it.

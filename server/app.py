@@ -6,8 +6,8 @@ and response models on every route, Prometheus metrics, a body-size limit, and e
 handlers that turn every kind of bad input into 404/413/422 with a ``detail`` string
 that starts with the offending field (never a 500).
 
-Query routes are ``async def`` on purpose: an index query is tens of microseconds of
-numpy, cheaper than the hop to the thread pool a plain ``def`` route costs. The
+Query routes are ``async def`` on purpose: an index query is a little numpy, cheaper
+than the hop to the thread pool a plain ``def`` route costs. The
 trajectory route reads the database and is a plain ``def``.
 """
 
@@ -80,7 +80,7 @@ def _lookup(request: Request, name: str) -> Entry:
 
 
 # one level each (not entry → registry → request): every level of FastAPI's dependency
-# resolution costs tens of microseconds per request
+# resolution adds to each request's cost
 async def get_entry(name: Annotated[str, Path(description="Library name.")], request: Request) -> Entry:
     return _lookup(request, name)
 

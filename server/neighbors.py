@@ -1,4 +1,4 @@
-"""Nearest neighbours of initial states on scikit-learn's contract (house style 8).
+"""Nearest neighbours of initial states on scikit-learn's contract (``fit`` then ``query``).
 
 A library's key is the nominal initial state x₀. Components have different units
 and ranges (an angle next to a velocity), so every state is mapped to the unit box
@@ -8,12 +8,12 @@ distances are then measured in those dimensionless units.
 Three interchangeable backends share one constructor and ``fit`` → ``query`` →
 ``(dist, idx)``:
 
-* ``kd_tree`` — :class:`sklearn.neighbors.KDTree` (the default the design names);
-* ``ckdtree`` — :class:`scipy.spatial.cKDTree`, the same tree idea with a far smaller
-  per-call overhead (scikit-learn validates every query array, which costs tens of µs
-  per single-state query; see ``benchmarks/bench_server.py``);
+* ``kd_tree`` — :class:`sklearn.neighbors.KDTree`;
+* ``ckdtree`` — :class:`scipy.spatial.cKDTree`, the same tree idea with a smaller
+  per-call overhead (scikit-learn validates every query array; see
+  ``benchmarks/bench_server.py``);
 * ``brute`` — exact search with numpy; the oracle the trees are tested against, and
-  perfectly adequate for libraries of a few hundred trajectories.
+  enough for small libraries.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Request and response models of the HTTP API (DESIGN.md, "The server").
+"""Request and response models of the HTTP API of the library server.
 
 Numbers in requests are strict: JSON numbers only (no numeric strings, no booleans),
 finite (``NaN``/``Infinity``, which Python's JSON parser accepts, are rejected), and

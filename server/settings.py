@@ -25,8 +25,8 @@ class Settings(BaseSettings):
     reload_interval_s: float = Field(2.0, ge=0, description="Seconds between database polls for hot reload; 0 disables.")
     algorithm: Literal["kd_tree", "ckdtree", "brute"] = Field(
         "ckdtree",
-        description="Neighbour backend (see server.neighbors): scipy cKDTree by default, since scikit-learn's "
-        "per-query input validation alone costs 50–100 µs; kd_tree (scikit-learn) and brute give the same answers.",
+        description="Neighbour backend (see server.neighbors): scipy cKDTree by default, since scikit-learn "
+        "validates the input of every query; kd_tree (scikit-learn) and brute give the same answers.",
     )
     metric: Literal["euclidean", "manhattan", "chebyshev"] = Field("euclidean", description="Distance in domain-scaled units.")
     leaf_size: int = Field(40, ge=1, description="Tree leaf size.")

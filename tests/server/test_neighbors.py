@@ -1,4 +1,4 @@
-"""The trees agree with the brute-force oracle (house style 8)."""
+"""The trees agree with the brute-force oracle."""
 
 import numpy as np
 import pytest

@@ -11,7 +11,7 @@ from fastapi.testclient import TestClient
 
 pytestmark = pytest.mark.slow
 
-NODES = 20  # at 12 nodes the solve from (0, 1.5) is under-resolved (re-simulation defect 1e-2)
+NODES = 20  # with much fewer nodes the solve from (0, 1.5) is under-resolved (large re-simulation defect)
 
 
 @pytest.fixture(scope="module")
@@ -66,10 +66,8 @@ def test_blending_beats_nearest_at_midpoints(client, library):
     """At the midpoint of every pair of adjacent grid points (12 pairs), compare each
     method's plan with a fresh solve there; RMS error over the plan, averaged over pairs.
 
-    Measured on this grid (nodes=20): nearest ≈ 0.11, idw ≈ 0.09, tangent ≈ 0.05. Neither
-    blend is better at every single midpoint (the optimal u saturates and is strongly
-    nonlinear in x₀ at this spacing; idw loses to nearest at 4 of the 12 pairs, tangent
-    at 2), so the assertions are on the average.
+    Neither blend is better at every single midpoint (the optimal u saturates and is
+    strongly nonlinear in x₀ at this spacing), so the assertions are on the average.
     """
     from offline.systems import build_problem
 
