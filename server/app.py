@@ -28,7 +28,7 @@ from starlette.concurrency import run_in_threadpool
 from starlette.responses import Response
 
 from library_db.engine import make_engine
-from library_db.migrate import current_revision
+from library_db.migrate import current_revision, head_revision, init_db
 from library_db.read import NotFound, get_trajectory
 from library_db.trajectory import interpolate
 from server.index import LibraryIndex, QueryError
@@ -133,7 +133,11 @@ def _rows(a) -> list | None:
 
 # ---------------------------------------------------------------- app
 def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
-    """Build the app for ``settings`` (the database is read at start-up, not here)."""
+    """Build the app for ``settings`` (the database is read at start-up, not here).
+
+    At start-up a database of an older schema revision is upgraded (Alembic); one with
+    no rtlib schema at all is refused.
+    """
     settings = settings or Settings()
     metrics = Metrics()
 
@@ -141,8 +145,12 @@ def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
     async def lifespan(app: FastAPI):
         own_engine = engine is None
         eng = make_engine(settings.db) if own_engine else engine
-        if await asyncio.to_thread(current_revision, eng) is None:
+        revision = await asyncio.to_thread(current_revision, eng)
+        if revision is None:
             raise RuntimeError(f"db: {settings.db!r} holds no rtlib library schema (build a library with `rtlib precompute` first)")
+        if revision != head_revision():  # a database of an older schema is upgraded, as every writer does
+            await asyncio.to_thread(init_db, eng)
+            log.info("upgraded the library schema of %s from %s to %s", settings.db, revision, head_revision())
         registry = Registry(eng, options=settings.index_options(), names=settings.libraries)
         await asyncio.to_thread(_refresh, registry, metrics)
         app.state.registry = registry

@@ -67,14 +67,14 @@ def test_downgrade_drops_the_columns_and_keeps_the_trajectories(old_db):
 
 
 def test_upgraded_database_answers_as_before(old_db):
-    """Every recorded request (queries by each method, batches, trajectories resampled on
-    the 2-interval mesh, library details) gets the recorded answer, bit for bit."""
+    """The server upgrades the old database at start-up, and every recorded request
+    (queries by each method, batches, trajectories resampled on the 2-interval mesh,
+    library details) gets the recorded answer, bit for bit."""
     from server.app import create_app
     from server.settings import Settings
 
     cases = json.loads((DATA / "library_v0001_answers.json").read_text())["cases"]
     assert len(cases) > 50
-    init_db(make_engine(old_db)).dispose()
     by_samples: dict = {}
     for case in cases:
         by_samples.setdefault(case["plan_samples"], []).append(case)
@@ -87,3 +87,6 @@ def test_upgraded_database_answers_as_before(old_db):
                     got = client.post(case["route"], json=case["request"])
                 assert got.status_code == 200, (case["route"], got.text)
                 assert got.json() == case["response"], (case["route"], case["request"])
+    eng = make_engine(old_db)
+    assert current_revision(eng) == "0002"
+    eng.dispose()
