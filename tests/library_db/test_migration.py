@@ -90,3 +90,30 @@ def test_upgraded_database_answers_as_before(old_db):
     eng = make_engine(old_db)
     assert current_revision(eng) == "0002"
     eng.dispose()
+
+
+def test_upgrade_fills_configs_without_a_mesh_from_the_stored_node_times(tmp_path):
+    from library_db.migrate import upgrade
+
+    path = tmp_path / "bare.sqlite"
+    eng = make_engine(path)
+    upgrade(eng, "0001")
+    eng.dispose()
+    con = sqlite3.connect(path)
+    lib_sql = (
+        "INSERT INTO libraries (id, name, system, variant, solver, config_json, config_hash, horizon, n_models, state_names, "
+        "control_names, disturbance_names, theta_names, domain_low, domain_high, revision, created_at, updated_at, code_version) "
+        "VALUES (?, ?, 's', 'single', 'none', ?, 'h', 1.0, 1, '[\"x\"]', '[\"u\"]', '[]', '[]', '[-1]', '[1]', 0, '2026-01-01', '2026-01-01', '')"
+    )
+    con.execute(lib_sql, (1, "bare", "{}"))
+    con.execute(lib_sql, (2, "nulls", '{"problem":{"intervals":2,"nodes":4,"u_lb":[null],"u_ub":[1.0]},"solver":{"intervals":9}}'))
+    con.execute(
+        "INSERT INTO trajectories (library_id, grid_index, status, solve_time_s, iterations, attempts, message, n_models, x0, x0_shape, "
+        "t_shape, created_at) VALUES (1, 0, 'optimal', 0, 0, 1, '', 1, x'', '[0]', '[7]', '2026-01-01')"
+    )
+    con.commit()
+    con.close()
+    eng = init_db(make_engine(path))
+    eng.dispose()
+    got = {r["name"]: (r["nodes"], r["intervals"], json.loads(r["u_lb"]), json.loads(r["u_ub"])) for r in _libraries(path).values()}
+    assert got == {"bare": (7, 1, [], []), "nulls": (4, 2, [-float("inf")], [1.0])}

@@ -2,8 +2,9 @@
 
 ``nodes`` (LGL nodes per interval, NULL: unknown), ``intervals`` and the control bounds
 ``u_lb``/``u_ub`` (JSON lists, empty: unknown). Existing rows are filled from their
-stored config, whose ``problem`` part holds these fields; ``nodes`` falls back to the
-node count of a stored trajectory. Stored configs and hashes are left as they are.
+stored config, whose ``problem`` part holds these fields; ``nodes`` is taken from the
+node times of a stored trajectory when there is one. Stored configs and hashes are
+left as they are.
 
 Revision ID: 0002
 Revises: 0001
@@ -54,13 +55,13 @@ def _fill(conn) -> None:
         problem = problem if isinstance(problem, dict) else {}
         intervals = _int(problem.get("intervals")) or 1
         nodes = _int(problem.get("nodes"))
-        if nodes is None:
-            shape = conn.execute(
-                sa.select(trajs.c.t_shape).where(trajs.c.library_id == lib_id, trajs.c.t_shape.is_not(None)).order_by(trajs.c.id).limit(1)
-            ).scalar()
-            n = shape[0] if isinstance(shape, list) and len(shape) == 1 and isinstance(shape[0], int) else None
-            if n is not None and n > 1 and (n - 1) % intervals == 0:
-                nodes = (n - 1) // intervals + 1
+        # the stored node times are what readers interpolate: their count wins
+        shape = conn.execute(
+            sa.select(trajs.c.t_shape).where(trajs.c.library_id == lib_id, trajs.c.t_shape.is_not(None)).order_by(trajs.c.id).limit(1)
+        ).scalar()
+        n = shape[0] if isinstance(shape, list) and len(shape) == 1 and isinstance(shape[0], int) else None
+        if n is not None and n > 1 and (n - 1) % intervals == 0:
+            nodes = (n - 1) // intervals + 1
         lb, ub = _bounds(problem.get("u_lb"), -float("inf")), _bounds(problem.get("u_ub"), float("inf"))
         if len(lb) != len(ub):
             lb, ub = [], []
