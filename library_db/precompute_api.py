@@ -2,7 +2,7 @@
 
 The coordinator never touches the ORM or SQLAlchemy: it opens a library (create or
 check it, queue the grid, read back the pending points), reads the solved trajectories
-it warm starts from, and commits finished points in batches. Each function takes an
+it warm starts from (:func:`library_db.read.solved_trajectories`), and commits finished points in batches. Each function takes an
 engine and runs its own transaction; data goes in and out as dataclasses and arrays.
 """
 
@@ -12,23 +12,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from sqlalchemy import Engine, select
-from sqlalchemy.orm import Session
+from sqlalchemy import Engine
 
 from library_db import jobs
 from library_db.engine import writer_session
-from library_db.models import OK_STATUSES, Library, Trajectory
-from library_db.read import TrajectoryRecord, _record
 from library_db.write import ConfigMismatch, ensure_library, trajectory_row
 
-
-def library_config(problem: dict, solver: dict) -> dict:
-    """The config a library is pinned to: ``{"problem": problem, "solver": solver}``.
-
-    ``problem`` and ``solver`` are the JSON dumps of the problem and solver specs; the
-    library's hash is :func:`library_db.write.config_hash` of this dict.
-    """
-    return {"problem": problem, "solver": solver}
 
 
 @dataclass(frozen=True)
@@ -48,6 +37,10 @@ class LibraryMeta:
     theta_names: Sequence[str] = ()
     grid_spec: str | None = None
     code_version: str = ""
+    nodes: int | None = None  # LGL nodes per interval of the stored mesh
+    intervals: int | None = None
+    u_lb: Sequence[float] | None = None
+    u_ub: Sequence[float] | None = None
 
 
 @dataclass(frozen=True)
@@ -105,7 +98,8 @@ def open_library(
             s, name, system=meta.system, variant=meta.variant, solver=meta.solver, config=config, horizon=meta.horizon,
             n_models=meta.n_models, state_names=meta.state_names, control_names=meta.control_names,
             disturbance_names=meta.disturbance_names, theta_names=meta.theta_names, domain_low=low, domain_high=high,
-            grid_spec=meta.grid_spec, code_version=meta.code_version,
+            grid_spec=meta.grid_spec, code_version=meta.code_version, nodes=meta.nodes, intervals=meta.intervals,
+            u_lb=meta.u_lb, u_ub=meta.u_ub,
         )
         if not created and (not np.allclose(lib.domain_low, low) or not np.allclose(lib.domain_high, high)):
             raise ConfigMismatch(
@@ -118,17 +112,6 @@ def open_library(
         already = jobs.counts(s, lib.id).get("done", 0)
         return OpenedLibrary(id=lib.id, created=created, new_points=new, already_done=already, pending=jobs.pending(s, lib.id))
 
-
-def solved_trajectories(engine: Engine, library_id: int) -> list[TrajectoryRecord]:
-    """Every usable trajectory of the library (status in ``OK_STATUSES``, arrays stored), by id."""
-    with Session(engine) as s, s.begin():
-        rows = s.scalars(
-            select(Trajectory)
-            .where(Trajectory.library_id == library_id, Trajectory.status.in_(OK_STATUSES), Trajectory.u.is_not(None))
-            .order_by(Trajectory.id)
-        ).all()
-        name = s.scalar(select(Library.name).where(Library.id == library_id)) or ""
-        return [_record(r, name) for r in rows]
 
 
 def commit_points(engine: Engine, library_id: int, started: Sequence[int], finished: Sequence[TrajectoryData]) -> None:
@@ -150,11 +133,9 @@ def commit_points(engine: Engine, library_id: int, started: Sequence[int], finis
 
 
 __all__ = [
-    "library_config",
     "LibraryMeta",
     "OpenedLibrary",
     "TrajectoryData",
     "open_library",
-    "solved_trajectories",
     "commit_points",
 ]

@@ -25,7 +25,7 @@ import casadi as ca
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from offline.collocation import interpolate
+from library_db.trajectory import interpolate
 from offline.problem import Model, RobustProblem, SpecError
 from offline.solution import Solution
 

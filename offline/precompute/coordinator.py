@@ -20,9 +20,8 @@ import time
 
 import numpy as np
 
-from library_db import init_db, make_engine
-from library_db.precompute_api import LibraryMeta, library_config, open_library, solved_trajectories
-from library_db.write import config_hash
+from library_db import config_hash, init_db, library_config, make_engine, solved_trajectories
+from library_db.precompute_api import LibraryMeta, open_library
 from offline.grid import Grid, parse_grid
 from offline.precompute.backends import make_backend
 from offline.precompute.neighbours import Neighbours, decay_guess, solution_from_record
@@ -70,7 +69,8 @@ def _meta(problem, solver_spec, grid: Grid) -> LibraryMeta:
         system=problem.spec.system, variant=problem.spec.variant, solver=solver_spec.kind, horizon=problem.horizon,
         n_models=len(problem.models), state_names=problem.nominal.state_names, control_names=problem.control_names,
         disturbance_names=problem.disturbance_names, theta_names=problem.theta_names, domain_low=grid.low,
-        domain_high=grid.high, grid_spec=grid.spec, code_version=_code_version(),
+        domain_high=grid.high, grid_spec=grid.spec, code_version=_code_version(), nodes=problem.spec.nodes,
+        intervals=problem.spec.intervals, u_lb=problem.spec.u_lb, u_ub=problem.spec.u_ub,
     )
 
 

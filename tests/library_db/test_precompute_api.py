@@ -3,15 +3,8 @@
 import numpy as np
 import pytest
 
-from library_db import load_library
-from library_db.precompute_api import (
-    LibraryMeta,
-    TrajectoryData,
-    commit_points,
-    library_config,
-    open_library,
-    solved_trajectories,
-)
+from library_db import library_config, load_library, solved_trajectories
+from library_db.precompute_api import LibraryMeta, TrajectoryData, commit_points, open_library
 from library_db.write import ConfigMismatch
 
 CONFIG = library_config({"system": "toy2d", "nodes": 5}, {"kind": "nominal", "max_iter": 60})
@@ -30,10 +23,6 @@ def solved(gi, x0, n=5, status="optimal"):
         w=np.zeros((n, 1)), theta=np.zeros((n, 1)), cost=float(gi), worst_case_cost=float(gi) + 0.5, gap=0.5, defect=1e-8,
         iterations=7 + gi,
     )
-
-
-def test_library_config_is_problem_and_solver():
-    assert CONFIG == {"problem": {"system": "toy2d", "nodes": 5}, "solver": {"kind": "nominal", "max_iter": 60}}
 
 
 def test_open_commit_read_back_and_resume(engine):
