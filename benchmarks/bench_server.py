@@ -156,7 +156,7 @@ def bench_http(n_side: int, clients_list, requests_per_client: int, methods) -> 
         db = Path(tmp) / "bench.sqlite"
         write_http_library(db, n_side)
         port = free_port()
-        cmd = [sys.executable, "-c", "import typer; from server.cli import serve; typer.run(serve)", "--db", str(db), "--port", str(port), "--log-level", "warning", "--reload-interval", "0"]
+        cmd = [sys.executable, "-c", "import typer; from clients.cli.serve import serve; typer.run(serve)", "--db", str(db), "--port", str(port), "--log-level", "warning", "--reload-interval", "0"]
         proc = subprocess.Popen(cmd, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
         base = f"http://127.0.0.1:{port}"
         try:

@@ -7,7 +7,7 @@ import json
 import typer
 from typer.testing import CliRunner
 
-from clients.cli import demo, simulate
+from clients.cli.sim import demo, simulate
 
 
 def _app():

@@ -8,7 +8,8 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from library_db.cli import coverage, export, inspect
+from clients.cli.inspect import export, inspect
+from library_db.summary import coverage
 from library_db.write import add_trajectories
 
 from libdb_helpers import fake_rows, make_library

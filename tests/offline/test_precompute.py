@@ -202,7 +202,7 @@ def test_neighbours_match_brute_force():
 
 # --------------------------------------------------------------------------- subprocess tests
 def _cli(args: list[str]) -> list[str]:
-    code = "import typer\nfrom offline.cli_precompute import precompute\ntyper.run(precompute)\n"
+    code = "import typer\nfrom clients.cli.precompute import precompute\ntyper.run(precompute)\n"
     return [sys.executable, "-c", code, *args]
 
 
@@ -292,7 +292,7 @@ def test_cli_resume_from_the_stored_config(tmp_path):
     from typer.testing import CliRunner
     import typer
 
-    from offline.cli_precompute import precompute
+    from clients.cli.precompute import precompute
 
     app = typer.Typer()
     app.command()(precompute)

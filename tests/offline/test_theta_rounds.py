@@ -186,7 +186,7 @@ def test_cli_solve_takes_problem_settings(tmp_path):
     import typer
     from typer.testing import CliRunner
 
-    from offline.cli_solve import solve
+    from clients.cli.solve import solve
 
     app = typer.Typer()
     app.command()(solve)

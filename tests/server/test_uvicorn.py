@@ -30,7 +30,7 @@ def server(tmp_path):
     ids, plan, _ = write_library(engine, "syn", tensor_grid(2, 4))
     engine.dispose()
     port = free_port()
-    cmd = [sys.executable, "-c", "import typer; from server.cli import serve; typer.run(serve)", "--db", str(db), "--port", str(port), "--log-level", "warning"]
+    cmd = [sys.executable, "-c", "import typer; from clients.cli.serve import serve; typer.run(serve)", "--db", str(db), "--port", str(port), "--log-level", "warning"]
     proc = subprocess.Popen(cmd, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     base = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 90

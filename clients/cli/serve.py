@@ -21,7 +21,7 @@ def serve(
     max_batch: Annotated[Optional[int], typer.Option(help="Most states per batch query. [default: 1024]")] = None,
     log_level: Annotated[Optional[str], typer.Option(help="uvicorn log level. [default: info]")] = None,
 ) -> None:
-    """Serve trajectory libraries over HTTP (see DESIGN.md for the routes).
+    """Serve trajectory libraries over HTTP (the routes are listed at /docs).
 
     Other settings are read from RTLIB_* environment variables (server/settings.py).
     """

@@ -1,0 +1,86 @@
+"""``rtlib precompute``: build or resume a trajectory library from a TOML file and/or flags.
+
+A run file (every key optional; flags win over the file)::
+
+    name = "toy2d-demo"
+    db = "lib.sqlite"
+    grid = "tensor:11"
+    workers = 2
+    backend = "local"          # or "dask" (+ scheduler = "tcp://host:8786")
+    # low = [-1.5, -1.5]       # domain override
+    # high = [1.5, 1.5]
+
+    [problem]                  # system + variant + any ProblemSpec field override
+    system = "toy2d"
+    variant = "single"
+    nodes = 20
+
+    [solver]                   # name + any option of that solver
+    name = "exchange"
+    max_iter = 200
+
+The run file is read and merged with the flags by :mod:`offline.cli_precompute`; heavy
+imports (CasADi, dask) happen inside the command so ``rtlib --help`` stays quick.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+
+def _floats(text: str | None, field: str) -> list[float] | None:
+    if text is None:
+        return None
+    try:
+        return [float(v) for v in text.split(",")]
+    except ValueError:
+        raise typer.BadParameter(f"{field}: expected comma-separated numbers, got {text!r}") from None
+
+
+def precompute(
+    system: Annotated[Optional[str], typer.Option(help="Registered system, e.g. toy2d.")] = None,
+    variant: Annotated[Optional[str], typer.Option(help="System variant (single, mm_theta, …).")] = None,
+    solver: Annotated[Optional[str], typer.Option(help="nominal, mcp or exchange.")] = None,
+    grid: Annotated[Optional[str], typer.Option(help="tensor:11, tensor:11x7, sobol:256, halton:256, points:FILE.csv|.npy")] = None,
+    db: Annotated[Optional[str], typer.Option(help="SQLite file or SQLAlchemy URL.")] = None,
+    name: Annotated[Optional[str], typer.Option(help="Library name.")] = None,
+    workers: Annotated[Optional[int], typer.Option(help="Worker processes.")] = None,
+    backend: Annotated[Optional[str], typer.Option(help="local (process pool) or dask.")] = None,
+    scheduler: Annotated[Optional[str], typer.Option(help="Dask scheduler address, tcp://host:port.")] = None,
+    config: Annotated[Optional[Path], typer.Option(help="Run file (TOML): problem, solver, grid, …")] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue an existing library (its stored config if none given).")] = False,
+    nodes: Annotated[Optional[int], typer.Option(help="LGL nodes (problem override).")] = None,
+    horizon: Annotated[Optional[float], typer.Option(help="Horizon in seconds (problem override).")] = None,
+    low: Annotated[Optional[str], typer.Option(help="Domain lower corner, comma separated (use --low=-1,-1).")] = None,
+    high: Annotated[Optional[str], typer.Option(help="Domain upper corner, comma separated.")] = None,
+    warm_start: Annotated[Optional[bool], typer.Option("--warm-start/--no-warm-start", help="Warm start from the nearest solved point.")] = None,
+    sensitivity: Annotated[Optional[bool], typer.Option("--sensitivity/--no-sensitivity", help="Store ∂u/∂x₀.")] = None,
+    retry_failed: Annotated[Optional[bool], typer.Option("--retry-failed", help="Queue failed points again.")] = None,
+    batch_size: Annotated[Optional[int], typer.Option(help="Points per database commit.")] = None,
+    limit: Annotated[Optional[int], typer.Option(help="Stop after this many points.")] = None,
+    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show the progress bar.")] = True,
+) -> None:
+    """Solve a grid of initial states in parallel and store the trajectories (resumable)."""
+    from library_db.write import ConfigMismatch
+    from offline.cli_precompute import load_run_file, resolve
+    from offline.precompute import run_precompute
+    from offline.problem import SpecError
+
+    try:
+        run = load_run_file(config) if config else {}
+        flags = dict(
+            name=name, db=db, grid=grid, workers=workers, backend=backend, scheduler=scheduler, low=_floats(low, "low"),
+            high=_floats(high, "high"), warm_start=warm_start, sensitivity=sensitivity, retry_failed=retry_failed,
+            batch_size=batch_size, limit=limit,
+        )
+        spec, solver_spec, settings = resolve(run, flags, {"system": system, "variant": variant, "nodes": nodes, "horizon": horizon}, solver, resume)
+        report = run_precompute(spec, solver_spec, settings, progress=progress)
+    except (SpecError, ConfigMismatch) as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(code=2) from None
+    typer.echo(report.summary())
+    sys.stdout.flush()
