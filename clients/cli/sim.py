@@ -24,9 +24,9 @@ def simulate(
 ) -> None:
     """Run one scenario in closed loop with one or more controllers."""
     from clients.client import LibraryClient, LibraryClientError
+    from clients.sim.catalog import get_scenario
+    from clients.sim.context import Context
     from clients.sim.experiment import Row, format_table, match_library, run_controllers, save_summary
-    from clients.sim.runner import Context
-    from clients.sim.scenarios import get_scenario
 
     try:
         sc = get_scenario(scenario)
@@ -42,7 +42,7 @@ def simulate(
         if (server is None) != (library is None):
             raise ValueError("server/library: give both --server and --library, or neither")
         client = LibraryClient(server) if server else None
-        ctx = Context(client=client, library=library)
+        ctx = Context(client=client, library=library, worst_case_dir=out / "worst_case")
         if client is not None and match:
             sc = match_library(sc, client.library(library))
         recs = run_controllers(sc, controller, ctx, out_dir=out, plots=plots, echo=typer.echo)

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from clients.threads import default_blas_threads
 from offline.collocation import interpolate
 
 
@@ -197,6 +198,7 @@ class OnlineRHC(_Planner):
             raise ValueError("warm: 'library' needs a LibraryClient and a library name")
         self.name = name
         self.problem = problem
+        default_blas_threads()  # before the first IPOPT of the process loads OpenBLAS
         self.built = solver.build(problem)
         self.warm = warm
         self.client = client

@@ -17,8 +17,8 @@ from pathlib import Path
 from clients.client import LibraryClient
 from clients.sim.experiment import Row, format_table, match_library, run_controllers, save_summary
 from clients.sim.library import build_library
-from clients.sim.runner import Context
-from clients.sim.scenarios import get_scenario
+from clients.sim.catalog import get_scenario
+from clients.sim.context import Context
 from clients.sim.serverproc import ServerProcess
 
 

@@ -1,7 +1,4 @@
-"""Run several controllers on scenarios, save records and plots, format the table.
-
-Shared by ``rtlib simulate``, ``rtlib demo`` and ``benchmarks/report_closed_loop.py``.
-"""
+"""Run several controllers on a scenario, save records and figures, format the table."""
 
 from __future__ import annotations
 
@@ -9,8 +6,11 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from clients.sim.runner import Context, RunRecord, build_controller, simulate
-from clients.sim.scenarios import Scenario
+from clients.sim.context import Context
+from clients.sim.registry import Registry
+from clients.sim.runner import RunRecord, build_controller, simulate
+from clients.sim.scenario import Scenario
+from clients.sim.systems import default_registry
 
 
 def match_library(scenario: Scenario, info) -> Scenario:
@@ -77,10 +77,26 @@ def run_controllers(scenario: Scenario, controllers: list[str], ctx: Context, ou
         if out_dir is not None:
             rec.save(Path(out_dir) / scenario.name / f"{name}.json")
     if out_dir is not None and plots and records:
-        from clients.sim.plots import plot_scenario
-
-        plot_scenario(records, Path(out_dir), scenario.name)
+        plot_scenario(records, Path(out_dir), scenario.name, registry=ctx.registry)
     return records
+
+
+def plot_scenario(records, out_dir: Path, stem: str, state_names=None, registry: Registry | None = None) -> list[Path]:
+    """The figures of one scenario's runs: states, inputs, controller times, and the figures
+    the scenario's system registers (``<stem>_<suffix>.png``; biped3's COM phase, kr5's
+    end-effector path)."""
+    from clients.sim.plots import plot_inputs, plot_states, plot_step_times
+
+    out_dir = Path(out_dir)
+    paths = [
+        plot_states(records, out_dir / f"{stem}_states.png", stem, state_names),
+        plot_inputs(records, out_dir / f"{stem}_inputs.png", stem),
+        plot_step_times(records, out_dir / f"{stem}_times.png", stem),
+    ]
+    system = records[0].scenario.get("system") if records else None
+    for suffix, plot in (registry or default_registry()).plots.get(system, []):
+        paths.append(plot(records, out_dir / f"{stem}_{suffix}.png", stem))
+    return paths
 
 
 def format_table(rows: list[Row]) -> str:

@@ -221,22 +221,3 @@ class TrueSystem:
                 y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         n = xfull.size
         return y[:n], StepResult(float(y[n]), float(y[n + 1]), float(y[n + 2]))
-
-
-
-PLANTS: dict[str, type[Plant]] = {"toy2d": Toy2dPlant}
-
-
-def make_plant(system: str, **options) -> Plant:
-    """The true plant of ``system`` (robots are added when their models exist)."""
-    if system == "biped3":
-        from clients.sim import robots
-
-        return robots.Biped3Plant(**options)
-    if system == "kr5":
-        from clients.sim import robots
-
-        return robots.Kr5Plant(**options)
-    if system not in PLANTS:
-        raise ValueError(f"system: no plant for {system!r}; known: {', '.join(sorted(PLANTS))}")
-    return PLANTS[system](**options)

@@ -1,14 +1,24 @@
-"""Matplotlib figures of closed-loop runs (Agg backend: files only, no display needed)."""
+"""Matplotlib figures of closed-loop runs (Agg backend: files only, no display needed).
+
+Figures every system gets are here; the set written for one scenario, with the figures a
+system registers, is :func:`clients.sim.experiment.plot_scenario`.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+
+def pyplot():
+    """matplotlib.pyplot on the Agg backend (imported on first use, not with this module)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
 
 
 def _label(rec) -> str:
@@ -20,6 +30,7 @@ def plot_states(records, path: Path, title: str = "", state_names=None) -> Path:
     """One panel per plant state, one line per controller."""
     nx = records[0].x.shape[1]
     names = state_names or [f"x{i + 1}" for i in range(nx)]
+    plt = pyplot()
     fig, axes = plt.subplots(nx, 1, figsize=(7, 2.2 * nx + 0.6), sharex=True, squeeze=False)
     for rec in records:
         for i in range(nx):
@@ -32,11 +43,12 @@ def plot_states(records, path: Path, title: str = "", state_names=None) -> Path:
     axes[0, 0].legend(fontsize=7, loc="best")
     fig.suptitle(title or "states")
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_inputs(records, path: Path, title: str = "") -> Path:
     """Controls (top) and disturbances (bottom), one line per controller."""
+    plt = pyplot()
     fig, (au, aw) = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
     for rec in records:
         n = len(rec.u)
@@ -52,11 +64,12 @@ def plot_inputs(records, path: Path, title: str = "") -> Path:
         a.legend(fontsize=7, loc="best")
     fig.suptitle(title or "controls and disturbances")
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_phase(records, path: Path, title: str = "", ix: int = 0, iy: int = 1, names=("x1", "x2")) -> Path:
     """Phase portrait of two states (the COM x-position/velocity plot for biped3)."""
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(5, 5))
     for rec in records:
         ax.plot(rec.x[:, ix], rec.x[:, iy], label=_label(rec))
@@ -67,11 +80,12 @@ def plot_phase(records, path: Path, title: str = "", ix: int = 0, iy: int = 1, n
     ax.legend(fontsize=7)
     fig.suptitle(title or "phase plot")
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_step_times(records, path: Path, title: str = "") -> Path:
     """Per-step controller wall time (log scale) — where the online solves spend it."""
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 3))
     for rec in records:
         st = np.maximum(np.asarray(rec.step_time_s) * 1e3, 1e-4)
@@ -82,7 +96,7 @@ def plot_step_times(records, path: Path, title: str = "") -> Path:
     ax.legend(fontsize=7)
     fig.suptitle(title or "controller time per step")
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def com_trajectory(rec) -> np.ndarray:
@@ -101,6 +115,7 @@ def com_trajectory(rec) -> np.ndarray:
 
 def plot_com_phase(records, path: Path, title: str = "") -> Path:
     """biped3: horizontal COM position vs velocity, one line per controller (thesis Fig. 6.2, 6.7)."""
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(5, 5))
     for rec in records:
         c = com_trajectory(rec)
@@ -116,31 +131,13 @@ def plot_com_phase(records, path: Path, title: str = "") -> Path:
     ax.legend(fontsize=7)
     fig.suptitle(title or "COM phase plot")
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
-def plot_scenario(records, out_dir: Path, stem: str, state_names=None) -> list[Path]:
-    """The standard set of figures for one scenario's runs (plus the COM phase plot for biped3 and the
-    end-effector path for kr5)."""
-    out_dir = Path(out_dir)
-    title = stem
-    paths = [
-        plot_states(records, out_dir / f"{stem}_states.png", title, state_names),
-        plot_inputs(records, out_dir / f"{stem}_inputs.png", title),
-        plot_step_times(records, out_dir / f"{stem}_times.png", title),
-    ]
-    if records and records[0].scenario.get("system") == "biped3":
-        paths.append(plot_com_phase(records, out_dir / f"{stem}_com.png", title))
-    if records and records[0].scenario.get("system") == "kr5":
-        from clients.sim.kr5_scenarios import plot_ee_path
-
-        paths.append(plot_ee_path(records, out_dir / f"{stem}_ee_path.png", title))
-    return paths
-
-
-def _save(fig, path: Path) -> Path:
+def save_figure(fig, path: Path) -> Path:
+    """Write ``fig`` to ``path`` (parents created) and close it."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
+    pyplot().close(fig)
     return path

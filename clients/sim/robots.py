@@ -2,7 +2,7 @@
 
 The robot systems (:mod:`offline.systems.biped3`, :mod:`offline.systems.kr5`) carry,
 next to their CasADi dynamics, a ``numeric(x, u, w, θ, t)`` right-hand side computed by
-``pin.aba`` in C++ (:mod:`offline.augment_robot`). The harness integrates that one, so
+``pin.aba`` in C++. The harness integrates that one, so
 the plant is not the expression the controllers optimise over. Gravity or mass
 mismatch enters through the true θ(t) signal (θ is the system's parameter offset,
 e.g. biped3's torso-mass offset in kg).

@@ -15,131 +15,31 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
-from clients.sim.controllers import LQR, Controller, LibraryRHC, OnlineRHC
-from clients.sim.plants import Actuator, TrueSystem, make_plant
-from clients.sim.scenarios import CONTROLLERS, Scenario
+from clients.sim.context import Context
+from clients.sim.controllers import Controller
+from clients.sim.plants import Actuator, TrueSystem
+from clients.sim.scenario import Scenario
+from clients.threads import default_blas_threads
 from offline.solution import json_safe
 
 
-def controller_problem(scenario: Scenario, variant: str = "single", robust: bool = False):
-    """The RobustProblem the scenario's controllers use (system defaults + overrides;
-    ``robust``: the online robust solvers' problem, with ``controllers.robust_problem`` on top)."""
-    from offline.systems import get_system, known_systems
-
-    if scenario.system not in known_systems():
-        import offline.systems.robots  # noqa: F401 - registers biped3/kr5 lazily (no pinocchio import)
-    overrides = dict(scenario.problem)
-    if variant != "single":
-        # How models combine and the variant's own options (filter cutoff, θ signals) belong
-        # to the multi-model variant; overrides copied from a single-model library must not
-        # replace them (a single library stores aggregate="max" and no options).
-        overrides.pop("aggregate", None)
-        overrides.pop("options", None)
-        overrides.update(scenario.controllers.mm_problem)
-    if robust:
-        overrides.update(scenario.controllers.robust_problem)
-    return get_system(scenario.system).problem(variant, **overrides)
-
-
-WORST_CASE_DIR = Path(__file__).resolve().parents[2] / "docs" / "results" / "worst_case"
-
-
-@dataclass
-class Context:
-    """What controllers may need besides the scenario: a library server."""
-
-    client: object | None = None  # LibraryClient
-    library: str | None = None
-    problems: dict = field(default_factory=dict)  # cache of built problems by variant
-    #: where open-loop worst-case solves are stored and reused (None: solve every time); the
-    #: default is the repository's docs/results/worst_case, which holds the report's solves
-    worst_case_dir: Path | None = field(default_factory=lambda: WORST_CASE_DIR)
-    worst_cases: dict = field(default_factory=dict)  # in-memory cache by key
-
-    def problem(self, scenario: Scenario, variant: str = "single", robust: bool = False):
-        mm = scenario.controllers.mm_problem if variant != "single" else {}
-        rob = scenario.controllers.robust_problem if robust else {}
-        key = (scenario.system, variant, json.dumps(scenario.problem, sort_keys=True), json.dumps(mm, sort_keys=True),
-               json.dumps(rob, sort_keys=True))
-        if key not in self.problems:
-            self.problems[key] = controller_problem(scenario, variant, robust)
-        return self.problems[key]
-
-
-#: controllers other modules add by name (kr5's operational-space law): name -> factory(scenario, ctx)
-EXTRA_CONTROLLERS: dict[str, Callable[[Scenario, "Context"], Controller]] = {}
-#: per-system metrics run at the end of :func:`simulate`; they may set success/reason
-#: (kr5 tracks a circle, so x(T) → 0 is not its test)
-SYSTEM_METRICS: dict[str, Callable] = {}
-
-
 def build_controller(name: str, scenario: Scenario, ctx: Context | None = None) -> Controller:
-    """A controller by name (see :data:`clients.sim.scenarios.CONTROLLERS`)."""
-    from offline.solvers import make_solver
-
+    """Controller ``name`` from the context's registry (see :mod:`clients.sim.builders`)."""
     ctx = ctx or Context()
-    cs = scenario.controllers
-    if name == "mm-filter-nominal-rhc":
-        return mm_filter_nominal_rhc(scenario, ctx)
-    if name in EXTRA_CONTROLLERS:
-        return EXTRA_CONTROLLERS[name](scenario, ctx)
-    rp = scenario.replan_period
-    cp = scenario.control_period
-    if name not in CONTROLLERS:
-        raise ValueError(f"controller: unknown controller {name!r}; known: {', '.join(CONTROLLERS)}")
-    if name == "lqr":
-        return LQR(ctx.problem(scenario))
-    if name in ("library-rhc", "library-rhc-step", "warm-rhc") and (ctx.client is None or ctx.library is None):
-        raise ValueError(f"controller: {name!r} needs a library server (--server URL --library NAME)")
-    if name == "library-rhc":
-        return LibraryRHC(ctx.client, ctx.library, ctx.problem(scenario).nu, rp, per_step=False,
-                          k=cs.library_k, method=cs.library_method, name=name, control_period=cp)
-    if name == "library-rhc-step":
-        return LibraryRHC(ctx.client, ctx.library, ctx.problem(scenario).nu, rp, per_step=True,
-                          k=cs.library_k, method=cs.library_method, name=name, control_period=cp)
-    from offline.solvers import SOLVERS
-
-    opts = dict(cs.solver_options)
-    if name == "nominal-rhc":
-        # the shared settings (iteration cap, tolerance) carry over; exchange/mcp-only ones do not
-        nominal_opts = {k: v for k, v in opts.items() if k in SOLVERS["nominal"].model_fields}
-        return OnlineRHC(name, ctx.problem(scenario), make_solver("nominal", **nominal_opts), rp, control_period=cp)
-    robust = make_solver(cs.robust_solver, **{**opts, **cs.robust_options})
-    if name in ("robust-rhc", "robust-rhc-cold", "warm-rhc"):
-        warm = {"robust-rhc": "previous", "robust-rhc-cold": "none", "warm-rhc": "library"}[name]
-        return OnlineRHC(name, ctx.problem(scenario, robust=True), robust, rp, warm=warm,
-                         client=ctx.client, library=ctx.library, control_period=cp)
-    variant = {"mm-theta-rhc": "mm_theta", "mm-filter-rhc": "mm_filter"}[name]
-    return OnlineRHC(name, ctx.problem(scenario, variant, robust=True), robust, rp, control_period=cp)
-
-
-def mm_filter_nominal_rhc(scenario: Scenario, ctx: Context) -> OnlineRHC:
-    """The two-model design (nominal + input-filtered model, variant ``mm_filter``) solved
-    online by the nominal solver: w = 0, θ nominal, no adversary.
-
-    Solver options: the shared ones of ``solver_options`` (those the nominal solver
-    knows), then ``mm_nominal_options``; the problem takes ``mm_problem`` on top of the
-    scenario's overrides (:func:`controller_problem`).
-    """
-    from offline.solvers import SOLVERS, make_solver
-
-    cs = scenario.controllers
-    opts = {k: v for k, v in cs.solver_options.items() if k in SOLVERS["nominal"].model_fields}
-    opts.update(cs.mm_nominal_options)
-    return OnlineRHC("mm-filter-nominal-rhc", ctx.problem(scenario, "mm_filter"), make_solver("nominal", **opts),
-                     scenario.replan_period, control_period=scenario.control_period)
+    return ctx.registry.controller(name, scenario, ctx)
 
 
 def build_true_system(scenario: Scenario, ctx: Context | None = None) -> TrueSystem:
+    """The scenario's true system: the registry's plant, the actuator, w(t, x) and θ(t)
+    (a worst-case signal is solved first, see :func:`worst_case_solution`)."""
     ctx = ctx or Context()
     pr = ctx.problem(scenario)
-    plant = make_plant(scenario.system, **scenario.plant_options)
+    plant = ctx.registry.plant(scenario.system, **scenario.plant_options)
     lo, hi = pr.bounds("u")
     if not scenario.actuator.saturate:
         lo, hi = np.full_like(lo, -np.inf), np.full_like(hi, np.inf)
@@ -195,6 +95,7 @@ def worst_case_solution(scenario: Scenario, ctx: Context):
                        extras={"cache": str(path), "stored": True})
     else:
         spec = scenario.disturbance if scenario.disturbance.kind == "worst_case" else scenario.theta
+        default_blas_threads()
         solver = make_solver(spec.solver, **{"certify": False, **spec.solver_options})
         sol = solver.build(ctx.problem(scenario)).solve(scenario.x0)
         if not sol.success:
@@ -342,8 +243,9 @@ def simulate(scenario: Scenario, controller: Controller, ctx: Context | None = N
         "step_time_max_ms": float(st.max() * 1e3),
         "steps": len(st),
     }
-    if scenario.system in SYSTEM_METRICS:
-        metrics.update(SYSTEM_METRICS[scenario.system](scenario, np.asarray(ts), X, np.asarray(us), metrics))
+    system_metrics = ctx.registry.metrics.get(scenario.system)
+    if system_metrics is not None:
+        metrics.update(system_metrics(scenario, np.asarray(ts), X, np.asarray(us), metrics))
     if "worst_case" in (scenario.disturbance.kind, scenario.theta.kind):
         key, _ = worst_case_key(scenario, ctx)
         if key in ctx.worst_cases:
@@ -367,7 +269,3 @@ def run(scenario: Scenario, controller_name: str, ctx: Context | None = None) ->
     ctx = ctx or Context()
     ctrl = build_controller(controller_name, scenario, ctx)
     return simulate(scenario, ctrl, ctx)
-
-from clients.sim.kr5_scenarios import install_runner_hooks  # noqa: E402 - kr5: osc controller, tracking metrics (helper D)
-
-install_runner_hooks()

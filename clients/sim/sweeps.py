@@ -1,7 +1,7 @@
 """The kr5 robustness sweeps of thesis Fig. 6.11, and the S1–S3 comparison table.
 
 Each sweep varies one kind of structural uncertainty and records the sum of squared
-end-effector tracking errors (SSE, :func:`clients.sim.kr5_scenarios.tracking_metrics`)
+end-effector tracking errors (SSE, :func:`clients.sim.kr5_tracking.tracking_metrics`)
 averaged over a batch of runs per point (thesis: 20):
 
 * ``delay`` — input delay in seconds (Fig. 6.11a: 0–20 ms), otherwise S1;
@@ -32,8 +32,10 @@ from typing import Literal
 
 import numpy as np
 
-from clients.sim.kr5_scenarios import build_kr5_system, run_kr5
-from clients.sim.scenarios import ActuatorSpec, Scenario, get_scenario
+from clients.sim.catalog import get_scenario
+from clients.sim.context import Context
+from clients.sim.kr5_runs import build_kr5_controller, build_kr5_system, run_kr5
+from clients.sim.scenario import ActuatorSpec, Scenario
 from clients.sim.signals import ConstantSignal, SinusoidSignal
 
 SweepKind = Literal["delay", "mass", "assumed_gravity", "true_gravity"]
@@ -132,7 +134,6 @@ def point_scenario(kind: str, value: float, run: int, settings: SweepSettings) -
 
 def _controller(name: str, kind: str, value: float, sc: Scenario, ctx):
     from clients.sim.controllers import OnlineRHC
-    from clients.sim.kr5_scenarios import build_kr5_controller
     from offline.solvers import make_solver
 
     g_assumed = value if kind == "assumed_gravity" else 1.0
@@ -146,7 +147,7 @@ def _controller(name: str, kind: str, value: float, sc: Scenario, ctx):
     if name == "mm-filter-nominal-rhc":
         if kind in ("assumed_gravity", "true_gravity"):
             raise ValueError(f"controller: {name} is not defined for the {kind} sweep (its θ is the mass scale)")
-        from clients.sim.runner import mm_filter_nominal_rhc
+        from clients.sim.builders import mm_filter_nominal_rhc
 
         # the scenario's own two-model settings (mm_problem, mm_nominal_options), as in the S1-S3 table
         return mm_filter_nominal_rhc(sc, ctx)
@@ -164,8 +165,6 @@ def run_point(kind: str, value: float, controller: str, settings: SweepSettings 
     points whose controller model is the same; controllers are reset before every run.
     """
     import json
-
-    from clients.sim.runner import Context
 
     settings = settings or SweepSettings()
     cache = {} if cache is None else cache
@@ -232,11 +231,9 @@ def format_sweep_table(results: list[dict]) -> str:
 
 def plot_sweeps(results: list[dict], path) -> None:
     """Fig. 6.11-style panels: mean SSE (± std) against the swept value, one line per controller."""
-    import matplotlib
+    from clients.sim.plots import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     kinds = [k for k in SWEEP_KINDS if any(r["kind"] == k for r in results)]
     fig, axes = plt.subplots(1, len(kinds), figsize=(4.2 * len(kinds), 3.6), squeeze=False)
     for ax, k in zip(axes[0], kinds):
@@ -261,6 +258,4 @@ def plot_sweeps(results: list[dict], path) -> None:
         ax.legend(fontsize=7)
     fig.suptitle("kr5 tracking error under structural uncertainty (cf. thesis Fig. 6.11)")
     fig.tight_layout()
-    from clients.sim.plots import _save
-
-    _save(fig, path)
+    save_figure(fig, path)

@@ -7,8 +7,10 @@ import pytest
 from pydantic import ValidationError
 
 from clients.sim.controllers import LQR, Controller
-from clients.sim.runner import Context, RunRecord, build_controller, run, simulate
-from clients.sim.scenarios import SCENARIOS, Scenario, get_scenario, scenario_names
+from clients.sim.catalog import default_catalog, get_scenario, scenario_names
+from clients.sim.context import Context
+from clients.sim.runner import RunRecord, build_controller, run, simulate
+from clients.sim.scenario import Scenario
 from clients.sim.signals import NoSignal, SinusoidSignal
 
 
@@ -84,7 +86,7 @@ def test_record_round_trips(tmp_path):
 
 @pytest.mark.parametrize("name", scenario_names())
 def test_every_registered_scenario_round_trips(name):
-    for sc in SCENARIOS[name].values():
+    for sc in default_catalog().versions(name).values():
         text = sc.to_json()
         back = Scenario.from_json(text)
         assert back == sc
@@ -117,7 +119,8 @@ def test_signal_specs_round_trip_inside_a_scenario():
 
 
 def test_plots_are_written(tmp_path):
-    from clients.sim.plots import plot_phase, plot_scenario
+    from clients.sim.experiment import plot_scenario
+    from clients.sim.plots import plot_phase
 
     recs = [run(_short(duration=0.5), "lqr"), simulate(_short(duration=0.5), _Zero(), Context())]
     paths = plot_scenario(recs, tmp_path, "toy2d-nodist") + [plot_phase(recs, tmp_path / "phase.png")]
@@ -198,7 +201,8 @@ def test_biped3_s1_start_is_outside_lqr_but_recoverable():
 
 
 def test_biped3_runs_get_a_com_phase_plot(tmp_path):
-    from clients.sim.plots import com_trajectory, plot_scenario
+    from clients.sim.experiment import plot_scenario
+    from clients.sim.plots import com_trajectory
     from offline.systems.biped3 import com_function
 
     sc = get_scenario("biped3-s2").with_(duration=0.2)

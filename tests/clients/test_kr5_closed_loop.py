@@ -8,12 +8,18 @@ import pinocchio as pin
 import pytest
 from scipy.linalg import sqrtm
 
-from clients.sim.kr5_scenarios import (
-    KR5_X0, TRACK_TOL, Kr5TruePlant, build_kr5_system, run_kr5, tracking_metrics,
-)
+from clients.sim.catalog import get_scenario
+from clients.sim.kr5_runs import build_kr5_system, run_kr5
+from clients.sim.kr5_tracking import TRACK_TOL, Kr5TruePlant, tracking_metrics
 from clients.sim.osc import OperationalSpaceController, OSCGains, reference_acceleration
-from clients.sim.scenarios import Scenario, get_scenario
+from clients.sim.scenario import Scenario
 from offline.systems import kr5
+
+KR5_X0 = get_scenario("kr5-s1").x0  # every kr5 scenario starts there
+#: the numbers the kr5 scenario files hold: v1's online RHC problem, v2's wrist weight in R, v3's joint-speed weight
+KR5_PROBLEM = {"nodes": 8, "horizon": 0.5}
+KR5_WRIST_R = 1e-2
+KR5_QV = 0.1
 
 
 def _states_near_reference(n: int, seed: int = 0) -> list[np.ndarray]:
@@ -218,8 +224,8 @@ def test_nominal_rhc_replans_and_tracks_one_period():
 def test_v2_settings_are_what_the_scenarios_say():
     """kr5 v2: wrist torques weigh 10⁻² in R, the two-model solve is square with 5 modes; v1 keeps its
     numbers, and the sweeps run on the latest settings."""
-    from clients.sim.kr5_scenarios import KR5_PROBLEM, KR5_WRIST_R
-    from clients.sim.runner import Context, controller_problem, mm_filter_nominal_rhc
+    from clients.sim.builders import mm_filter_nominal_rhc
+    from clients.sim.context import Context, controller_problem
     from clients.sim.sweeps import SweepSettings, point_scenario
 
     for i in (1, 2, 3):
@@ -264,8 +270,7 @@ def test_v2_two_model_rhc_converges_and_tracks_s1():
 def test_v3_settings_weigh_joint_speeds_and_use_mcp_above_the_gain():
     """kr5 v3: h = (p_ee − p_ref, q̇) with Q_v on q̇ for every controller model and the true plant's
     cost, robust RHC by MCP with γ = 5 (the default 0.05 is below the gain, where MCP refuses)."""
-    from clients.sim.kr5_scenarios import KR5_QV, KR5_WRIST_R
-    from clients.sim.runner import controller_problem
+    from clients.sim.context import controller_problem
     from clients.sim.sweeps import SweepSettings, point_scenario
 
     for i in (1, 2, 3):

@@ -19,8 +19,9 @@ import pytest
 from clients.client import LibraryClient
 from clients.sim.experiment import match_library
 from clients.sim.library import build_library
-from clients.sim.runner import Context, run
-from clients.sim.scenarios import get_scenario
+from clients.sim.catalog import get_scenario
+from clients.sim.context import Context
+from clients.sim.runner import run
 from clients.sim.serverproc import ServerProcess
 
 LIB = "toy2d-robust-test"

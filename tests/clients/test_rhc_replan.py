@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from clients.sim.controllers import OnlineRHC
-from clients.sim.runner import Context, build_controller, controller_problem
-from clients.sim.scenarios import get_scenario
+from clients.sim.catalog import get_scenario
+from clients.sim.context import Context, controller_problem
+from clients.sim.runner import build_controller
 from offline.solution import Solution
 
 

@@ -1,0 +1,109 @@
+"""The controllers every system shares, by name (thesis §4.4, §5.5, §6.2 baselines and ours).
+
+Each factory takes ``(scenario, ctx)`` and builds its controller from the scenario's
+controller settings and the context's problems:
+
+* ``lqr`` — LQR on the linearisation of the controllers' problem;
+* ``nominal-rhc`` — online nominal RHC (the shared solver settings that the nominal
+  solver knows carry over; exchange/mcp-only ones do not);
+* ``robust-rhc`` / ``robust-rhc-cold`` / ``warm-rhc`` — online robust RHC warm-started
+  from the previous plan, cold, or from the library's plan for the current state;
+* ``mm-theta-rhc`` / ``mm-filter-rhc`` — online robust RHC on a multi-model variant;
+* ``mm-filter-nominal-rhc`` — the two-model design solved by the nominal solver;
+* ``library-rhc`` / ``library-rhc-step`` — the library server, replanning or per step.
+"""
+
+from __future__ import annotations
+
+from clients.sim.controllers import LQR, LibraryRHC, OnlineRHC
+
+
+def lqr(scenario, ctx) -> LQR:
+    return LQR(ctx.problem(scenario))
+
+
+def _needs_server(name: str, ctx) -> None:
+    if ctx.client is None or ctx.library is None:
+        raise ValueError(f"controller: {name!r} needs a library server (--server URL --library NAME)")
+
+
+def _library_rhc(name: str, per_step: bool):
+    def build(scenario, ctx) -> LibraryRHC:
+        _needs_server(name, ctx)
+        cs = scenario.controllers
+        return LibraryRHC(ctx.client, ctx.library, ctx.problem(scenario).nu, scenario.replan_period,
+                          per_step=per_step, k=cs.library_k, method=cs.library_method, name=name,
+                          control_period=scenario.control_period)
+
+    return build
+
+
+def _nominal_options(scenario) -> dict:
+    """The shared solver options the nominal solver knows (iteration cap, tolerance, …)."""
+    from offline.solvers import SOLVERS
+
+    return {k: v for k, v in scenario.controllers.solver_options.items() if k in SOLVERS["nominal"].model_fields}
+
+
+def nominal_rhc(scenario, ctx) -> OnlineRHC:
+    from offline.solvers import make_solver
+
+    return OnlineRHC("nominal-rhc", ctx.problem(scenario), make_solver("nominal", **_nominal_options(scenario)),
+                     scenario.replan_period, control_period=scenario.control_period)
+
+
+def _robust_solver(scenario):
+    from offline.solvers import make_solver
+
+    cs = scenario.controllers
+    return make_solver(cs.robust_solver, **{**cs.solver_options, **cs.robust_options})
+
+
+def _robust_rhc(name: str, warm: str):
+    def build(scenario, ctx) -> OnlineRHC:
+        if warm == "library":
+            _needs_server(name, ctx)
+        return OnlineRHC(name, ctx.problem(scenario, robust=True), _robust_solver(scenario), scenario.replan_period,
+                         warm=warm, client=ctx.client, library=ctx.library, control_period=scenario.control_period)
+
+    return build
+
+
+def _multi_model_rhc(name: str, variant: str):
+    def build(scenario, ctx) -> OnlineRHC:
+        return OnlineRHC(name, ctx.problem(scenario, variant, robust=True), _robust_solver(scenario),
+                         scenario.replan_period, control_period=scenario.control_period)
+
+    return build
+
+
+def mm_filter_nominal_rhc(scenario, ctx) -> OnlineRHC:
+    """The two-model design (nominal + input-filtered model, variant ``mm_filter``) solved
+    online by the nominal solver: w = 0, θ nominal, no adversary.
+
+    Solver options: the shared ones of ``solver_options`` (those the nominal solver
+    knows), then ``mm_nominal_options``; the problem takes ``mm_problem`` on top of the
+    scenario's overrides (:func:`clients.sim.context.controller_problem`).
+    """
+    from offline.solvers import make_solver
+
+    opts = {**_nominal_options(scenario), **scenario.controllers.mm_nominal_options}
+    return OnlineRHC("mm-filter-nominal-rhc", ctx.problem(scenario, "mm_filter"), make_solver("nominal", **opts),
+                     scenario.replan_period, control_period=scenario.control_period)
+
+
+def register_shared_controllers(registry) -> None:
+    """Register the controllers above into ``registry`` (a :class:`~clients.sim.registry.Registry`)."""
+    for name, factory in (
+        ("lqr", lqr),
+        ("nominal-rhc", nominal_rhc),
+        ("robust-rhc", _robust_rhc("robust-rhc", "previous")),
+        ("robust-rhc-cold", _robust_rhc("robust-rhc-cold", "none")),
+        ("mm-theta-rhc", _multi_model_rhc("mm-theta-rhc", "mm_theta")),
+        ("mm-filter-rhc", _multi_model_rhc("mm-filter-rhc", "mm_filter")),
+        ("mm-filter-nominal-rhc", mm_filter_nominal_rhc),
+        ("library-rhc", _library_rhc("library-rhc", per_step=False)),
+        ("library-rhc-step", _library_rhc("library-rhc-step", per_step=True)),
+        ("warm-rhc", _robust_rhc("warm-rhc", "library")),
+    ):
+        registry.add_controller(name, factory)
