@@ -3,7 +3,7 @@
 (a) In-process ``LibraryIndex.query`` latency (p50/p99) for synthetic libraries of
     10², 10⁴ and 10⁵ trajectories in 2-D and 6-D, per method and neighbour backend.
 (b) HTTP latency (p50/p99) and throughput against real uvicorn on loopback (started
-    through ``server.cli.serve`` in a subprocess) with 1 and 8 concurrent clients
+    through ``clients.cli.serve.serve`` in a subprocess) with 1 and 8 concurrent clients
     (client processes, each with a keep-alive httpx connection).
 (c) One online robust solve (Exchange, built once, solved from a fresh state) against
     one library query, measured in the same run: toy2d, and biped3 if registered.

@@ -31,6 +31,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+# The report's open-loop worst-case solves live next to its figures and are reused.
+WORST_CASE_DIR = ROOT / "docs" / "results" / "worst_case"
 
 # What the thesis reports for the same settings (its figures/tables; "—" = not run there).
 THESIS = {
@@ -85,8 +87,8 @@ def main(argv=None) -> int:
     from clients.sim.demo import FULL, SMOKE
     from clients.sim.experiment import Row, format_table, match_library, run_controllers
     from clients.sim.library import build_library
-    from clients.sim.runner import Context
-    from clients.sim.scenarios import get_scenario
+    from clients.sim.catalog import get_scenario
+    from clients.sim.context import Context
     from clients.sim.serverproc import ServerProcess
 
     cfg = SMOKE if args.smoke else FULL
@@ -109,7 +111,7 @@ def main(argv=None) -> int:
     server = ServerProcess(db, log=work / "server.log", settings={"reload_interval_s": 0}) if need_library else None
     with server or contextlib.nullcontext() as srv, (LibraryClient(srv.url) if srv else contextlib.nullcontext()) as client:
         info = client.library(cfg.library) if client else None
-        ctx = Context(client=client, library=cfg.library if client else None)
+        ctx = Context(client=client, library=cfg.library if client else None, worst_case_dir=WORST_CASE_DIR)
         robot_jobs: list = []
         for name in args.scenarios if not args.from_records else []:
             try:
@@ -155,8 +157,7 @@ def main(argv=None) -> int:
 
 def run_robots(scenarios, args, ctx, work: Path, errors: dict) -> list:
     """Robot scenarios by controller tier (cheap first) within the wall-clock budgets."""
-    from clients.sim.experiment import Row, run_controllers
-    from clients.sim.plots import plot_scenario
+    from clients.sim.experiment import Row, plot_scenario, run_controllers
     from clients.sim.runner import worst_case_solution
 
     t0 = time.perf_counter()
@@ -212,8 +213,8 @@ def run_robots(scenarios, args, ctx, work: Path, errors: dict) -> list:
 
 def s2_sweep(amplitudes, ctx) -> list:
     """(A, controller, metrics) for S2 with amplitude A, LQR and nominal RHC."""
+    from clients.sim.catalog import get_scenario
     from clients.sim.runner import run
-    from clients.sim.scenarios import get_scenario
 
     out = []
     base = get_scenario("biped3-s2")
@@ -356,14 +357,14 @@ def write_markdown(path: Path, rows, work: Path, info, report, cfg, args, wall: 
 
 def _biped3_settings() -> str:
     """The biped3 controllers' settings, read from the scenario definitions."""
-    from clients.sim.scenarios import get_scenario
+    from clients.sim.catalog import get_scenario
 
     sc = get_scenario("biped3-s1")
     cs = sc.controllers
     rp = {"nodes": sc.problem.get("nodes", 30), "intervals": 1, **sc.problem, **cs.robust_problem}
     mm = {"nodes": sc.problem.get("nodes", 30), **sc.problem, **cs.mm_problem}
     return (
-        f"biped3 (scenarios v{sc.version}, `clients/sim/scenarios.py`): LQR and nominal RHC use "
+        f"biped3 (scenarios v{sc.version}, `clients/sim/scenarios/`): LQR and nominal RHC use "
         f"N = {sc.problem.get('nodes', 30)} LGL nodes on one interval (thesis: 30), horizon 0.5 s, |u| ≤ 500 N·m. "
         f"The two-model controller solves on {mm.get('intervals', 1)} × {mm['nodes']} nodes with "
         f"`{json.dumps(cs.mm_nominal_options)}`. Online robust RHC is `{cs.robust_solver}` on "
@@ -376,8 +377,6 @@ def _biped3_settings() -> str:
 def biped3_findings(work: Path, rows=()) -> list[str]:
     """What the biped3 tables say against Table 6.2, in words (numbers from the records)."""
     import numpy as np
-
-    from clients.sim.runner import WORST_CASE_DIR
 
     wmax = ""
     for f in sorted(WORST_CASE_DIR.glob("biped3-*.json")):

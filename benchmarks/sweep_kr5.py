@@ -65,9 +65,10 @@ def _write(a, settings, results, wall) -> None:
 
 
 def cmd_table(a) -> None:
-    from clients.sim.kr5_scenarios import plot_ee_path, run_kr5
-    from clients.sim.runner import Context
-    from clients.sim.scenarios import get_scenario
+    from clients.sim.catalog import get_scenario
+    from clients.sim.context import Context
+    from clients.sim.kr5_runs import run_kr5
+    from clients.sim.kr5_tracking import plot_ee_path
 
     ctrls = [c for c in a.controllers.split(",") if c]
     out = Path(a.out)

@@ -49,7 +49,8 @@ class Catalog:
             try:
                 data = ScenarioFile.model_validate_json(path.read_text())
             except ValidationError as exc:
-                raise ValueError(f"{path.name}: {exc}") from None
+                err = exc.errors()[0]
+                raise ValueError(f"{path.name}: {'.'.join(map(str, err['loc']))}: {err['msg']}") from None
             if data.name != path.stem:
                 raise ValueError(f"name: {path.name} holds scenario {data.name!r}; name the file {data.name}.json")
             scenarios += data.versions
