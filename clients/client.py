@@ -1,4 +1,4 @@
-"""HTTP client for the rtlib library server (DESIGN.md, "The server").
+"""HTTP client for the rtlib library server (its routes: the server's OpenAPI page at ``/docs``).
 
 :class:`LibraryClient` wraps one persistent :class:`httpx.Client` (connection reuse
 matters: library RHC may query every control step, and a fresh TCP handshake per

@@ -42,8 +42,8 @@ class DemoConfig:
 
 
 # Exchange settings for both the library and the online baseline: a 1 % certified gap,
-# at most 3 rounds and one RK4 step per fine-grid piece keep an online solve around a
-# second on toy2d. Exchange always ends with its full multi-start best response, so
+# at most 3 rounds and one RK4 step per fine-grid piece keep an online toy2d solve short
+# enough for closed loop. Exchange always ends with its full multi-start best response, so
 # every stored trajectory still carries its certificate (or says not_certified).
 _EXCHANGE = {"max_rounds": 3, "substeps": 1, "gap_tol": 1e-2}
 

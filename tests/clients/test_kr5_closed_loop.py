@@ -153,7 +153,7 @@ def test_osc_tracks_the_circle_in_closed_loop_and_degrades_with_mismatch():
     rec = run_kr5(sc, "osc")
     m = rec.metrics
     assert m["success"], m["reason"]
-    # measured 1.8e-5 m RMS (the 5 ms zero-order hold); the circle's radius is 0.15 m
+    # the error left is the 5 ms zero-order hold's; the circle's radius is 0.15 m
     assert m["rms_error"] < 1e-4
     assert m["samples"] == 201
     osc2 = OperationalSpaceController(gravity_scale=2.0)
@@ -253,16 +253,15 @@ def _short_run_converges(scenario: str, duration: float, controller: str, replan
 
 
 def test_v2_nominal_rhc_survives_the_s3_delay_that_v1_did_not():
-    """v1's nominal RHC left a4's speed limit at 0.14 s of S3; v2's tracks it (these 0.5 s measured
-    RMS 4.8 mm, max 12.3 mm, which is the 10 ms of zero torque at the start; over 3 s: RMS 2.0 mm)."""
+    """v1's nominal RHC left a4's speed limit early in S3; v2's tracks it (the largest error is the
+    10 ms of zero torque at the start, before the first command arrives)."""
     m = _short_run_converges("kr5-s3@v2", 0.5, "nominal-rhc", replans=5)
     assert m["max_error"] < 0.025 and m["rms_error"] < 0.01, m
 
 
 def test_v2_two_model_rhc_converges_and_tracks_s1():
     """mm-filter-nominal-rhc (38 states, square transcription) in closed loop: every replan converges
-    and the arm tracks (these 0.3 s measured max 1.0 mm; v1's settings left a6's speed limit at
-    0.235 s; over 3 s of S1 v2 measured RMS 0.9 mm, max 2.0 mm)."""
+    and the arm tracks (with v1's settings a6 left its speed limit within the first second)."""
     m = _short_run_converges("kr5-s1@v2", 0.3, "mm-filter-nominal-rhc", replans=3)
     assert m["max_error"] < 0.004, m
 
@@ -295,6 +294,6 @@ def test_v3_settings_weigh_joint_speeds_and_use_mcp_above_the_gain():
 
 def test_v3_robust_rhc_by_mcp_tracks_s2():
     """Online robust RHC (MCP, θ at ±0.2 of the mass scale, γ = 5) against S2's varying mass
-    matrix: every replan converges and the arm tracks (these 0.3 s measured max 0.92 mm, RMS 0.60 mm)."""
+    matrix: every replan converges and the arm tracks."""
     m = _short_run_converges("kr5-s2", 0.3, "robust-rhc", replans=3)
     assert m["max_error"] < 0.003, m
