@@ -1,6 +1,8 @@
 """Run files of ``rtlib precompute``: read a TOML run file and merge it with the flags.
 
-The command itself is :mod:`clients.cli.precompute`; the run-file format is described there.
+Every key of a run file is optional and a flag wins over the file; the top level holds the
+precompute settings (name, db, grid, workers, backend, ...), ``[problem]`` the system,
+variant and ProblemSpec overrides, ``[solver]`` the solver name and its options.
 """
 
 from __future__ import annotations

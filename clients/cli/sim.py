@@ -14,7 +14,7 @@ def simulate(
         list[str], typer.Option(help="Controller (repeatable): lqr, nominal-rhc, robust-rhc, robust-rhc-cold, "
                                      "mm-theta-rhc, mm-filter-rhc, library-rhc, library-rhc-step, warm-rhc.")
     ],
-    out: Annotated[Path, typer.Option(help="Output directory for JSON records and PNG plots.")] = Path("sim-out"),
+    out: Annotated[Path, typer.Option(help="Output directory for JSON records, PNG plots and worst-case solves.")] = Path("sim-out"),
     server: Annotated[Optional[str], typer.Option(help="Library server URL, e.g. http://127.0.0.1:8000.")] = None,
     library: Annotated[Optional[str], typer.Option(help="Library name on the server.")] = None,
     duration: Annotated[Optional[float], typer.Option(help="Override the scenario's simulated time [s].")] = None,
