@@ -17,8 +17,8 @@ from pathlib import Path
 from clients.client import LibraryClient
 from clients.sim.experiment import Row, format_table, match_library, run_controllers, save_summary
 from clients.sim.library import build_library
-from clients.sim.runner import Context
-from clients.sim.scenarios import get_scenario
+from clients.sim.catalog import get_scenario
+from clients.sim.context import Context
 from clients.sim.serverproc import ServerProcess
 
 
@@ -42,8 +42,8 @@ class DemoConfig:
 
 
 # Exchange settings for both the library and the online baseline: a 1 % certified gap,
-# at most 3 rounds and one RK4 step per fine-grid piece keep an online solve around a
-# second on toy2d. Exchange always ends with its full multi-start best response, so
+# at most 3 rounds and one RK4 step per fine-grid piece keep an online toy2d solve short
+# enough for closed loop. Exchange always ends with its full multi-start best response, so
 # every stored trajectory still carries its certificate (or says not_certified).
 _EXCHANGE = {"max_rounds": 3, "substeps": 1, "gap_tol": 1e-2}
 

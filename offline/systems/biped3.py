@@ -46,7 +46,7 @@ from offline.models.augment import with_parameter_signal, with_robot_input_filte
 from offline.models.multi_model import multi_model
 from offline.models.robot import ParamOffset, RobotDescription, RobotModel, robot_model
 from offline.problem import ProblemSpec, RobustProblem, SpecError
-from offline.systems import System
+from offline.systems.base import System
 
 URDF = Path(__file__).with_name("urdf") / "biped3.urdf"
 STATE_NAMES = ("q1", "q2", "q3", "dq1", "dq2", "dq3")

@@ -61,7 +61,7 @@ from offline.models.augment import with_robot_input_filter
 from offline.models.multi_model import multi_model
 from offline.models.robot import ParamOffset, RobotDescription, RobotModel, robot_model
 from offline.problem import ProblemSpec, RobustProblem, SpecError
-from offline.systems import System
+from offline.systems.base import System
 
 URDF = Path(__file__).with_name("urdf") / "kr5.urdf"
 EE_FRAME = "tool0"

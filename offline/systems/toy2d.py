@@ -21,7 +21,7 @@ import numpy as np
 from offline.models.augment import with_input_filter, with_theta_signal
 from offline.models.multi_model import multi_model
 from offline.problem import Model, ProblemSpec, RobustProblem
-from offline.systems import System
+from offline.systems.base import System
 
 DOMAIN_LOW = np.array([-1.5, -1.5])
 DOMAIN_HIGH = np.array([1.5, 1.5])

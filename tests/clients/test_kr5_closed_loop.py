@@ -8,12 +8,18 @@ import pinocchio as pin
 import pytest
 from scipy.linalg import sqrtm
 
-from clients.sim.kr5_scenarios import (
-    KR5_X0, TRACK_TOL, Kr5TruePlant, build_kr5_system, run_kr5, tracking_metrics,
-)
+from clients.sim.catalog import get_scenario
+from clients.sim.kr5_runs import build_kr5_system, run_kr5
+from clients.sim.kr5_tracking import TRACK_TOL, Kr5TruePlant, tracking_metrics
 from clients.sim.osc import OperationalSpaceController, OSCGains, reference_acceleration
-from clients.sim.scenarios import Scenario, get_scenario
+from clients.sim.scenario import Scenario
 from offline.systems import kr5
+
+KR5_X0 = get_scenario("kr5-s1").x0  # every kr5 scenario starts there
+#: the numbers the kr5 scenario files hold: v1's online RHC problem, v2's wrist weight in R, v3's joint-speed weight
+KR5_PROBLEM = {"nodes": 8, "horizon": 0.5}
+KR5_WRIST_R = 1e-2
+KR5_QV = 0.1
 
 
 def _states_near_reference(n: int, seed: int = 0) -> list[np.ndarray]:
@@ -147,7 +153,7 @@ def test_osc_tracks_the_circle_in_closed_loop_and_degrades_with_mismatch():
     rec = run_kr5(sc, "osc")
     m = rec.metrics
     assert m["success"], m["reason"]
-    # measured 1.8e-5 m RMS (the 5 ms zero-order hold); the circle's radius is 0.15 m
+    # the error left is the 5 ms zero-order hold's; the circle's radius is 0.15 m
     assert m["rms_error"] < 1e-4
     assert m["samples"] == 201
     osc2 = OperationalSpaceController(gravity_scale=2.0)
@@ -218,8 +224,8 @@ def test_nominal_rhc_replans_and_tracks_one_period():
 def test_v2_settings_are_what_the_scenarios_say():
     """kr5 v2: wrist torques weigh 10⁻² in R, the two-model solve is square with 5 modes; v1 keeps its
     numbers, and the sweeps run on the latest settings."""
-    from clients.sim.kr5_scenarios import KR5_PROBLEM, KR5_WRIST_R
-    from clients.sim.runner import Context, controller_problem, mm_filter_nominal_rhc
+    from clients.sim.builders import mm_filter_nominal_rhc
+    from clients.sim.context import Context, controller_problem
     from clients.sim.sweeps import SweepSettings, point_scenario
 
     for i in (1, 2, 3):
@@ -247,16 +253,15 @@ def _short_run_converges(scenario: str, duration: float, controller: str, replan
 
 
 def test_v2_nominal_rhc_survives_the_s3_delay_that_v1_did_not():
-    """v1's nominal RHC left a4's speed limit at 0.14 s of S3; v2's tracks it (these 0.5 s measured
-    RMS 4.8 mm, max 12.3 mm, which is the 10 ms of zero torque at the start; over 3 s: RMS 2.0 mm)."""
+    """v1's nominal RHC left a4's speed limit early in S3; v2's tracks it (the largest error is the
+    10 ms of zero torque at the start, before the first command arrives)."""
     m = _short_run_converges("kr5-s3@v2", 0.5, "nominal-rhc", replans=5)
     assert m["max_error"] < 0.025 and m["rms_error"] < 0.01, m
 
 
 def test_v2_two_model_rhc_converges_and_tracks_s1():
     """mm-filter-nominal-rhc (38 states, square transcription) in closed loop: every replan converges
-    and the arm tracks (these 0.3 s measured max 1.0 mm; v1's settings left a6's speed limit at
-    0.235 s; over 3 s of S1 v2 measured RMS 0.9 mm, max 2.0 mm)."""
+    and the arm tracks (with v1's settings a6 left its speed limit within the first second)."""
     m = _short_run_converges("kr5-s1@v2", 0.3, "mm-filter-nominal-rhc", replans=3)
     assert m["max_error"] < 0.004, m
 
@@ -264,8 +269,7 @@ def test_v2_two_model_rhc_converges_and_tracks_s1():
 def test_v3_settings_weigh_joint_speeds_and_use_mcp_above_the_gain():
     """kr5 v3: h = (p_ee − p_ref, q̇) with Q_v on q̇ for every controller model and the true plant's
     cost, robust RHC by MCP with γ = 5 (the default 0.05 is below the gain, where MCP refuses)."""
-    from clients.sim.kr5_scenarios import KR5_QV, KR5_WRIST_R
-    from clients.sim.runner import controller_problem
+    from clients.sim.context import controller_problem
     from clients.sim.sweeps import SweepSettings, point_scenario
 
     for i in (1, 2, 3):
@@ -290,6 +294,6 @@ def test_v3_settings_weigh_joint_speeds_and_use_mcp_above_the_gain():
 
 def test_v3_robust_rhc_by_mcp_tracks_s2():
     """Online robust RHC (MCP, θ at ±0.2 of the mass scale, γ = 5) against S2's varying mass
-    matrix: every replan converges and the arm tracks (these 0.3 s measured max 0.92 mm, RMS 0.60 mm)."""
+    matrix: every replan converges and the arm tracks."""
     m = _short_run_converges("kr5-s2", 0.3, "robust-rhc", replans=3)
     assert m["max_error"] < 0.003, m

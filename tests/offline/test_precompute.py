@@ -240,7 +240,7 @@ def test_local_pool_workers_start_with_one_blas_thread_unless_the_user_chose(use
 
 
 def _cli(args: list[str]) -> list[str]:
-    code = "import typer\nfrom offline.cli_precompute import precompute\ntyper.run(precompute)\n"
+    code = "import typer\nfrom clients.cli.precompute import precompute\ntyper.run(precompute)\n"
     return [sys.executable, "-c", code, *args]
 
 
@@ -330,7 +330,7 @@ def test_cli_resume_from_the_stored_config(tmp_path):
     from typer.testing import CliRunner
     import typer
 
-    from offline.cli_precompute import precompute
+    from clients.cli.precompute import precompute
 
     app = typer.Typer()
     app.command()(precompute)
