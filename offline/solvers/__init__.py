@@ -3,6 +3,9 @@
 * ``nominal`` — w = 0, θ nominal (:mod:`offline.solvers.nominal`);
 * ``mcp`` — the thesis's first-order (complementarity) formulation (:mod:`offline.solvers.mcp`);
 * ``exchange`` — certified open-loop minimax by scenario exchange (:mod:`offline.solvers.exchange`).
+
+Every spec also accepts ``coarse_nodes`` (coarse-to-fine start, :mod:`offline.solvers.coarse_to_fine`).
+What a built solver offers its callers: :mod:`offline.solvers.protocol`.
 """
 
 from __future__ import annotations
@@ -10,10 +13,10 @@ from __future__ import annotations
 from pydantic import ValidationError
 
 from offline.problem import SpecError
-from offline.solvers.base import SolverSpec
 from offline.solvers.exchange import Exchange
-from offline.solvers.mcp import MCP
+from offline.solvers.mcp.spec import MCP
 from offline.solvers.nominal import Nominal
+from offline.solvers.protocol import BuiltSolver, SolverSpec
 
 SOLVERS: dict[str, type[SolverSpec]] = {"nominal": Nominal, "mcp": MCP, "exchange": Exchange}
 
@@ -25,8 +28,10 @@ def make_solver(name: str, **options) -> SolverSpec:
     cls = SOLVERS[name]
     unknown = set(options) - set(cls.model_fields)
     if unknown:
+        key = sorted(unknown)[0]
+        hint = f" ({cls.option_hints[key]})" if key in cls.option_hints else ""
         raise SpecError(
-            f"{sorted(unknown)[0]}: unknown option of solver {name!r}; allowed: {', '.join(k for k in cls.model_fields if k != 'kind')}"
+            f"{key}: unknown option of solver {name!r}{hint}; allowed: {', '.join(k for k in cls.model_fields if k != 'kind')}"
         )
     try:
         return cls(**options)
@@ -36,8 +41,9 @@ def make_solver(name: str, **options) -> SolverSpec:
 
 
 def solver_from_dict(d: dict) -> SolverSpec:
+    """Solver settings from a dict with its ``kind`` (a stored config's ``solver`` entry)."""
     d = dict(d)
     return make_solver(d.pop("kind"), **d)
 
 
-__all__ = ["make_solver", "solver_from_dict", "SolverSpec", "SOLVERS", "Nominal", "MCP", "Exchange"]
+__all__ = ["make_solver", "solver_from_dict", "SolverSpec", "BuiltSolver", "SOLVERS", "Nominal", "MCP", "Exchange"]

@@ -1,5 +1,6 @@
-"""Shared machinery of the solvers: settings base, variable layout, LGL collocation of
-each model, IPOPT calls, warm starts, sensitivities and the re-simulation defect."""
+"""Numerical pieces the solvers share: variable layout, LGL collocation of each model, the
+square transcription's rows, IPOPT calls, warm starts, KKT sensitivities and the
+re-simulation defect."""
 
 from __future__ import annotations
 
@@ -8,88 +9,12 @@ from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from offline.collocation import LGL, interpolate, interpolation_matrix
 from offline.problem import Model, RobustProblem
 from offline.resim import simulate
 from offline.solution import Solution
-
-
-class SolverSpec(BaseModel):
-    """Settings common to every solver (house style 5: one docstring per field)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    max_iter: int = Field(500, ge=1, le=100000, description="IPOPT iteration cap per NLP solve.")
-    tol: float = Field(1e-8, gt=0, lt=1, description="IPOPT convergence tolerance.")
-    certify: bool = Field(
-        True,
-        description="Run the fine-grid best response after the solve and fill worst_case_cost/gap "
-        "(nominal, mcp). Exchange certifies as part of its loop and ignores this flag.",
-    )
-    certify_starts: int = Field(1, ge=0, le=20, description="Random starts of the best response besides the deterministic ones.")
-    certify_substeps: int = Field(
-        2, ge=1, le=20,
-        description="RK4 steps per piece of the certificate's 150-piece grid (nominal, mcp; exchange has "
-        "its own substeps). 1 halves the certificate's cost; on kr5 (0.5 s horizon) it moved the worst case "
-        "by 2e-7 relative.",
-    )
-    ipopt: dict[str, str | int | float] = Field(
-        default_factory=dict,
-        description="Extra IPOPT options for the solver's own NLPs, by IPOPT's names without the 'ipopt.' "
-        "prefix (e.g. {'mu_strategy': 'monotone'}); applied after the solver's defaults. The certificate "
-        "has its own: certify_ipopt.",
-    )
-    certify_ipopt: dict[str, str | int | float] = Field(
-        default_factory=dict,
-        description="Extra IPOPT options for the certificate's best responses (and exchange's), as for ipopt. "
-        "On kr5, {'mumps_scaling': 0, 'mu_strategy': 'adaptive'} halved the iterations of a best response "
-        "(45 against 87); on biped3 it took 40 against 35.",
-    )
-
-    @field_validator("ipopt", "certify_ipopt")
-    @classmethod
-    def _known_ipopt_options(cls, value: dict) -> dict:
-        return check_ipopt_options(value)
-
-    def canonical(self) -> dict:
-        d = self.model_dump(mode="json")
-        # Left out at their defaults, so configs written before they existed keep their hash.
-        for key, default in (("ipopt", {}), ("certify_ipopt", {}), ("certify_substeps", 2)):
-            if d.get(key) == default:
-                d.pop(key)
-        return d
-
-    def certificate(self) -> dict:
-        """Keyword arguments of :func:`offline.certify.best_response_for` for this spec's certificate."""
-        return {"random_starts": self.certify_starts, "substeps": self.certify_substeps, "ipopt": self.certify_ipopt}
-
-
-def check_ipopt_options(options: dict) -> dict:
-    """Reject option names or values IPOPT does not accept, naming them.
-
-    IPOPT reads its options only when it solves, and then stops with Invalid_Option and a
-    message on the console; a one-variable NLP with these options finds that out here.
-    """
-    if not options:
-        return options
-    prefixed = [k for k in options if k.startswith("ipopt.")]
-    if prefixed:
-        raise ValueError(f"give IPOPT option names without the 'ipopt.' prefix, got {prefixed}")
-    x = ca.SX.sym("x")
-    opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
-            **{f"ipopt.{k}": v for k, v in options.items()}}
-    try:
-        probe = ca.nlpsol("ipopt_option_check", "ipopt", {"x": x, "f": x**2}, opts)
-        probe(x0=1.0)
-        status = probe.stats().get("return_status")
-    except RuntimeError as exc:
-        raise ValueError(f"IPOPT rejected the options {options}: {str(exc).splitlines()[-1]}") from None
-    if status == "Invalid_Option":
-        raise ValueError(f"IPOPT rejected one of the options {options} (an unknown name, or a value out of "
-                         "its range); IPOPT's option list: https://coin-or.github.io/Ipopt/OPTIONS.html")
-    return options
+from offline.solvers.protocol import SolverSpec
 
 
 class Layout:
@@ -238,10 +163,10 @@ def ipopt_options(spec: SolverSpec, extra: dict | None = None) -> dict:
         "ipopt.tol": spec.tol,
         "ipopt.acceptable_tol": max(spec.tol * 100, 1e-6),
         "ipopt.acceptable_iter": 5,
-        # QAMD ordering: 35% less CPU than MUMPS's default on the exchange NLP (N = 50).
+        # QAMD ordering: cheaper than MUMPS's default on the dense LGL blocks.
         "ipopt.mumps_pivot_order": 6,
-        # IPOPT relaxes every bound by 1e-8·max(1, |bound|) while it iterates (5e-6 N·m on
-        # biped3's ±500); the returned point is put back inside the bounds the user gave.
+        # IPOPT relaxes every bound by 1e-8·max(1, |bound|) while it iterates; the returned
+        # point is put back inside the bounds the user gave.
         "ipopt.honor_original_bounds": "yes",
     }
     opts.update(extra or {})
@@ -265,9 +190,9 @@ class KKTSensitivity:
 
     At a solution with multipliers (λ_g, λ_x), constraints with lbg = ubg or a multiplier
     above ``active_tol`` are held active and variables on an active bound are held fixed;
-    then [H Aᵀ; A 0] [dx; dλ] = −[∂²L/∂x∂p; ∂g_A/∂p] (Fiacco's theorem). CasADi's own
-    ``nlpsol`` sensitivity factory returned zeros on a test problem here, so we form the
-    system ourselves; tests check it against finite differences of re-solves.
+    then [H Aᵀ; A 0] [dx; dλ] = −[∂²L/∂x∂p; ∂g_A/∂p] (Fiacco's theorem). The system is formed
+    explicitly so that the active set is the one chosen here; tests check it against
+    finite differences of re-solves.
     """
 
     def __init__(self, nlp: dict, active_tol: float = 1e-7) -> None:

@@ -26,25 +26,15 @@ What the two numbers mean:
 The control is the LGL polynomial through its node values, bounded at the nodes and at
 every stage time of the fine grid (the certificate saturates it in between).
 
-Where the time goes on biped3 (N = 15, measured on the shared 2-core machine, see
-``extras["timing"]``): with the unexpanded MX piece on the 150-piece grid, the exact
-Hessian of the Lagrangian took 65 % of the epigraph NLP's CPU and its Jacobian 25 %,
-MUMPS little. Expanding the piece to SX and compiling it (``jit``, gcc -O0) cuts the
-Hessian 4–10× but costs compile time once per process (about 30 s for the best
-response and 45 s for each of the first two epigraph NLPs on the loaded machine; -O1
-took 130 s for one Hessian); IPOPT's limited-memory Hessian did not converge the first
-epigraph NLP in 500 iterations. With 12 scenarios the epigraph NLP's CPU went mostly to
-IPOPT itself (25 of 31 s; functions 5.5 s). A coarse scenario grid did not reach the
-default gap: from x0 = (0.05, −0.05, 0.05, 0.3, −0.3, 0.2), 50 × 2 pieces stopped at the
-12-round cap with gap 2.5e-3, of which 1.6e-3 (absolute, J ≈ 0.806) is the RK4 difference
-between the grids; 30 × 2 pieces left a difference of 1.1e-2. Hence the defaults: the
-fine grid and no compilation; both are options.
+By default the scenario grid is the fine grid and nothing is compiled; a coarser scenario
+grid, SX or MX graphs and compiled piece functions are options (the trade-offs are in
+docs/solvers.md).
 """
 
 from __future__ import annotations
 
 import time
-from typing import Literal
+from typing import ClassVar, Literal
 
 import casadi as ca
 import numpy as np
@@ -56,11 +46,15 @@ from offline.collocation import interpolate
 from offline.problem import RobustProblem
 from offline.resim import simulate
 from offline.solution import Solution, relative_gap
-from offline.solvers.base import Layout, SolverSpec, ipopt_options, run_ipopt, succeeded
+from offline.solvers.base import Layout, ipopt_options, run_ipopt, succeeded
+from offline.solvers.protocol import SolverSpec
 
 
 class Exchange(SolverSpec):
     """Scenario-exchange minimax solver with a fine-grid certificate."""
+
+    option_hints: ClassVar[dict[str, str]] = {
+        "certify_substeps": "exchange certifies on its own grid; set substeps instead"}
 
     kind: Literal["exchange"] = "exchange"
     gap_tol: float = Field(1e-3, gt=0, lt=1, description="Stop when (best response − bound)/|best response| ≤ gap_tol.")
@@ -82,8 +76,8 @@ class Exchange(SolverSpec):
     jit: bool = Field(
         False,
         description="Compile the piece functions and their derivatives to C with gcc -O0 (needs graph 'mx'): "
-        "on biped3 4-10x faster Hessians after tens of seconds of compiling once per process; on kr5 the "
-        "compiled Hessian (50 MB of C, 3 min to compile) ran slower than CasADi's SX virtual machine.",
+        "faster Hessians for mid-sized models after a compile once per process; for large models the "
+        "compile is long and the compiled code need not beat CasADi's SX virtual machine.",
     )
     hessian: Literal["exact", "limited-memory"] = Field(
         "exact", description="Hessian of the epigraph NLP: exact second derivatives or IPOPT's L-BFGS."
@@ -102,14 +96,11 @@ class Exchange(SolverSpec):
             raise ValueError(f"scenario_intervals: must divide intervals ({fine}), got {v}")
         return v
 
-    @field_validator("certify_substeps")
-    @classmethod
-    def _own_substeps(cls, v: int) -> int:
-        if v != 2:
-            raise ValueError("certify_substeps: exchange certifies on its own grid; set substeps instead")
-        return v
+    def certificate(self) -> dict:
+        # the rounds' best responses and the certificate run on the exchange's own fine grid
+        return {**super().certificate(), "substeps": self.substeps}
 
-    def build(self, problem: RobustProblem) -> "ExchangeSolver":
+    def _build(self, problem: RobustProblem) -> "ExchangeSolver":
         return ExchangeSolver(self, problem)
 
 
@@ -125,8 +116,7 @@ class ExchangeSolver:
         if spec.jit and self.graph == "sx":
             raise ValueError("jit: compiled piece functions need graph='mx' (an SX graph inlines every piece)")
         self.jit = bool(spec.jit)
-        # its own grid: substeps replaces certify_substeps, which the spec keeps at its default
-        self.br = best_response_for(problem, **{**spec.certificate(), "substeps": spec.substeps},
+        self.br = best_response_for(problem, **spec.certificate(),
                                     intervals=spec.intervals, graph=self.graph, jit=self.jit)
         self.grid = self.br.grid
         # Scenario grid of the epigraph NLP: the fine grid itself, or coarse pieces that are
@@ -155,7 +145,7 @@ class ExchangeSolver:
         pr, g_ = self.problem, self.sgrid
         M, N, m = g_.intervals, len(self.t), pr.nu
         # The running cost is carried as shooting states C so that no constraint row
-        # touches every piece (a dense row made CasADi's SX derivative set-up ten times slower).
+        # touches every piece (a dense row makes the SX derivative set-up much slower).
         X = Layout("x", self._sym)
         u_lo, u_hi = pr.bounds("u")
         U = X.add("U", m, N, u_lo, u_hi)

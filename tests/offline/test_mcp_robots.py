@@ -11,7 +11,7 @@ import pytest
 from offline.certify import Scenario, best_response_for
 from offline.problem import SpecError
 from offline.solvers import make_solver
-from offline.solvers.mcp import theta_vertices
+from offline.solvers.mcp.transcription import theta_vertices
 from offline.systems import get_system
 
 STATES = [np.array([-0.8, 0.5]), np.array([1.0, 1.0])]
@@ -75,8 +75,8 @@ def test_saddle_check_flags_a_claim_below_the_calm_adversary(toy, solves):
     solver = make_solver("mcp", certify=False).build(toy)
     x, x0 = sol.extras["x_opt"], sol.x0
     calm = sol.extras["saddle_check"]["calm_cost"]
-    assert solver._saddle_check(x, x0, sol.cost, sol.u.T)["ok"]
-    bad = solver._saddle_check(x, x0, calm - 0.01, sol.u.T)
+    assert solver.saddle_check(x, x0, sol.cost, sol.u.T)["ok"]
+    bad = solver.saddle_check(x, x0, calm - 0.01, sol.u.T)
     assert not bad["ok"] and "calm adversary" in bad["reasons"][0]
 
 

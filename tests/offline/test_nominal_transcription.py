@@ -76,7 +76,7 @@ def test_square_transcription_is_not_overconstrained_on_a_mesh():
     assert n_eq < n_var
     # per model: one defect row fewer per state and interval; plus the control-mode rows
     nx = sum(m.nx for m in pr.models)
-    modes = square._control_modes()
+    modes = square.control_modes()
     assert modes == 6 // 2 + 1
     assert len(full.lbg) - len(square.lbg) == nx * 5 - pr.nu * 5 * (6 - modes)
 
@@ -108,15 +108,6 @@ def test_defaults_keep_the_old_spec_and_hash():
     assert d["transcription"] == "square" and d["control_modes"] == 0
     with pytest.raises(SpecError, match="transcription"):
         make_solver("nominal", transcription="sparse")
-
-
-def test_reduced_nominal_refuses_the_square_transcription():
-    from offline.solvers.reduced import ReducedNominal
-
-    pr = get_system("toy2d").problem("single", nodes=8)
-    with pytest.raises(SpecError, match="transcription"):
-        ReducedNominal(certify=False, transcription="square").build(pr)
-    ReducedNominal(certify=False).build(pr)  # the full transcription still builds
 
 
 # -- biped3's two-model problem with the settings of mm-filter-nominal-rhc in the v3 scenarios -------

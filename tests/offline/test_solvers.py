@@ -255,3 +255,21 @@ def test_exchange_graph_kinds_agree():
     assert a.status == b.status == "certified"
     assert abs(a.worst_case_cost - b.worst_case_cost) < 1e-6
     assert np.max(np.abs(a.u - b.u)) < 1e-4
+
+
+def test_coarse_to_fine_seeds_the_fine_solve():
+    # through the registry: the option reaches every solver spec (rtlib solve -o coarse_nodes=8)
+    pr = get_system("toy2d").problem("single", nodes=30)
+    built = make_solver("nominal", certify=False, coarse_nodes=8).build(pr)
+    sol = built.solve([1.0, 1.0])
+    direct = make_solver("nominal", certify=False).build(pr).solve([1.0, 1.0])
+    assert sol.success and sol.extras["coarse"]["used"] and sol.extras["coarse"]["nodes"] == 8
+    assert abs(sol.cost - direct.cost) < 1e-6
+    assert sol.iterations <= direct.iterations
+    assert built.name == "nominal" and built.spec.coarse_nodes == 8
+    assert make_solver("nominal", coarse_nodes=8).canonical()["coarse_nodes"] == 8
+    assert "coarse_nodes" not in make_solver("nominal").canonical()
+    with pytest.raises(SpecError, match="coarse_nodes"):
+        make_solver("nominal", coarse_nodes=30).build(pr)
+    with pytest.raises(SpecError, match="coarse_nodes"):
+        make_solver("nominal", coarse_nodes=2)

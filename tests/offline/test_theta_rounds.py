@@ -103,7 +103,7 @@ def _toy_two_groups():
 
 
 def test_signal_scenarios_come_last_so_earlier_scenarios_keep_their_blocks():
-    from offline.solvers.mcp import MCPSolver
+    from offline.solvers.mcp.solver import MCPSolver
 
     pr = _toy_two_groups()
     spec = make_solver("mcp", theta_rounds=2)
@@ -122,12 +122,12 @@ def test_rounds_keep_one_sibling_solver_alive():
     import weakref
 
     solver = make_solver("mcp", certify=False).build(_toy_two_groups())
-    first = weakref.ref(solver._sibling(1))
-    assert solver._sibling(1) is first()  # reused while it is the last one built
-    second = solver._sibling(2)
+    first = weakref.ref(solver.siblings.get(1))
+    assert solver.siblings.get(1) is first()  # reused while it is the last one built
+    second = solver.siblings.get(2)
     gc.collect()
-    assert first() is None and list(solver._siblings.values()) == [second]
-    assert solver._sibling(0) is solver
+    assert first() is None and solver.siblings.alive() == [second]
+    assert solver.siblings.get(0) is solver
 
 
 def test_a_new_signal_scenario_starts_from_the_best_response_and_its_groups_costliest_multipliers():
@@ -137,13 +137,12 @@ def test_a_new_signal_scenario_starts_from_the_best_response_and_its_groups_cost
     warm = solver.solve(x0)
     assert warm.success, warm.message
     raw, costs = warm.extras["raw"], list(warm.extras["scenario_costs"].values())
-    sib = solver._sibling(1)
+    sib = solver.siblings.get(1)
     n, n1 = sib.col.n, sib.col.n - 1
     rng = np.random.default_rng(1)
     hint = {"signal": 0, "w": rng.uniform(-1, 1, (pr.nw, n1)),
             "states": {a: rng.uniform(-1, 1, (m.nx, n)) for a, m in enumerate(pr.models)}}
-    sib._signal_hint = hint
-    g = sib._guess(warm, x0 + 0.1)
+    g = sib.guess(warm, x0 + 0.1, hint=hint)
     fade = 1.0 - sib.col.t / sib.col.t[-1]
     signals = [k for k, sc in enumerate(sib.scenarios) if sc.signal]
     assert len(signals) == 2

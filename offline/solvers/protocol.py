@@ -1,0 +1,166 @@
+"""What callers of a solver rely on: settings (``SolverSpec``) and a built solver (``BuiltSolver``).
+
+A spec is an immutable, JSON-serialisable pydantic model; ``spec.build(problem)`` checks it
+against the problem once and returns a built solver, which is reused for many initial
+states (precompute's workers, the receding-horizon controllers, ``rtlib solve``)::
+
+    built = make_solver("mcp", eps=1e-6).build(problem)
+    sol = built.solve(x0, warm_start=neighbour)   # -> offline.solution.Solution
+
+Each spec class declares only the options its solver accepts; ``make_solver`` rejects any
+other with the list of allowed ones.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, ClassVar, Protocol, runtime_checkable
+
+import casadi as ca
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+if TYPE_CHECKING:
+    from offline.problem import RobustProblem
+    from offline.solution import Solution
+
+
+@runtime_checkable
+class BuiltSolver(Protocol):
+    """A solver built for one problem.
+
+    ``solve(x0, warm_start=None, sensitivity=False)`` returns a :class:`Solution` whatever
+    happens: a failed solve has ``status="failed"`` and the reason in ``message``.
+    ``warm_start`` is any solution of the same system (a library neighbour, the previous
+    receding-horizon plan, a coarser solve); the solver interpolates it onto its own nodes.
+    ``sensitivity=True`` also fills ``Solution.sensitivity`` (∂u/∂x₀ at the nodes).
+    """
+
+    name: str
+    spec: "SolverSpec"
+    problem: "RobustProblem"
+
+    def solve(self, x0, warm_start: "Solution | None" = None, sensitivity: bool = False) -> "Solution": ...
+
+
+@dataclass(frozen=True)
+class LateOptions:
+    """Options left out of :meth:`SolverSpec.canonical` while ``when`` (default: the
+    options themselves) are all at their defaults."""
+
+    options: tuple[str, ...]
+    when: tuple[str, ...] = ()
+
+
+class SolverSpec(BaseModel):
+    """Settings every solver accepts; subclasses add their own and implement ``_build``."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    #: Options that came after libraries were first stored: left out of the canonical
+    #: config at their defaults, so an unchanged library keeps its config text. Each class
+    #: lists its own; :meth:`canonical` collects them along the class hierarchy.
+    late_options: ClassVar[tuple[LateOptions, ...]] = (
+        LateOptions(("ipopt",)), LateOptions(("certify_ipopt",)),
+        LateOptions(("coarse_nodes", "coarse_intervals")),
+    )
+    #: Hints for options a solver does not accept although others do (make_solver's error).
+    option_hints: ClassVar[dict[str, str]] = {}
+
+    max_iter: int = Field(500, ge=1, le=100000, description="IPOPT iteration cap per NLP solve.")
+    tol: float = Field(1e-8, gt=0, lt=1, description="IPOPT convergence tolerance.")
+    certify: bool = Field(
+        True,
+        description="Run the fine-grid best response after the solve and fill worst_case_cost/gap "
+        "(nominal, mcp). Exchange's rounds end with that best response, so it certifies either way.",
+    )
+    certify_starts: int = Field(1, ge=0, le=20, description="Random starts of the best response besides the deterministic ones.")
+    ipopt: dict[str, str | int | float] = Field(
+        default_factory=dict,
+        description="Extra IPOPT options for the solver's own NLPs, by IPOPT's names without the 'ipopt.' "
+        "prefix (e.g. {'mu_strategy': 'monotone'}); applied after the solver's defaults. The certificate "
+        "has its own: certify_ipopt.",
+    )
+    certify_ipopt: dict[str, str | int | float] = Field(
+        default_factory=dict,
+        description="Extra IPOPT options for the best responses of the certificate (and of exchange's rounds), "
+        "as for ipopt.",
+    )
+    coarse_nodes: int = Field(
+        0, ge=0, le=200,
+        description="Coarse-to-fine start (thesis §6.5): first solve the problem with this many LGL nodes per "
+        "interval, without the certificate, and start the solve from that solution interpolated (a caller's "
+        "warm start then seeds the coarse solve). 0: off; otherwise at least 3, with fewer node values than the "
+        "problem's mesh.",
+    )
+    coarse_intervals: int = Field(0, ge=0, le=200, description="Mesh intervals of the coarse solve; 0: the problem's.")
+
+    @field_validator("ipopt", "certify_ipopt")
+    @classmethod
+    def _known_ipopt_options(cls, value: dict) -> dict:
+        return check_ipopt_options(value)
+
+    @field_validator("coarse_nodes")
+    @classmethod
+    def _coarse_nodes_range(cls, value: int) -> int:
+        if value and value < 3:
+            raise ValueError(f"coarse_nodes: 0 (off) or 3..200, got {value}")
+        return value
+
+    # -- the protocol ---------------------------------------------------------------------
+    def build(self, problem: "RobustProblem") -> BuiltSolver:
+        """Check these settings against ``problem`` and build the solver (once, then reuse it)."""
+        if self.coarse_nodes:
+            from offline.solvers.coarse_to_fine import CoarseToFineSolver
+
+            return CoarseToFineSolver(self, problem)
+        return self._build(problem)
+
+    def _build(self, problem: "RobustProblem") -> BuiltSolver:
+        raise NotImplementedError(f"{type(self).__name__} does not build a solver")
+
+    def canonical(self) -> dict:
+        """The options as JSON values (``model_dump(mode="json")``) without the
+        :attr:`late_options` that are at their defaults."""
+        d = self.model_dump(mode="json")
+        defaults = {k: f.get_default(call_default_factory=True) for k, f in type(self).model_fields.items()}
+        for cls in type(self).__mro__:
+            for late in cls.__dict__.get("late_options", ()):
+                if all(getattr(self, k) == defaults[k] for k in late.when or late.options):
+                    for k in late.options:
+                        d.pop(k, None)
+        return d
+
+    def certificate(self) -> dict:
+        """Keyword arguments of :func:`offline.certify.best_response_for` for this spec's certificate."""
+        return {"random_starts": self.certify_starts, "ipopt": self.certify_ipopt}
+
+    def without_certificate(self) -> "SolverSpec":
+        """These settings for a solve whose result is only a starting point (the coarse
+        solve of coarse-to-fine): no separate certificate, no coarse-to-fine of its own."""
+        return self.model_copy(update={"certify": False, "coarse_nodes": 0, "coarse_intervals": 0})
+
+
+def check_ipopt_options(options: dict) -> dict:
+    """Reject option names or values IPOPT does not accept, naming them.
+
+    IPOPT reads its options only when it solves, and then stops with Invalid_Option and a
+    message on the console; a one-variable NLP with these options finds that out here.
+    """
+    if not options:
+        return options
+    prefixed = [k for k in options if k.startswith("ipopt.")]
+    if prefixed:
+        raise ValueError(f"give IPOPT option names without the 'ipopt.' prefix, got {prefixed}")
+    x = ca.SX.sym("x")
+    opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
+            **{f"ipopt.{k}": v for k, v in options.items()}}
+    try:
+        probe = ca.nlpsol("ipopt_option_check", "ipopt", {"x": x, "f": x**2}, opts)
+        probe(x0=1.0)
+        status = probe.stats().get("return_status")
+    except RuntimeError as exc:
+        raise ValueError(f"IPOPT rejected the options {options}: {str(exc).splitlines()[-1]}") from None
+    if status == "Invalid_Option":
+        raise ValueError(f"IPOPT rejected one of the options {options} (an unknown name, or a value out of "
+                         "its range); IPOPT's option list: https://coin-or.github.io/Ipopt/OPTIONS.html")
+    return options
