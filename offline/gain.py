@@ -68,7 +68,7 @@ def lti_gain(A, B, C, horizon: float, steps: int = 200, P_half=None) -> float:
 
 def _jacobians(model: Model, nw: int, ntheta: int) -> ca.Function:
     # MX: the Jacobians become calls of f's own derivative functions (inlining a robot's
-    # dynamics into SX and differentiating it took 5–7 s on biped3 and kr5)
+    # dynamics into SX and differentiating it is slow)
     x, u = ca.MX.sym("x", model.nx), ca.MX.sym("u", model.f.size1_in(1))
     w, th = ca.MX.sym("w", nw), ca.MX.sym("theta", ntheta)
     t = ca.MX.sym("t")

@@ -1,4 +1,5 @@
-"""The typed result of every solver (house style 6: never swallow a failure)."""
+"""The typed result of every solver: a failed solve is a Solution with status ``failed`` and
+the solver's message, never an exception or a dropped result."""
 
 from __future__ import annotations
 

@@ -17,7 +17,7 @@ OPTS = dict(nodes=15, gap_tol=1e-2, jit=False, max_rounds=8)
 
 
 # Measured (2026-12-16, load ~2): 8 rounds, certified at gap 3.6e-4 in 119 s — still twice
-# what a suite test may take, so it runs only when asked for (issue 3, item 5).
+# what a suite test may take, so it runs only when asked for.
 needs_opt_in = pytest.mark.skipif(os.environ.get("RTLIB_ROBOT_EXCHANGE") != "1",
                                   reason="biped3 exchange solve too slow for the suite; set RTLIB_ROBOT_EXCHANGE=1")
 

@@ -64,8 +64,9 @@ def test_mcp_default_gamma_passes_the_gain_check():
 
 
 def test_mcp_defaults_keep_the_old_config_text():
-    """theta_rounds/gap_tol (3rd session) and gain_check (4th) are left out of the library
-    config at their defaults, as the nominal solver does with its transcription fields."""
+    """theta_rounds/gap_tol and gain_check came after MCP libraries were stored: they are
+    left out of the library config at their defaults (SolverSpec.late_options), as the
+    nominal solver's transcription fields are."""
     base = make_solver("mcp").canonical()
     assert base == {"max_iter": 500, "tol": 1e-8, "certify": True, "certify_starts": 1, "bound_checks": 0,
                     "kind": "mcp", "eps": 1e-6, "theta_mode": "vertices", "control_modes": 0, "saddle_tol": 1e-6}

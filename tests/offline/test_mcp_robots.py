@@ -1,8 +1,8 @@
 """MCP (thesis §4.3) must return a saddle point or say that it has not.
 
-Regressions of issue 3: on toy2d from (−0.8, 0.5) the first session's MCP claimed a
-negative cost (−0.44) against a certified worst case of 0.63, because the collocation it
-used over-determined the states (the disturbance had to satisfy extra conditions, so
+Regressions: on toy2d from (−0.8, 0.5) an earlier MCP claimed a negative cost (−0.44)
+against a certified worst case of 0.63, because the collocation it used over-determined
+the states (the disturbance had to satisfy extra conditions, so
 w = 0 was infeasible in the inner problem)."""
 
 import numpy as np
@@ -43,8 +43,8 @@ def test_toy2d_claim_is_a_saddle_point_close_to_its_certificate(toy, solves, k):
     M = br.grid.intervals
     calm = br.evaluate(x0, br.controls(sol.t, sol.u), Scenario(np.zeros((M, 1)), np.zeros((M, 1))))[0]
     assert sol.cost > 0 and sol.cost >= calm - 1e-3 * calm, (sol.cost, calm)
-    # Claimed and certified worst case agree up to the discretisation (measured: within 0.7%
-    # at N = 20–30; the first session's MCP was 18% below at (1, 1) and negative at (−0.8, 0.5)).
+    # Claimed and certified worst case agree up to the discretisation (the over-determined
+    # transcription was far below at (1, 1) and negative at (−0.8, 0.5)).
     assert abs(sol.gap) < 0.02, (sol.cost, sol.worst_case_cost)
     # The robust control is really more robust than the nominal one.
     assert sol.worst_case_cost < nom.worst_case_cost

@@ -273,3 +273,17 @@ def test_coarse_to_fine_seeds_the_fine_solve():
         make_solver("nominal", coarse_nodes=30).build(pr)
     with pytest.raises(SpecError, match="coarse_nodes"):
         make_solver("nominal", coarse_nodes=2)
+
+
+def test_each_spec_accepts_only_its_own_options():
+    # exchange certifies on its own grid: certify_substeps is not one of its options
+    with pytest.raises(SpecError) as err:
+        make_solver("exchange", certify_substeps=1)
+    allowed = str(err.value).split("allowed: ")[1].split(", ")
+    assert "certify_substeps" not in allowed and "bound_checks" not in allowed
+    assert {"substeps", "certify", "certify_starts", "certify_ipopt", "coarse_nodes"} <= set(allowed)
+    with pytest.raises(SpecError, match="theta_rounds: unknown option of solver 'nominal'; allowed: .*certify_substeps"):
+        make_solver("nominal", theta_rounds=1)
+    assert make_solver("exchange", substeps=1).certificate()["substeps"] == 1
+    assert make_solver("mcp", certify_substeps=3).certificate()["substeps"] == 3
+    assert make_solver("mcp", theta_rounds=2).without_certificate().theta_rounds == 0

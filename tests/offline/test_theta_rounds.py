@@ -3,7 +3,7 @@ rounds (the certificate's worst θ(t) becomes a fixed scenario of the next solve
 
 On biped3 the vertex-only MCP control was certified against constant θ (0.356 against
 a claim of 0.355) but one torso-mass switch after 0.1 s raised its worst case to 1.9,
-about the nominal control's 2.03 (issue 3)."""
+about the nominal control's 2.03."""
 
 import os
 
