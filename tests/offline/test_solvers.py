@@ -8,7 +8,7 @@ from scipy.optimize import minimize
 from offline.certify import Scenario, best_response_for
 from offline.collocation import interpolate
 from offline.problem import SpecError
-from offline.solvers import make_solver
+from offline.solvers import BuiltSolver, make_solver
 from offline.systems import get_system
 
 X0 = np.array([1.0, 1.0])
@@ -266,7 +266,7 @@ def test_coarse_to_fine_seeds_the_fine_solve():
     assert sol.success and sol.extras["coarse"]["used"] and sol.extras["coarse"]["nodes"] == 8
     assert abs(sol.cost - direct.cost) < 1e-6
     assert sol.iterations <= direct.iterations
-    assert built.name == "nominal" and built.spec.coarse_nodes == 8
+    assert built.name == "nominal" and built.spec.coarse_nodes == 8 and isinstance(built, BuiltSolver)
     assert make_solver("nominal", coarse_nodes=8).canonical()["coarse_nodes"] == 8
     assert "coarse_nodes" not in make_solver("nominal").canonical()
     with pytest.raises(SpecError, match="coarse_nodes"):
