@@ -35,8 +35,9 @@ class Solution:
     gap:
         Relative certification gap (worst_case_cost − cost) / max(|worst_case_cost|, 1e-6).
     status:
-        ``optimal`` (solver converged, not a certificate), ``certified`` (exchange gap
-        ≤ tol), ``not_certified`` (exchange stopped at its round cap) or ``failed``.
+        ``optimal`` (solver converged, not a certificate), ``certified`` (gap ≤ the
+        solver's gap_tol after exchange or MCP θ(t) rounds), ``not_certified`` (those
+        rounds stopped above it) or ``failed``.
     sensitivity:
         Optional ∂u(tᵢ)/∂x₀ at the nodes, shape (N, m, n_nominal).
     defect:
