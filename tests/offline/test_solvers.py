@@ -8,7 +8,7 @@ from scipy.optimize import minimize
 from offline.certify import Scenario, best_response_for
 from library_db.trajectory import interpolate
 from offline.problem import SpecError
-from offline.solvers import make_solver
+from offline.solvers import BuiltSolver, make_solver
 from offline.systems import get_system
 
 X0 = np.array([1.0, 1.0])
@@ -255,3 +255,35 @@ def test_exchange_graph_kinds_agree():
     assert a.status == b.status == "certified"
     assert abs(a.worst_case_cost - b.worst_case_cost) < 1e-6
     assert np.max(np.abs(a.u - b.u)) < 1e-4
+
+
+def test_coarse_to_fine_seeds_the_fine_solve():
+    # through the registry: the option reaches every solver spec (rtlib solve -o coarse_nodes=8)
+    pr = get_system("toy2d").problem("single", nodes=30)
+    built = make_solver("nominal", certify=False, coarse_nodes=8).build(pr)
+    sol = built.solve([1.0, 1.0])
+    direct = make_solver("nominal", certify=False).build(pr).solve([1.0, 1.0])
+    assert sol.success and sol.extras["coarse"]["used"] and sol.extras["coarse"]["nodes"] == 8
+    assert abs(sol.cost - direct.cost) < 1e-6
+    assert sol.iterations <= direct.iterations
+    assert built.name == "nominal" and built.spec.coarse_nodes == 8 and isinstance(built, BuiltSolver)
+    assert make_solver("nominal", coarse_nodes=8).canonical()["coarse_nodes"] == 8
+    assert "coarse_nodes" not in make_solver("nominal").canonical()
+    with pytest.raises(SpecError, match="coarse_nodes"):
+        make_solver("nominal", coarse_nodes=30).build(pr)
+    with pytest.raises(SpecError, match="coarse_nodes"):
+        make_solver("nominal", coarse_nodes=2)
+
+
+def test_each_spec_accepts_only_its_own_options():
+    # exchange certifies on its own grid: certify_substeps is not one of its options
+    with pytest.raises(SpecError) as err:
+        make_solver("exchange", certify_substeps=1)
+    allowed = str(err.value).split("allowed: ")[1].split(", ")
+    assert "certify_substeps" not in allowed and "bound_checks" not in allowed
+    assert {"substeps", "certify", "certify_starts", "certify_ipopt", "coarse_nodes"} <= set(allowed)
+    with pytest.raises(SpecError, match="theta_rounds: unknown option of solver 'nominal'; allowed: .*certify_substeps"):
+        make_solver("nominal", theta_rounds=1)
+    assert make_solver("exchange", substeps=1).certificate()["substeps"] == 1
+    assert make_solver("mcp", certify_substeps=3).certificate()["substeps"] == 3
+    assert make_solver("mcp", theta_rounds=2).without_certificate().theta_rounds == 0
