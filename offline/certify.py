@@ -70,7 +70,7 @@ class BestResponse:
         ``None``: the problem's ``theta_pieces``, where 0 means one value per grid piece.
     ipopt:
         Extra IPOPT options by IPOPT's names (no 'ipopt.' prefix), applied after the defaults
-        (checked by :func:`offline.solvers.base.check_ipopt_options` where a spec carries them).
+        (checked by :func:`offline.solvers.protocol.check_ipopt_options` where a spec carries them).
     """
 
     def __init__(self, problem: RobustProblem, *, intervals: int = 150, substeps: int = 2,
@@ -258,7 +258,7 @@ def best_response_for(problem: RobustProblem, *, intervals: int = 150, substeps:
 
 def certify(problem: RobustProblem, solution: Solution, **settings) -> tuple[float, float]:
     """Fill ``solution.worst_case_cost`` and ``solution.gap``; return both. ``settings``:
-    those of :func:`best_response_for` (a solver spec's :meth:`~offline.solvers.base.SolverSpec.certificate`)."""
+    those of :func:`best_response_for` (a solver spec's :meth:`~offline.solvers.protocol.SolverSpec.certificate`)."""
     if solution.status == "failed":
         return float("nan"), float("nan")
     br = best_response_for(problem, **settings)

@@ -1,8 +1,9 @@
 """The package layers point one way and no module imports itself through others.
 
 Order, bottom to top: ``library_db`` ← ``offline`` ← ``clients`` and ``library_db`` ←
-``server`` ← ``clients``. Every import counts, at module level or inside a function, so a
-lazy import cannot hide an arrow against the order or a cycle.
+``server`` ← ``clients``. Every import that can run counts, at module level or inside a
+function, so a lazy import cannot hide an arrow against the order or a cycle; imports
+under ``if TYPE_CHECKING:`` never run and name types for annotations only.
 """
 
 from __future__ import annotations
@@ -46,13 +47,29 @@ def _resolve(name: str, modules: dict[str, Path]) -> str | None:
     return None
 
 
+def _type_checking_imports(tree: ast.AST) -> set[int]:
+    """ids of the import nodes inside ``if TYPE_CHECKING:`` blocks."""
+    skip = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If):
+            test = node.test
+            name = test.id if isinstance(test, ast.Name) else test.attr if isinstance(test, ast.Attribute) else None
+            if name == "TYPE_CHECKING":
+                skip.update(id(n) for stmt in node.body for n in ast.walk(stmt))
+    return skip
+
+
 def import_graph(root: Path) -> dict[str, set[str]]:
     """Edges module → imported project module, from every import statement of each file."""
     modules = module_files(root)
     graph: dict[str, set[str]] = {m: set() for m in modules}
     for mod, path in modules.items():
         is_pkg = path.name == "__init__.py"
-        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        tree = ast.parse(path.read_text(), filename=str(path))
+        skip = _type_checking_imports(tree)
+        for node in ast.walk(tree):
+            if id(node) in skip:
+                continue
             targets: list[str] = []
             if isinstance(node, ast.Import):
                 targets = [a.name for a in node.names]
@@ -158,6 +175,16 @@ def _plant(tmp_path: Path, files: dict[str, str]) -> Path:
 )
 def test_a_planted_back_arrow_is_found(tmp_path, files, arrow):
     assert layer_violations(import_graph(_plant(tmp_path, files))) == [arrow]
+
+
+def test_type_checking_imports_are_not_edges(tmp_path):
+    root = _plant(tmp_path, {
+        "offline/spec.py": "def build():\n    from offline.solver import Solver\n",
+        "offline/solver.py": "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from offline.spec import Spec\n",
+    })
+    assert import_graph(root)["offline.solver"] == set() and cycles(import_graph(root)) == []
+    (root / "offline/solver.py").write_text("from offline.spec import Spec\n")
+    assert cycles(import_graph(root)) == [["offline.solver", "offline.spec"]]
 
 
 def test_a_planted_cycle_is_found(tmp_path):

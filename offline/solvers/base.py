@@ -246,7 +246,7 @@ def warm_guess(problem: RobustProblem, warm: Solution | None, t: np.ndarray, x0:
 
 def resimulate_defect(problem: RobustProblem, sol: Solution) -> float:
     """Max over models and nodes of |x_collocated − x_resimulated| under the solution's
-    own (u, w, θ) interpolants (u clipped to its bounds), by :func:`offline.resim.simulate`."""
+    own (u, w, θ) interpolants (u clipped to its bounds), by :func:`offline.simulate.simulate`."""
     u_lo, u_hi = problem.bounds("u")
     sig_u = lambda tt: np.clip(interpolate(sol.t, sol.u, tt), u_lo, u_hi)  # noqa: E731
     sig_w = lambda tt: interpolate(sol.t, sol.w, tt)  # noqa: E731

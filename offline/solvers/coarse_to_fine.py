@@ -21,10 +21,13 @@ chain is neighbour → coarse → fine.
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING
 
 from offline.problem import RobustProblem, SpecError
 from offline.solution import Solution
-from offline.solvers.protocol import SolverSpec
+
+if TYPE_CHECKING:  # the spec builds this solver, so only annotations name it here
+    from offline.solvers.protocol import SolverSpec
 
 
 class CoarseToFineSolver:

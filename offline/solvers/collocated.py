@@ -4,7 +4,6 @@ mesh (thesis §4.3, eq. 4.29–4.32), one NLP per built solver, solved by IPOPT.
 from __future__ import annotations
 
 import re
-from typing import ClassVar
 
 import casadi as ca
 import numpy as np
@@ -17,13 +16,12 @@ from offline.solvers.base import (
     Collocation, KKTSensitivity, Layout, ipopt_options, legendre_high_modes, resimulate_defect, run_ipopt,
     succeeded, warm_guess,
 )
-from offline.solvers.protocol import LateOptions, SolverSpec
+from offline.solvers.protocol import SolverSpec
 
 
 class CollocatedSpec(SolverSpec):
     """Settings of the solvers that collocate the control on the LGL nodes."""
 
-    late_options: ClassVar[tuple[LateOptions, ...]] = (LateOptions(("certify_substeps",)),)
 
     certify_substeps: int = Field(
         2, ge=1, le=20,

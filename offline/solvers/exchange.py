@@ -375,7 +375,7 @@ class ExchangeSolver:
 
     def _solution(self, x0, U, tau, best, status, message, iters, elapsed) -> Solution:
         """Node values under the worst scenario from an independent fine RK4
-        (:func:`offline.resim.simulate`); the defect compares it with the fine grid the
+        (:func:`offline.simulate.simulate`); the defect compares it with the fine grid the
         certificate was computed on, at the grid's piece boundaries."""
         pr, g_ = self.problem, self.grid
         sc = best.scenario

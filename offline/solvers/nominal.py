@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import ClassVar, Literal
+from typing import Literal
 
 import casadi as ca
 import numpy as np
@@ -11,13 +11,11 @@ from pydantic import Field
 from offline.problem import RobustProblem
 from offline.solvers.base import square_control_modes, square_rows
 from offline.solvers.collocated import CollocatedSolver, CollocatedSpec
-from offline.solvers.protocol import LateOptions
 
 
 class Nominal(CollocatedSpec):
     """Optimal control of every model with w = 0 and θ at its nominal value."""
 
-    late_options: ClassVar[tuple[LateOptions, ...]] = (LateOptions(("transcription", "control_modes")),)
 
     kind: Literal["nominal"] = "nominal"
     transcription: Literal["full", "square"] = Field(

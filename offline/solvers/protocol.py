@@ -13,7 +13,6 @@ other with the list of allowed ones.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import TYPE_CHECKING, ClassVar, Protocol, runtime_checkable
 
 import casadi as ca
@@ -42,27 +41,11 @@ class BuiltSolver(Protocol):
     def solve(self, x0, warm_start: "Solution | None" = None, sensitivity: bool = False) -> "Solution": ...
 
 
-@dataclass(frozen=True)
-class LateOptions:
-    """Options left out of :meth:`SolverSpec.canonical` while ``when`` (default: the
-    options themselves) are all at their defaults."""
-
-    options: tuple[str, ...]
-    when: tuple[str, ...] = ()
-
-
 class SolverSpec(BaseModel):
     """Settings every solver accepts; subclasses add their own and implement ``_build``."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    #: Options that came after libraries were first stored: left out of the canonical
-    #: config at their defaults, so an unchanged library keeps its config text. Each class
-    #: lists its own; :meth:`canonical` collects them along the class hierarchy.
-    late_options: ClassVar[tuple[LateOptions, ...]] = (
-        LateOptions(("ipopt",)), LateOptions(("certify_ipopt",)),
-        LateOptions(("coarse_nodes", "coarse_intervals")),
-    )
     #: Hints for options a solver does not accept although others do (make_solver's error).
     option_hints: ClassVar[dict[str, str]] = {}
 
@@ -119,16 +102,9 @@ class SolverSpec(BaseModel):
         raise NotImplementedError(f"{type(self).__name__} does not build a solver")
 
     def canonical(self) -> dict:
-        """The options as JSON values (``model_dump(mode="json")``) without the
-        :attr:`late_options` that are at their defaults."""
-        d = self.model_dump(mode="json")
-        defaults = {k: f.get_default(call_default_factory=True) for k, f in type(self).model_fields.items()}
-        for cls in type(self).__mro__:
-            for late in cls.__dict__.get("late_options", ()):
-                if all(getattr(self, k) == defaults[k] for k in late.when or late.options):
-                    for k in late.options:
-                        d.pop(k, None)
-        return d
+        """Every option as a JSON value, defaults included (the solver part of a
+        library's identity, :func:`library_db.identity.library_config`)."""
+        return self.model_dump(mode="json")
 
     def certificate(self) -> dict:
         """Keyword arguments of :func:`offline.certify.best_response_for` for this spec's certificate."""

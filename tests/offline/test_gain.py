@@ -63,13 +63,13 @@ def test_mcp_default_gamma_passes_the_gain_check():
     assert sol.iterations > 0
 
 
-def test_mcp_defaults_keep_the_old_config_text():
-    """theta_rounds/gap_tol and gain_check came after MCP libraries were stored: they are
-    left out of the library config at their defaults (SolverSpec.late_options), as the
-    nominal solver's transcription fields are."""
-    base = make_solver("mcp").canonical()
-    assert base == {"max_iter": 500, "tol": 1e-8, "certify": True, "certify_starts": 1, "bound_checks": 0,
-                    "kind": "mcp", "eps": 1e-6, "theta_mode": "vertices", "control_modes": 0, "saddle_tol": 1e-6}
+def test_mcp_config_names_every_option_at_its_default():
+    """The solver part of a library's identity writes every option, defaults included
+    (the identity's schema version, not missing keys, tells layouts apart)."""
+    spec = make_solver("mcp")
+    base = spec.canonical()
+    assert base == spec.model_dump(mode="json") and set(base) == set(type(spec).model_fields)
+    assert (base["theta_rounds"], base["gap_tol"], base["gain_check"], base["kind"]) == (0, 1e-2, True, "mcp")
     d = make_solver("mcp", theta_rounds=2, gain_check=False).canonical()
     assert d["theta_rounds"] == 2 and d["gap_tol"] == 1e-2 and d["gain_check"] is False
 

@@ -97,7 +97,7 @@ def test_small_tracking_solve_tracks_and_resimulates():
     assert np.abs(xs[:, 6:12] - sol.x[0][:, 6:12]).max() < 5e-2
 
 
-#: the kr5 scenarios' R since their v2 (clients/sim/kr5_scenarios.py): wrist torques weigh 1e-2
+#: the kr5 scenarios' R since their v2 (clients/sim/scenarios/kr5-*.json): wrist torques weigh 1e-2
 WRIST_R = [1e-5] * 3 + [1e-2] * 3
 
 

@@ -197,8 +197,8 @@ def test_bad_ipopt_options_name_the_field(options, match):
         make_solver("nominal", ipopt=options)
 
 
-def test_ipopt_options_reach_the_solver_and_stay_out_of_the_default_config(toy):
-    assert "ipopt" not in make_solver("mcp").canonical()
+def test_ipopt_options_reach_the_solver_and_the_config(toy):
+    assert make_solver("mcp").canonical()["ipopt"] == {}
     capped = make_solver("mcp", certify=False, ipopt={"max_iter": 2}).build(toy).solve(X0)
     assert capped.status == "failed" and capped.iterations == 2  # applied after the spec's max_iter = 500
     assert make_solver("nominal", ipopt={"mu_init": 1e-3}).canonical()["ipopt"] == {"mu_init": 1e-3}
@@ -212,7 +212,7 @@ def test_certify_ipopt_options_reach_the_best_response(toy, solved):
     assert capped.worst_case_cost == pytest.approx(ref.cost, rel=1e-9)
     assert capped.worst_case_cost < nominal.worst_case_cost * (1 - 1e-3)  # stopped short of the worst case
     assert capped.cost == pytest.approx(nominal.cost, rel=1e-9)  # the solver's own NLP is untouched
-    assert "certify_ipopt" not in make_solver("mcp").canonical()
+    assert make_solver("mcp").canonical()["certify_ipopt"] == {}
     assert make_solver("mcp", certify_ipopt={"mu_strategy": "adaptive"}).canonical()["certify_ipopt"] == {
         "mu_strategy": "adaptive"}
     with pytest.raises(SpecError, match="certify_ipopt.*No such IPOPT option: mu_inti"):
@@ -227,7 +227,7 @@ def test_certify_substeps_sets_the_certificate_grid(toy, solved):
     assert one.worst_case_cost != two.worst_case_cost  # a different grid, so not the same number
     assert one.worst_case_cost == pytest.approx(two.worst_case_cost, rel=1e-3)  # RK4 with 1 or 2 steps
     assert make_solver("nominal", certify_substeps=1).canonical()["certify_substeps"] == 1
-    assert "certify_substeps" not in make_solver("nominal").canonical()
+    assert make_solver("nominal").canonical()["certify_substeps"] == 2
     with pytest.raises(SpecError, match="certify_substeps.*set substeps"):
         make_solver("exchange", certify_substeps=1)
 
@@ -268,7 +268,7 @@ def test_coarse_to_fine_seeds_the_fine_solve():
     assert sol.iterations <= direct.iterations
     assert built.name == "nominal" and built.spec.coarse_nodes == 8 and isinstance(built, BuiltSolver)
     assert make_solver("nominal", coarse_nodes=8).canonical()["coarse_nodes"] == 8
-    assert "coarse_nodes" not in make_solver("nominal").canonical()
+    assert make_solver("nominal").canonical()["coarse_nodes"] == 0
     with pytest.raises(SpecError, match="coarse_nodes"):
         make_solver("nominal", coarse_nodes=30).build(pr)
     with pytest.raises(SpecError, match="coarse_nodes"):

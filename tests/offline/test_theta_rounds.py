@@ -19,16 +19,6 @@ from offline.systems import get_system
 X0 = np.array([0.05, -0.05, 0.05, 0.3, -0.3, 0.2])
 
 
-def test_theta_pieces_default_keeps_the_canonical_text_and_hash():
-    toy = get_system("toy2d")
-    base = toy.spec()
-    assert "theta_pieces" not in base.canonical_json()  # problems from before the field keep their hash
-    assert toy.spec(theta_pieces=0).config_hash() == base.config_hash()
-    five = toy.spec(theta_pieces=5)
-    assert '"theta_pieces":5' in five.canonical_json()
-    assert five.config_hash() != base.config_hash()
-
-
 def test_best_response_theta_is_piecewise_constant_on_its_pieces():
     pr = get_system("toy2d").problem(nodes=12, theta_pieces=3)
     nom = make_solver("nominal", certify=False).build(pr).solve([1.0, 1.0])

@@ -4,6 +4,7 @@ around one solve of the game (:mod:`~offline.solvers.mcp.transcription`)."""
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -11,8 +12,10 @@ from offline.problem import RobustProblem
 from offline.solution import Solution
 from offline.solvers.mcp.rounds import Siblings, solve_rounds
 from offline.solvers.mcp.saddle import SaddleCheck
-from offline.solvers.mcp.spec import MCP
 from offline.solvers.mcp.transcription import SquareGame
+
+if TYPE_CHECKING:  # the spec builds this solver, so only annotations name it here
+    from offline.solvers.mcp.spec import MCP
 
 
 class NominalStart:

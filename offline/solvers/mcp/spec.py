@@ -3,13 +3,12 @@ eq. 6.38–6.39)."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, ClassVar, Literal
+from typing import TYPE_CHECKING, Literal
 
 from pydantic import Field
 
 from offline.problem import RobustProblem, SpecError
 from offline.solvers.collocated import CollocatedSpec
-from offline.solvers.protocol import LateOptions
 
 if TYPE_CHECKING:
     from offline.solvers.mcp.solver import MCPSolver
@@ -18,11 +17,6 @@ if TYPE_CHECKING:
 class MCP(CollocatedSpec):
     """First-order (complementarity) robust solver of thesis §4.3."""
 
-    late_options: ClassVar[tuple[LateOptions, ...]] = (
-        # gap_tol only acts with rounds, so it goes with them
-        LateOptions(("theta_rounds", "gap_tol"), when=("theta_rounds",)),
-        LateOptions(("gain_check",)),
-    )
 
     kind: Literal["mcp"] = "mcp"
     eps: float = Field(1e-6, gt=0, le=1, description="Complementarity relaxation ε in Gᵢ·Hᵢ ≤ ε (thesis eq. 6.39).")
