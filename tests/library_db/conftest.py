@@ -3,8 +3,9 @@ import pytest
 from library_db import init_db, make_engine
 
 
-@pytest.fixture
-def engine(tmp_path):
-    eng = init_db(make_engine(tmp_path / "lib.sqlite"))
+@pytest.fixture(params=["sqlite", "postgresql"])
+def engine(request, tmp_path):
+    url = tmp_path / "lib.sqlite" if request.param == "sqlite" else request.getfixturevalue("pg_url")
+    eng = init_db(make_engine(url))
     yield eng
     eng.dispose()

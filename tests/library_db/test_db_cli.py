@@ -1,4 +1,4 @@
-"""``rtlib inspect`` and ``rtlib export`` on a real SQLite library (no solver needed)."""
+"""``rtlib inspect`` and ``rtlib export`` on a real SQLite and PostgreSQL library (no solver needed)."""
 
 import csv
 import json
@@ -25,7 +25,7 @@ def db(engine, tmp_path):
     rows = fake_rows(5)
     rows[2] = dict(grid_index=2, x0=[0.0, 0.0], status="failed", message="Restoration_Failed (guess: cold)")
     add_trajectories(engine, "lib", rows)
-    return str(engine.url.database)
+    return str(engine.url.database) if engine.url.get_backend_name() == "sqlite" else engine.url.render_as_string(hide_password=False)
 
 
 def test_inspect_text_and_json(db):

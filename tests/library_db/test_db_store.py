@@ -1,4 +1,4 @@
-"""Library database against real SQLite files: round trips, constraints, migrations, polling."""
+"""Library database against real SQLite files and PostgreSQL: round trips, constraints, migrations, polling."""
 
 import sqlite3
 
@@ -81,7 +81,7 @@ def test_failed_trajectories_are_kept_but_not_loaded(engine):
 def test_unique_grid_point_per_library(engine):
     make_library(engine)
     add_trajectories(engine, "lib", fake_rows(2))
-    with pytest.raises(IntegrityError, match="UNIQUE"):
+    with pytest.raises(IntegrityError, match="UNIQUE|unique constraint"):
         add_trajectories(engine, "lib", fake_rows(1, seed=5))  # grid_index 0 again
     assert load_library(engine, "lib").n_trajectories == 2  # the failed batch left nothing
     # the same grid index in another library is fine
@@ -93,7 +93,7 @@ def test_foreign_keys_are_enforced(engine):
     from library_db.write import trajectory_row
 
     with writer_session(engine) as s:
-        with pytest.raises(IntegrityError, match="FOREIGN KEY"):
+        with pytest.raises(IntegrityError, match="FOREIGN KEY|foreign key constraint"):
             with s.begin():
                 s.add(trajectory_row(999, 0, [0.0, 0.0], status="failed"))
 
@@ -158,11 +158,13 @@ def test_inconsistent_dimensions_are_detected(engine):
         load_library(engine, "lib")
 
 
-def test_sqlite_pragmas(engine, tmp_path):
+def test_sqlite_pragmas(tmp_path):
+    engine = make_engine(tmp_path / "p.sqlite")
     with engine.connect() as conn:
         assert conn.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
         assert conn.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
         assert conn.exec_driver_sql("PRAGMA busy_timeout").scalar() == 30000
+    engine.dispose()
     assert to_url("a/b.sqlite").startswith("sqlite:////") and to_url("sqlite:///x.db") == "sqlite:///x.db"
     with pytest.raises(ValueError, match="db"):
         to_url("")
