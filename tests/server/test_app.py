@@ -1,4 +1,4 @@
-"""Every route through FastAPI's TestClient on a real temporary SQLite library."""
+"""Every route through FastAPI's TestClient on a real temporary SQLite and PostgreSQL library."""
 
 import time
 
@@ -15,9 +15,9 @@ from server_helpers import HORIZON, add_rows, linear_family, tensor_grid, write_
 GRID = tensor_grid(2, 4)  # 16 states, spacing 1.0
 
 
-@pytest.fixture
-def db(tmp_path):
-    path = tmp_path / "lib.sqlite"
+@pytest.fixture(params=["sqlite", "postgresql"])
+def db(request, tmp_path):
+    path = tmp_path / "lib.sqlite" if request.param == "sqlite" else request.getfixturevalue("pg_url")
     engine = init_db(make_engine(path))
     ids, plan, t = write_library(engine, "syn", GRID, failed=(5,))
     yield path, engine, ids, plan, t
