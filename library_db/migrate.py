@@ -30,10 +30,28 @@ def current_revision(engine: Engine) -> str | None:
         return MigrationContext.configure(conn).get_current_revision()
 
 
+# any fixed key: every rtlib process upgrading the same PostgreSQL database takes this lock
+_PG_MIGRATION_LOCK = 0x72746C6962
+
+
+def _locked_begin(engine: Engine):
+    """A transaction that holds the database's migration lock until it ends.
+
+    Two processes initialising one new database at once (two coordinators) must not both
+    create the tables: SQLite takes its write lock at ``BEGIN IMMEDIATE`` (the second waits
+    on the busy timeout), PostgreSQL a transaction-scoped advisory lock.
+    """
+    if engine.dialect.name == "sqlite":
+        return engine.execution_options(sqlite_begin="IMMEDIATE").begin()
+    return engine.begin()
+
+
 def upgrade(engine: Engine, revision: str = "head") -> None:
-    """Bring the schema of ``engine``'s database to ``revision`` (idempotent)."""
+    """Bring the schema of ``engine``'s database to ``revision`` (idempotent, one process at a time)."""
     cfg = alembic_config(engine)
-    with engine.begin() as conn:
+    with _locked_begin(engine) as conn:
+        if conn.dialect.name == "postgresql":
+            conn.exec_driver_sql(f"SELECT pg_advisory_xact_lock({_PG_MIGRATION_LOCK})")
         cfg.attributes["connection"] = conn
         command.upgrade(cfg, revision)
 
