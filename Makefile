@@ -13,6 +13,7 @@ $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[dev]'
+	@.ci/postgres || echo "warning: PostgreSQL is not installed; its tests will be skipped" >&2
 	@touch $(STAMP)
 
 demo: $(STAMP)
