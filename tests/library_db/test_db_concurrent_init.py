@@ -25,7 +25,7 @@ def test_concurrent_init_db_creates_the_schema_once(engine_url):
     env = dict(os.environ, PYTHONPATH=REPO)
     procs = [subprocess.Popen([sys.executable, "-c", INIT_AT, engine_url, str(at)], env=env, stderr=subprocess.PIPE, text=True) for _ in range(3)]
     errors = [p.communicate(timeout=120)[1] for p in procs]
-    assert [p.returncode for p in procs] == [0, 0, 0], "\n".join(e[-2000:] for e in errors)
+    assert [p.returncode for p in procs] == [0, 0, 0], "\n".join(errors)
     eng = make_engine(engine_url)
     assert current_revision(eng) == head_revision()
     assert {"libraries", "trajectories", "jobs"} <= set(inspect(eng).get_table_names())
