@@ -1,4 +1,4 @@
-"""FastAPI application: the HTTP contract of DESIGN.md ("The server").
+"""FastAPI application: the HTTP contract of the library server.
 
 ``create_app(settings)`` wires the pieces: a :class:`server.registry.Registry` loaded
 once at start-up and refreshed by a background task (hot reload), pydantic request
@@ -6,8 +6,8 @@ and response models on every route, Prometheus metrics, a body-size limit, and e
 handlers that turn every kind of bad input into 404/413/422 with a ``detail`` string
 that starts with the offending field (never a 500).
 
-Query routes are ``async def`` on purpose: an index query is tens of microseconds of
-numpy, cheaper than the hop to the thread pool a plain ``def`` route costs. The
+Query routes are ``async def`` on purpose: an index query is a little numpy, cheaper
+than the hop to the thread pool a plain ``def`` route costs. The
 trajectory route reads the database and is a plain ``def``.
 """
 
@@ -27,6 +27,10 @@ from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from starlette.concurrency import run_in_threadpool
 from starlette.responses import Response
 
+from library_db.engine import make_engine
+from library_db.migrate import current_revision, head_revision, init_db
+from library_db.read import NotFound, get_trajectory
+from library_db.trajectory import interpolate
 from server.index import LibraryIndex, QueryError
 from server.middleware import BodyLimitMiddleware, Metrics, MetricsMiddleware
 from server.registry import Entry, Registry
@@ -43,6 +47,7 @@ from server.schemas import (
     TrajectoryResponse,
 )
 from server.settings import Settings
+from server.ui import router as ui_router
 
 log = logging.getLogger("rtlib.server")
 
@@ -76,7 +81,7 @@ def _lookup(request: Request, name: str) -> Entry:
 
 
 # one level each (not entry → registry → request): every level of FastAPI's dependency
-# resolution costs tens of microseconds per request
+# resolution adds to each request's cost
 async def get_entry(name: Annotated[str, Path(description="Library name.")], request: Request) -> Entry:
     return _lookup(request, name)
 
@@ -129,20 +134,24 @@ def _rows(a) -> list | None:
 
 # ---------------------------------------------------------------- app
 def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
-    """Build the app for ``settings`` (the database is read at start-up, not here)."""
+    """Build the app for ``settings`` (the database is read at start-up, not here).
+
+    At start-up a database of an older schema revision is upgraded (Alembic); one with
+    no rtlib schema at all is refused.
+    """
     settings = settings or Settings()
     metrics = Metrics()
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI):
-        from library_db.engine import make_engine
-
         own_engine = engine is None
         eng = make_engine(settings.db) if own_engine else engine
-        from library_db.migrate import current_revision
-
-        if await asyncio.to_thread(current_revision, eng) is None:
+        revision = await asyncio.to_thread(current_revision, eng)
+        if revision is None:
             raise RuntimeError(f"db: {settings.db!r} holds no rtlib library schema (build a library with `rtlib precompute` first)")
+        if revision != head_revision():  # a database of an older schema is upgraded, as every writer does
+            await asyncio.to_thread(init_db, eng)
+            log.info("upgraded the library schema of %s from %s to %s", settings.db, revision, head_revision())
         registry = Registry(eng, options=settings.index_options(), names=settings.libraries)
         await asyncio.to_thread(_refresh, registry, metrics)
         app.state.registry = registry
@@ -247,8 +256,6 @@ def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
         id: Annotated[int, Path(description="Trajectory id.")],
         samples: Annotated[int | None, Query(ge=2, description="Evaluate on this many uniform times with the trajectory's interpolant.")] = None,
     ):
-        from library_db.read import NotFound, get_trajectory
-
         if samples is not None and samples > settings.max_samples:
             raise HTTPException(422, detail=f"samples: at most {settings.max_samples}, got {samples}")
         try:
@@ -258,9 +265,7 @@ def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
         t, u, w, theta = rec.t, rec.u, rec.w, rec.theta
         x = rec.x[0] if rec.x else None
         if samples is not None and t is not None:
-            from offline.collocation import interpolate
-
-            intervals = _intervals(entry)
+            intervals = entry.info.intervals
             tt = np.linspace(t[0], t[-1], samples)
             u, w, theta, x = (None if a is None else interpolate(t, a, tt, intervals=intervals) for a in (u, w, theta, x))
             t = tt
@@ -286,18 +291,11 @@ def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
             metrics.trajectories.labels(name).set(entry.n_trajectories)
         return Response(generate_latest(metrics.registry), media_type=CONTENT_TYPE_LATEST)
 
+    app.include_router(ui_router)
     # outermost first: metrics see the 413s of the body limit too
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(MetricsMiddleware, metrics=metrics, routes=lambda: app.routes)
     return app
-
-
-def _intervals(entry: Entry) -> int:
-    if entry.index is not None:
-        return entry.index._intervals
-    from server.options import find_key
-
-    return int(find_key(entry.info.config, "intervals") or 1)
 
 
 def _refresh(registry: Registry, metrics: Metrics) -> None:
