@@ -21,6 +21,7 @@ with the migration scripts, which a test checks.
 
 from __future__ import annotations
 
+import math
 from datetime import datetime, timezone
 
 from sqlalchemy import (
@@ -33,6 +34,7 @@ from sqlalchemy import (
     LargeBinary,
     String,
     Text,
+    TypeDecorator,
     UniqueConstraint,
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
@@ -45,6 +47,28 @@ JOB_STATES = ("pending", "running", "done", "failed")
 
 def utcnow() -> datetime:
     return datetime.now(timezone.utc)
+
+
+class Bounds(TypeDecorator):
+    """A JSON list of control bounds; ``unbounded`` (−inf for lower, +inf for upper bounds)
+    is written as null outside SQLite, whose JSON alone accepts infinities (PostgreSQL's
+    refuses them). A null always reads back as ``unbounded``.
+    """
+
+    impl = JSON
+    cache_ok = True
+
+    def __init__(self, unbounded: float) -> None:
+        super().__init__()
+        self.unbounded = unbounded
+
+    def process_bind_param(self, value, dialect):
+        if value is None or dialect.name == "sqlite":
+            return value
+        return [None if isinstance(v, float) and math.isinf(v) and v == self.unbounded else v for v in value]
+
+    def process_result_value(self, value, dialect):
+        return None if value is None else [self.unbounded if v is None else v for v in value]
 
 
 class Base(DeclarativeBase):
@@ -64,8 +88,8 @@ class Library(Base):
     horizon: Mapped[float] = mapped_column(Float, nullable=False)
     nodes: Mapped[int | None] = mapped_column(Integer, nullable=True)  # LGL nodes per interval; None: unknown
     intervals: Mapped[int] = mapped_column(Integer, nullable=False, default=1)
-    u_lb: Mapped[list] = mapped_column(JSON, nullable=False, default=list)
-    u_ub: Mapped[list] = mapped_column(JSON, nullable=False, default=list)
+    u_lb: Mapped[list] = mapped_column(Bounds(-math.inf), nullable=False, default=list)
+    u_ub: Mapped[list] = mapped_column(Bounds(math.inf), nullable=False, default=list)
     n_models: Mapped[int] = mapped_column(Integer, nullable=False, default=1)
     state_names: Mapped[list] = mapped_column(JSON, nullable=False)
     control_names: Mapped[list] = mapped_column(JSON, nullable=False)

@@ -65,6 +65,9 @@ def _fill(conn) -> None:
         lb, ub = _bounds(problem.get("u_lb"), -float("inf")), _bounds(problem.get("u_ub"), float("inf"))
         if len(lb) != len(ub):
             lb, ub = [], []
+        if conn.dialect.name != "sqlite":  # only SQLite's JSON holds infinities; null reads back as unbounded
+            lb = [None if v == -float("inf") else v for v in lb]
+            ub = [None if v == float("inf") else v for v in ub]
         conn.execute(sa.update(libs).where(libs.c.id == lib_id).values(nodes=nodes, intervals=intervals, u_lb=lb, u_ub=ub))
 
 
