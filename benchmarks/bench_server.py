@@ -3,7 +3,7 @@
 (a) In-process ``LibraryIndex.query`` latency (p50/p99) for synthetic libraries of
     10², 10⁴ and 10⁵ trajectories in 2-D and 6-D, per method and neighbour backend.
 (b) HTTP latency (p50/p99) and throughput against real uvicorn on loopback (started
-    through ``server.cli.serve`` in a subprocess) with 1 and 8 concurrent clients
+    through ``clients.cli.serve.serve`` in a subprocess) with 1 and 8 concurrent clients
     (client processes, each with a keep-alive httpx connection).
 (c) One online robust solve (Exchange, built once, solved from a fresh state) against
     one library query, measured in the same run: toy2d, and biped3 if registered.
@@ -156,7 +156,7 @@ def bench_http(n_side: int, clients_list, requests_per_client: int, methods) -> 
         db = Path(tmp) / "bench.sqlite"
         write_http_library(db, n_side)
         port = free_port()
-        cmd = [sys.executable, "-c", "import typer; from server.cli import serve; typer.run(serve)", "--db", str(db), "--port", str(port), "--log-level", "warning", "--reload-interval", "0"]
+        cmd = [sys.executable, "-c", "import typer; from clients.cli.serve import serve; typer.run(serve)", "--db", str(db), "--port", str(port), "--log-level", "warning", "--reload-interval", "0"]
         proc = subprocess.Popen(cmd, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
         base = f"http://127.0.0.1:{port}"
         try:
