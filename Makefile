@@ -14,6 +14,7 @@ $(STAMP): pyproject.toml
 	command -v chromium >/dev/null || (apt-get update -qq && apt-get install -y -qq chromium)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[dev]'
+	@.ci/postgres || echo "warning: PostgreSQL is not installed; its tests will be skipped" >&2
 	@touch $(STAMP)
 
 demo: $(STAMP)
