@@ -129,7 +129,9 @@ def two_model_mesh():
 def test_two_model_design_on_a_mesh_needs_the_square_transcription(two_model_mesh):
     pr = two_model_mesh
     full = make_solver("nominal", certify=False, max_iter=150).build(pr).solve(X0S[0])
-    assert full.status == "failed"  # creeps: the shared control absorbs 18 conditions per interval (README)
+    # creeps: the shared control absorbs 18 conditions per interval
+    # (docs/findings/two-model-full-transcription-creeps.md)
+    assert full.status == "failed"
     sol = make_solver("nominal", certify=False, transcription="square").build(pr).solve(X0S[0])
     assert sol.status == "optimal" and sol.iterations < 30, sol.message
     # measured 1e-4 on the joints, 0.25 % of the filter's torque rates (which reach 2500 N·m/s)
@@ -139,7 +141,8 @@ def test_two_model_design_on_a_mesh_needs_the_square_transcription(two_model_mes
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="knife-edge from a cold start: with 2 OpenBLAS threads it converged (61 "
-                   "iterations, acceptable level), with rtlib's 1 thread it had not converged after 500 (README, Benchmarks)")
+                   "iterations, acceptable level), with rtlib's 1 thread it had not converged after 500 "
+                   "(docs/findings/two-model-mcp-knife-edge.md)")
 def test_robust_two_model_mcp_converges_with_three_control_modes(two_model_mesh):
     pr = two_model_mesh
     # converged in 61 iterations with 2 threads; the cap keeps the expected failure short

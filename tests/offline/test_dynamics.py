@@ -1,4 +1,4 @@
-"""Our CasADi rigid-body algorithms against Pinocchio's C++ ones (house style 10).
+"""Our CasADi rigid-body algorithms against Pinocchio's C++ ones (cross-implementation agreement).
 
 Agreement is measured norm-wise: ‖ours − pin‖∞ ≤ 1e-9 · max(‖pin‖∞, 1), on 25 random
 states per robot (q uniform within ±π or the URDF limits, v and τ standard normal).

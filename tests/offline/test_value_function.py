@@ -335,7 +335,7 @@ def test_numerical_failure_is_reported_not_raised(poly_problem):
 
 
 def test_biped3_polynomial_value_function_stabilises_standing_under_disturbance():
-    """§6.2 baseline (Fig. 6.2). Runs once biped3 is registered (robot-systems issue)."""
+    """§6.2 baseline (Fig. 6.2): a polynomial value function keeps biped3 standing under a disturbance."""
     from offline.systems import get_system
     from offline.value_function.from_model import value_function_for_problem
 
