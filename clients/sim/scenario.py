@@ -53,11 +53,15 @@ class SuccessSpec(_Spec):
         return self
 
 
+#: A solver option's value: a number, flag or name, or a dict of IPOPT options (``ipopt``, ``certify_ipopt``).
+SolverOption = float | int | bool | str | dict[str, float | int | str]
+
+
 class ControllerSettings(_Spec):
     """How the scenario's controllers are configured."""
 
     robust_solver: Literal["mcp", "exchange"] = Field("exchange", description="Online robust solver.")
-    solver_options: dict[str, float | int | bool | str] = Field(
+    solver_options: dict[str, SolverOption] = Field(
         default_factory=lambda: {"certify": False, "max_iter": 300},
         description="Options of the online solvers (certification is off: a controller needs u, not a certificate).",
     )
@@ -65,7 +69,7 @@ class ControllerSettings(_Spec):
         default_factory=dict,
         description="ProblemSpec overrides of the multi-model controllers' problems, on top of the scenario's "
         "`problem` (e.g. a mesh of several intervals for the larger NLP).")
-    mm_nominal_options: dict[str, float | int | bool | str] = Field(
+    mm_nominal_options: dict[str, SolverOption] = Field(
         default_factory=dict,
         description="Nominal-solver options of mm-filter-nominal-rhc on top of the shared ones of solver_options "
         "(e.g. transcription, control_modes).")
@@ -73,7 +77,7 @@ class ControllerSettings(_Spec):
         default_factory=dict,
         description="ProblemSpec overrides of the online robust controllers' problems (robust-rhc, warm-rhc, "
         "mm-*-rhc) on top of `problem` (and `mm_problem`), e.g. a mesh and θ pieces for MCP's θ(t) rounds.")
-    robust_options: dict[str, float | int | bool | str] = Field(
+    robust_options: dict[str, SolverOption] = Field(
         default_factory=dict,
         description="Options of the online robust solver on top of `solver_options` (e.g. MCP's theta_rounds, "
         "which need certify=True).")

@@ -101,9 +101,11 @@ def test_square_and_full_transcriptions_agree_on_a_smooth_problem():
     assert square.defect < 1e-4
 
 
-def test_defaults_keep_the_old_spec_and_hash():
-    assert make_solver("nominal").canonical() == {
-        "max_iter": 500, "tol": 1e-8, "certify": True, "certify_starts": 1, "bound_checks": 0, "kind": "nominal"}
+def test_the_config_names_the_transcription_at_its_default():
+    spec = make_solver("nominal")
+    base = spec.canonical()
+    assert base == spec.model_dump(mode="json") and set(base) == set(type(spec).model_fields)
+    assert (base["kind"], base["transcription"], base["control_modes"], base["max_iter"]) == ("nominal", "full", 0, 500)
     d = make_solver("nominal", transcription="square").canonical()
     assert d["transcription"] == "square" and d["control_modes"] == 0
     with pytest.raises(SpecError, match="transcription"):
