@@ -25,6 +25,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from starlette.concurrency import run_in_threadpool
+from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.responses import Response
 
 from library_db.engine import make_engine
@@ -42,6 +43,7 @@ from server.schemas import (
     Health,
     LibraryDetail,
     LibrarySummary,
+    MAX_ID,
     QueryRequest,
     QueryResponse,
     TrajectoryResponse,
@@ -54,6 +56,7 @@ log = logging.getLogger("rtlib.server")
 BATCH_INLINE = 64  # batches up to this size are answered on the event loop, larger ones in a thread
 
 ERRORS = {404: {"model": ErrorResponse}, 413: {"model": ErrorResponse}, 422: {"model": ErrorResponse}}
+BODY_ERRORS = {400: {"model": ErrorResponse}, **ERRORS}  # 400: a body that is not text (FastAPI cannot decode it)
 
 
 # ---------------------------------------------------------------- dependencies
@@ -184,6 +187,13 @@ def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
         detail = "; ".join(f"{'body' if e['type'] == 'json_invalid' else _loc(e['loc'])}: {e['msg']}" for e in errors)
         return JSONResponse(status_code=422, content={"detail": detail, "errors": errors})
 
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(request: Request, exc: StarletteHTTPException):
+        detail = exc.detail
+        if exc.status_code == 400 and detail == "There was an error parsing the body":  # FastAPI's words for undecodable bytes
+            detail = "body: not valid JSON text (the bytes do not decode)"
+        return JSONResponse(status_code=exc.status_code, content={"detail": detail}, headers=getattr(exc, "headers", None))
+
     @app.exception_handler(QueryError)
     async def _query_error(request: Request, exc: QueryError):
         return JSONResponse(status_code=422, content={"detail": str(exc)})
@@ -216,13 +226,13 @@ def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
             "coverage_radius": index.coverage_radius if index is not None and math.isfinite(index.coverage_radius) else None,
         }
 
-    @app.post("/libraries/{name}/query", response_model=QueryResponse, responses=ERRORS)
+    @app.post("/libraries/{name}/query", response_model=QueryResponse, responses=BODY_ERRORS)
     async def query(body: QueryRequest, index: IndexDep):
         result = index.query(body.state, k=body.k, t=body.t, method=body.method)
         metrics.queries.labels(index.info.name, result.method, "true" if result.in_domain else "false").inc()
         return result.to_dict()
 
-    @app.post("/libraries/{name}/query/batch", response_model=BatchQueryResponse, responses=ERRORS)
+    @app.post("/libraries/{name}/query/batch", response_model=BatchQueryResponse, responses=BODY_ERRORS)
     async def query_batch(body: BatchQueryRequest, index: IndexDep):
         n = len(body.states)
         if n > settings.max_batch:
@@ -253,7 +263,7 @@ def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
         entry: EntryDep,
         request: Request,
         settings: SettingsDep,
-        id: Annotated[int, Path(description="Trajectory id.")],
+        id: Annotated[int, Path(ge=1, le=MAX_ID, description="Trajectory id.")],
         samples: Annotated[int | None, Query(ge=2, description="Evaluate on this many uniform times with the trajectory's interpolant.")] = None,
     ):
         if samples is not None and samples > settings.max_samples:

@@ -44,6 +44,7 @@ from server.neighbors import ScaledNeighbors
 from server.options import METHODS, IndexOptions, LibraryInfo, Method
 
 _EXACT = 1e-12  # scaled distance below which a query "is" a stored state
+_MAX_SCALED = 1e100  # largest |scaled coordinate| of a query state (see LibraryIndex._check)
 
 
 class QueryError(ValueError):
@@ -165,6 +166,9 @@ class LibraryIndex:
         self.neighbors = ScaledNeighbors(
             center=(low + high) / 2, half_width=(high - low) / 2, algorithm=opt.algorithm, metric=opt.metric, leaf_size=opt.leaf_size
         ).fit(self.x0)
+        # Largest |state| answered: beyond it the scaled distances (squared inside the trees) overflow,
+        # and a tree then returns no neighbour at all.
+        self._max_abs = float(_MAX_SCALED * np.min(np.abs(high - low) / 2) - np.max(np.abs((low + high) / 2)))
         geometry = {"euclidean": math.sqrt(d) / 2, "manhattan": d / 2, "chebyshev": 0.5}[opt.metric]
         spacing = self.neighbors.spacing()
         self.coverage_radius = float(opt.coverage_factor * geometry * spacing.max()) * (1 + 1e-9)
@@ -275,8 +279,14 @@ class LibraryIndex:
         if states.ndim != 2 or states.shape[1] != d:
             got = states.shape[-1] if states.ndim >= 1 else 0
             raise QueryError(field, f"expected {d} values ({', '.join(self.info.state_names)}), got {got}")
-        if not np.all(np.isfinite(states)):
-            raise QueryError(field, "values must be finite (no NaN or inf)")
+        if not np.abs(states).max(initial=0.0) <= self._max_abs:  # one test for NaN, inf and too large
+            if not np.all(np.isfinite(states)):
+                raise QueryError(field, "values must be finite (no NaN or inf)")
+            row = int(np.argmax(np.abs(states).max(axis=1) > self._max_abs))
+            raise QueryError(
+                f"{field}[{row}]" if field == "states" else field,
+                f"values must be within ±{self._max_abs:.3g} (farther out, domain-scaled distances overflow)",
+            )
         method = method or self.default_method
         if method not in METHODS:
             raise QueryError("method", f"unknown value {method!r}; possible values: {', '.join(METHODS)}")
@@ -299,7 +309,8 @@ class LibraryIndex:
             w = np.zeros((q, k))
             w[:, 0] = 1.0
             return w
-        w = np.maximum(dist, _EXACT) ** (-self.options.idw_power)
+        # (d₀/dᵢ)^p, not dᵢ^(−p): the same weights after normalising, without underflow far away
+        w = (np.maximum(dist[:, :1], _EXACT) / np.maximum(dist, _EXACT)) ** self.options.idw_power
         exact = dist[:, 0] <= _EXACT
         if exact.any():
             w[exact] = 0.0
@@ -370,7 +381,7 @@ class LibraryIndex:
             if method == "tangent" and d[0] > _EXACT:
                 nodes_u = nodes_u + self.sensitivity[j] @ (s - self.x0[j])
         else:
-            w = d ** (-self.options.idw_power)
+            w = (d[0] / d) ** self.options.idw_power  # d[0] > _EXACT here; no underflow far away
             w /= w.sum()
             shape_u = self.u.shape[1:]
             nodes_u = (w @ self.u[i].reshape(k, -1)).reshape(shape_u)

@@ -14,6 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 FiniteFloat = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 MethodName = Literal["nearest", "idw", "tangent"]
+MAX_ID = 2**31 - 1  # trajectory ids are 32-bit integer columns; PostgreSQL refuses larger parameters
 
 
 class _Request(BaseModel):

@@ -20,10 +20,11 @@ from pathlib import Path
 from typing import Annotated
 
 import numpy as np
-from fastapi import APIRouter, HTTPException, Query, Request
+from fastapi import APIRouter, HTTPException, Path as PathParam, Query, Request
 from fastapi.responses import FileResponse, HTMLResponse
 from fastapi.templating import Jinja2Templates
 
+from server.schemas import MAX_ID
 from server.ui import charts
 
 HERE = Path(__file__).parent
@@ -59,6 +60,8 @@ def _stored(request: Request, name: str):
     """The registry entry of ``name`` or None (stored but not indexed, e.g. every point failed);
     404 when the server is told not to serve ``name``. The database lookup 404s unknown names."""
     registry = _registry(request)
+    if "\x00" in name:  # no database stores such a name, and PostgreSQL refuses it as a parameter
+        raise HTTPException(404, detail=f"name: unknown library {name!r}")
     if registry.names is not None and name not in registry.names:
         raise HTTPException(404, detail=f"name: library {name!r} is not served; served: {', '.join(sorted(registry.names))}")
     return registry.get(name)
@@ -203,7 +206,7 @@ def library_page(
 
 
 @router.get("/libraries/{name}/trajectories/{id}", response_class=HTMLResponse)
-def trajectory_page(request: Request, name: str, id: int):
+def trajectory_page(request: Request, name: str, id: Annotated[int, PathParam(ge=1, le=MAX_ID)]):
     from library_db import NotFound, get_trajectory
     from library_db.ui_queries import library_overview
 
