@@ -11,6 +11,7 @@ for a moment.
 
 from __future__ import annotations
 
+import os
 import time
 from typing import Any, Literal
 
@@ -158,6 +159,9 @@ class LibraryClient:
     transport:
         Optional httpx transport (e.g. ``httpx.ASGITransport(app)`` to talk to an app
         in-process).
+    token:
+        The server's API token, sent as ``Authorization: Bearer <token>`` on every
+        request; default the ``RTLIB_API_TOKEN`` environment variable (none if unset).
     """
 
     def __init__(
@@ -167,6 +171,7 @@ class LibraryClient:
         retries: int = 3,
         backoff: float = 0.05,
         transport: httpx.BaseTransport | None = None,
+        token: str | None = None,
     ):
         if retries < 0:
             raise ValueError(f"retries: must be >= 0, got {retries}")
@@ -178,7 +183,9 @@ class LibraryClient:
         self.retries = retries
         self.backoff = backoff
         self.attempts = 0  # total HTTP attempts made, for tests and diagnostics
-        self._http = httpx.Client(base_url=self.base_url, timeout=timeout, transport=transport)
+        token = token if token is not None else os.environ.get("RTLIB_API_TOKEN") or None
+        headers = {"Authorization": f"Bearer {token}"} if token else None
+        self._http = httpx.Client(base_url=self.base_url, timeout=timeout, transport=transport, headers=headers)
 
     # -- plumbing ---------------------------------------------------------------
     def close(self) -> None:

@@ -2,9 +2,10 @@
 
 ``create_app(settings)`` wires the pieces: a :class:`server.registry.Registry` loaded
 once at start-up and refreshed by a background task (hot reload), pydantic request
-and response models on every route, Prometheus metrics, a body-size limit, and error
-handlers that turn every kind of bad input into 404/413/422 with a ``detail`` string
-that starts with the offending field (never a 500).
+and response models on every route, Prometheus metrics, a body-size limit, an optional
+API token (:mod:`server.auth`), and error handlers that turn every kind of bad input
+into 400/404/413/422 with a ``detail`` string that starts with the offending field
+(never a 500).
 
 Query routes are ``async def`` on purpose: an index query is a little numpy, cheaper
 than the hop to the thread pool a plain ``def`` route costs. The
@@ -32,6 +33,7 @@ from library_db.engine import make_engine
 from library_db.migrate import current_revision, head_revision, init_db
 from library_db.read import NotFound, get_trajectory
 from library_db.trajectory import interpolate
+from server.auth import TokenMiddleware
 from server.index import LibraryIndex, QueryError
 from server.middleware import BodyLimitMiddleware, Metrics, MetricsMiddleware
 from server.registry import Entry, Registry
@@ -55,7 +57,7 @@ log = logging.getLogger("rtlib.server")
 
 BATCH_INLINE = 64  # batches up to this size are answered on the event loop, larger ones in a thread
 
-ERRORS = {404: {"model": ErrorResponse}, 413: {"model": ErrorResponse}, 422: {"model": ErrorResponse}}
+ERRORS = {401: {"model": ErrorResponse}, 404: {"model": ErrorResponse}, 413: {"model": ErrorResponse}, 422: {"model": ErrorResponse}}
 BODY_ERRORS = {400: {"model": ErrorResponse}, **ERRORS}  # 400: a body that is not text (FastAPI cannot decode it)
 
 
@@ -203,7 +205,7 @@ def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
     async def health(registry: RegistryDep):
         return {"status": "ok", "libraries": len(registry.snapshot.entries)}
 
-    @app.get("/libraries", response_model=list[LibrarySummary])
+    @app.get("/libraries", response_model=list[LibrarySummary], responses={401: {"model": ErrorResponse}})
     async def libraries(registry: RegistryDep):
         snap = registry.snapshot
         return [_summary(snap.entries[n]) for n in sorted(snap.entries)]
@@ -293,7 +295,7 @@ def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
             "x": _rows(x),
         }
 
-    @app.get("/metrics", response_class=Response)
+    @app.get("/metrics", response_class=Response, responses={401: {"model": ErrorResponse}})
     async def prometheus_metrics(registry: RegistryDep):
         snap = registry.snapshot
         metrics.libraries.set(len(snap.entries))
@@ -301,11 +303,32 @@ def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
             metrics.trajectories.labels(name).set(entry.n_trajectories)
         return Response(generate_latest(metrics.registry), media_type=CONTENT_TYPE_LATEST)
 
+    if settings.api_token is not None:
+        _declare_bearer(app)
     app.include_router(ui_router)
-    # outermost first: metrics see the 413s of the body limit too
+    # the last added is outermost: metrics see the 401s and 413s too; a refused token never reads the body
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    if settings.api_token is not None:
+        app.add_middleware(TokenMiddleware, token=settings.api_token.get_secret_value())
     app.add_middleware(MetricsMiddleware, metrics=metrics, routes=lambda: app.routes)
     return app
+
+
+def _declare_bearer(app: FastAPI) -> None:
+    """Say in the OpenAPI schema that every operation but /health needs the bearer token."""
+    build = app.openapi
+
+    def openapi():
+        if app.openapi_schema is None:
+            schema = build()
+            schema.setdefault("components", {})["securitySchemes"] = {"bearer": {"type": "http", "scheme": "bearer"}}
+            for path, ops in schema["paths"].items():
+                for op in ops.values():
+                    op["security"] = [] if path == "/health" else [{"bearer": []}]
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    app.openapi = openapi
 
 
 def _refresh(registry: Registry, metrics: Metrics) -> None:

@@ -52,15 +52,8 @@ class MetricsMiddleware:
         route = scope.get("route")
         if route is not None:
             return route.path
-        # e.g. a 413 from the body limit: find the route the request was aimed at
-        from starlette.routing import Match
-
-        for candidate in self.routes() if self.routes is not None else ():
-            match, _ = candidate.matches(scope)
-            if match == Match.FULL:
-                return candidate.path
-        # unmatched paths share one label, so scanners cannot blow up the label set
-        return "<unmatched>"
+        # e.g. a 413 from the body limit or a 401: find the route the request was aimed at
+        return _find_template(self.routes() if self.routes is not None else (), scope)
 
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http":
@@ -81,6 +74,27 @@ class MetricsMiddleware:
             method = scope.get("method", "")
             self.metrics.requests.labels(template, method, str(status)).inc()
             self.metrics.latency.labels(template, method).observe(time.perf_counter() - start)
+
+
+def _find_template(routes, scope) -> str:
+    """Path template of the route ``scope`` fully matches, looking into included routers
+    (which have no path of their own); unmatched paths share one label, so scanners
+    cannot blow up the label set."""
+    from starlette.routing import Match
+
+    for candidate in routes:
+        match, _ = candidate.matches(scope)
+        if match != Match.FULL:
+            continue
+        path = getattr(candidate, "path", None)
+        if path is not None:
+            return path
+        inner = getattr(getattr(candidate, "original_router", candidate), "routes", None)
+        if inner is not None:
+            found = _find_template(inner, scope)
+            if found != "<unmatched>":
+                return found
+    return "<unmatched>"
 
 
 async def _send_json(send, status: int, body: dict) -> None:

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, SecretStr, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from server.auth import is_loopback
 from server.index import IndexOptions
 
 
@@ -37,6 +38,22 @@ class Settings(BaseSettings):
     coverage_factor: float = Field(1.0, gt=0, description="Multiplier of the coverage radius behind in_domain.")
     plan_samples: int | None = Field(None, ge=2, description="Uniform plan samples; None: the LGL node times.")
     log_level: Literal["critical", "error", "warning", "info", "debug"] = Field("info", description="uvicorn log level.")
+    api_token: SecretStr | None = Field(
+        None,
+        min_length=16,
+        description="API token (RTLIB_API_TOKEN): every route but /health then needs `Authorization: Bearer <token>` "
+        "(the /ui pages also a session cookie from their login form). Required for a non-loopback host.",
+    )
+    insecure: bool = Field(False, description="Serve a non-loopback host without an API token (anyone who can reach it may query).")
+
+    @model_validator(mode="after")
+    def _token_off_loopback(self) -> "Settings":
+        if self.api_token is None and not self.insecure and not is_loopback(self.host):
+            raise ValueError(
+                f"api_token: host {self.host!r} is not a loopback address, so an API token is required "
+                "(RTLIB_API_TOKEN or --token, at least 16 characters); pass --insecure (RTLIB_INSECURE=1) to serve without one"
+            )
+        return self
 
     def index_options(self) -> IndexOptions:
         return IndexOptions(

@@ -20,6 +20,16 @@ def serve(
     algorithm: Annotated[Optional[str], typer.Option(help="Neighbour backend: kd_tree (scikit-learn), ckdtree (scipy) or brute.")] = None,
     max_batch: Annotated[Optional[int], typer.Option(help="Most states per batch query. [default: 1024]")] = None,
     log_level: Annotated[Optional[str], typer.Option(help="uvicorn log level. [default: info]")] = None,
+    token: Annotated[
+        Optional[str],
+        typer.Option(
+            "--token",
+            help="API token, required off loopback (prefer the RTLIB_API_TOKEN variable: arguments show in `ps`).",
+            envvar="RTLIB_API_TOKEN",
+            show_envvar=True,
+        ),
+    ] = None,
+    insecure: Annotated[bool, typer.Option("--insecure", help="Serve a non-loopback host without an API token.")] = False,
 ) -> None:
     """Serve trajectory libraries over HTTP (the routes are listed at /docs).
 
@@ -41,12 +51,16 @@ def serve(
         "algorithm": algorithm,
         "max_batch": max_batch,
         "log_level": log_level,
+        "api_token": token,
+        "insecure": insecure or None,
     }
     if "://" not in db and not Path(db).expanduser().exists():
         raise typer.BadParameter(f"db: no database file at {db!r} (build a library first with `rtlib precompute`)", param_hint="--db")
     try:
         settings = Settings(**{k: v for k, v in given.items() if v is not None})
-    except ValidationError as exc:
+    except ValidationError as exc:  # the message only: pydantic's str(exc) would echo the input, token included
         err = exc.errors()[0]
-        raise typer.BadParameter(f"{'.'.join(str(p) for p in err['loc'])}: {err['msg']}") from None
+        loc = ".".join(str(p) for p in err["loc"])
+        msg = err["msg"].removeprefix("Value error, ")
+        raise typer.BadParameter(f"{loc}: {msg}" if loc else msg) from None
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level=settings.log_level)
