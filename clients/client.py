@@ -122,7 +122,8 @@ class LibraryRequestError(LibraryClientError):
     Attributes
     ----------
     status_code:
-        HTTP status (404 unknown library/trajectory, 422 bad input, 413 body too large, ...).
+        HTTP status (401 missing or wrong API token, 404 unknown library/trajectory, 422 bad
+        input, 413 body too large, ...).
     detail:
         The server's ``detail`` field (a string, or FastAPI's list of validation errors).
     """

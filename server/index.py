@@ -44,7 +44,7 @@ from server.neighbors import ScaledNeighbors
 from server.options import METHODS, IndexOptions, LibraryInfo, Method
 
 _EXACT = 1e-12  # scaled distance below which a query "is" a stored state
-_MAX_SCALED = 1e100  # largest |scaled coordinate| of a query state (see LibraryIndex._check)
+_MAX_SCALED = 1e100  # largest |scaled coordinate| queried: beyond, squared distances overflow (trees find no neighbour)
 
 
 class QueryError(ValueError):
@@ -166,8 +166,6 @@ class LibraryIndex:
         self.neighbors = ScaledNeighbors(
             center=(low + high) / 2, half_width=(high - low) / 2, algorithm=opt.algorithm, metric=opt.metric, leaf_size=opt.leaf_size
         ).fit(self.x0)
-        # Largest |state| answered: beyond it the scaled distances (squared inside the trees) overflow,
-        # and a tree then returns no neighbour at all.
         self._max_abs = float(_MAX_SCALED * np.min(np.abs(high - low) / 2) - np.max(np.abs((low + high) / 2)))
         geometry = {"euclidean": math.sqrt(d) / 2, "manhattan": d / 2, "chebyshev": 0.5}[opt.metric]
         spacing = self.neighbors.spacing()
@@ -282,11 +280,8 @@ class LibraryIndex:
         if not np.abs(states).max(initial=0.0) <= self._max_abs:  # one test for NaN, inf and too large
             if not np.all(np.isfinite(states)):
                 raise QueryError(field, "values must be finite (no NaN or inf)")
-            row = int(np.argmax(np.abs(states).max(axis=1) > self._max_abs))
-            raise QueryError(
-                f"{field}[{row}]" if field == "states" else field,
-                f"values must be within ±{self._max_abs:.3g} (farther out, domain-scaled distances overflow)",
-            )
+            where = f"{field}[{int(np.argmax(np.abs(states).max(axis=1) > self._max_abs))}]" if field == "states" else field
+            raise QueryError(where, f"values must be within ±{self._max_abs:.3g} (farther out, domain-scaled distances overflow)")
         method = method or self.default_method
         if method not in METHODS:
             raise QueryError("method", f"unknown value {method!r}; possible values: {', '.join(METHODS)}")
@@ -306,10 +301,7 @@ class LibraryIndex:
     def _weights(self, dist: np.ndarray, method: str) -> np.ndarray:
         q, k = dist.shape
         if method == "nearest" or k == 1:
-            w = np.zeros((q, k))
-            w[:, 0] = 1.0
-            return w
-        # (d₀/dᵢ)^p, not dᵢ^(−p): the same weights after normalising, without underflow far away
+            return np.repeat(np.eye(1, k), q, axis=0)  # all weight on the nearest
         w = (np.maximum(dist[:, :1], _EXACT) / np.maximum(dist, _EXACT)) ** self.options.idw_power
         exact = dist[:, 0] <= _EXACT
         if exact.any():
@@ -381,7 +373,7 @@ class LibraryIndex:
             if method == "tangent" and d[0] > _EXACT:
                 nodes_u = nodes_u + self.sensitivity[j] @ (s - self.x0[j])
         else:
-            w = (d[0] / d) ** self.options.idw_power  # d[0] > _EXACT here; no underflow far away
+            w = (d[0] / d) ** self.options.idw_power  # = d^(−p) once normalised, without underflow far away
             w /= w.sum()
             shape_u = self.u.shape[1:]
             nodes_u = (w @ self.u[i].reshape(k, -1)).reshape(shape_u)
