@@ -76,6 +76,8 @@ def test_a_state_too_large_for_a_finite_distance_is_a_422_naming_it(client, meth
         r = client.post(route, json=body)
         assert r.status_code == 422, r.text
         assert r.json()["detail"].startswith(field) and "within ±" in r.json()["detail"]
+    r = client.get("/ui/libraries/toy/query", params={"state": [1e300, 1.0], "method": method})  # the page shows the error
+    assert r.status_code == 422 and "state: values must be within ±" in r.text
 
 
 def test_idw_weights_far_outside_the_domain_do_not_underflow(client):
