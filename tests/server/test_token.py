@@ -223,3 +223,52 @@ def test_the_token_never_reaches_logs_or_metrics(db, tmp_path):
     assert 'GET /libraries HTTP/1.1" 401' in text and "POST /ui/login" in text  # the access log was captured
     assert 'route="/libraries",status="401"' in metrics
     assert TOKEN not in text and TOKEN not in metrics
+
+
+@pytest.mark.slow
+def test_a_browser_signs_in_and_browses_the_pages(db, tmp_path):
+    """Headless Chromium against real uvicorn with a token: the login form, then the pages
+    (scripts and styles included) on the HttpOnly cookie, which page scripts cannot read."""
+    from test_ui_browser import CHROME_ARGS, CHROMIUM, _need_browser
+    from test_uvicorn import free_port
+
+    _need_browser()
+    from playwright.sync_api import sync_playwright
+
+    path, ids = db
+    port = free_port()
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "RTLIB_API_TOKEN": TOKEN}
+    cmd = [sys.executable, "-c", "import typer; from clients.cli.serve import serve; typer.run(serve)", "--db", str(path), "--port", str(port), "--log-level", "warning"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 90
+        while True:
+            try:
+                if httpx.get(base + "/health", timeout=0.5).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            assert proc.poll() is None and time.monotonic() < deadline
+            time.sleep(0.1)
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROME_ARGS)
+            page = browser.new_page()
+            failed = []
+            page.on("response", lambda r: failed.append(f"{r.status} {r.url}") if r.status >= 400 else None)
+            page.on("pageerror", lambda e: failed.append(f"page error: {e}"))
+            assert page.goto(f"{base}/ui/libraries/syn").status == 401
+            page.fill("input[name=token]", TOKEN)
+            with page.expect_navigation():
+                page.click("button[type=submit]")
+            assert page.url == f"{base}/ui/libraries/syn"
+            assert page.locator("#coverage-map circle.point").count() == len(ids)
+            with page.expect_navigation():
+                page.locator("#coverage-map circle.point").nth(0).click()
+            assert "/trajectories/" in page.url and page.locator("h1").inner_text().startswith("Trajectory")
+            assert page.evaluate("document.cookie") == ""  # HttpOnly
+            assert failed == [f"401 {base}/ui/libraries/syn"], failed  # only the first, unauthenticated visit
+            browser.close()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
