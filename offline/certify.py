@@ -23,6 +23,9 @@ from offline.finegrid import FineGrid, FineModel, auto_graph, fine_models, simul
 from offline.problem import RobustProblem
 from offline.solution import Solution, relative_gap
 
+#: the cold starts of :class:`BestResponse` by name (``cold_starts`` picks a subset)
+COLD_STARTS = ("nominal", "theta_ub", "theta_lb", "random")
+
 IPOPT_QUIET = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.mumps_pivot_order": 6}
 
 
@@ -44,6 +47,9 @@ class BestResponseResult:
     starts: int
     solve_time_s: float
     per_start: list[float] = field(default_factory=list)
+    #: which start each entry of ``per_start`` came from ('warm', 'nominal', 'theta_ub', 'theta_lb', 'random', 'extra')
+    start_kinds: list[str] = field(default_factory=list)
+    per_start_iterations: list[int] = field(default_factory=list)
 
 
 class BestResponse:
@@ -68,6 +74,14 @@ class BestResponse:
     theta_pieces:
         θ(t) is piecewise constant on this many equal pieces (must divide ``intervals``);
         ``None``: the problem's ``theta_pieces``, where 0 means one value per grid piece.
+    cold_starts:
+        Which cold starts run: 'all' (the full multi-start: w = 0 with θ at its nominal value
+        ('nominal') and at each bound ('theta_ub', 'theta_lb'), plus ``random_starts`` random
+        ones ('random')), or a comma-separated subset of those names, e.g. 'theta_ub' where
+        a library's measurements show the others never win.
+    reuse_last:
+        Also start from the worst case of this workspace's previous :meth:`solve` (a library
+        worker's previous point) when no ``warm`` start is given.
     ipopt:
         Extra IPOPT options by IPOPT's names (no 'ipopt.' prefix), applied after the defaults
         (checked by :func:`offline.solvers.protocol.check_ipopt_options` where a spec carries them).
@@ -75,11 +89,19 @@ class BestResponse:
 
     def __init__(self, problem: RobustProblem, *, intervals: int = 150, substeps: int = 2,
                  random_starts: int = 1, max_iter: int = 200, seed: int = 0, graph: str = "auto",
-                 jit: bool | None = None, theta_pieces: int | None = None, ipopt: dict | None = None) -> None:
+                 jit: bool | None = None, theta_pieces: int | None = None, cold_starts: str = "all",
+                 reuse_last: bool = False, ipopt: dict | None = None) -> None:
         if intervals < 150:
             raise ValueError(f"intervals: the certificate needs a fine grid of ≥ 150 pieces, got {intervals}")
         if graph not in ("auto", "sx", "mx"):
             raise ValueError(f"graph: allowed values are 'auto', 'sx', 'mx', got {graph!r}")
+        kinds = COLD_STARTS if cold_starts == "all" else tuple(k.strip() for k in cold_starts.split(","))
+        if not kinds or any(k not in COLD_STARTS for k in kinds):
+            raise ValueError(f"cold_starts: 'all' or a comma-separated subset of {', '.join(COLD_STARTS)}, "
+                             f"got {cold_starts!r}")
+        self.cold_starts = kinds
+        self.reuse_last = bool(reuse_last)
+        self.last: Scenario | None = None
         self.problem = problem
         self.grid = FineGrid(problem.horizon, intervals, substeps)
         pieces = problem.spec.theta_pieces if theta_pieces is None else theta_pieces
@@ -171,33 +193,38 @@ class BestResponse:
                                       scenario.w, scenario.theta)
         return self.problem.combine(costs), costs, states
 
-    def _start_scenarios(self, extra: list[Scenario], full: bool = True) -> list[Scenario]:
+    def _start_scenarios(self, extra: list[Scenario], full: bool = True,
+                         warm: Scenario | None = None) -> list[tuple[str, Scenario]]:
+        """(kind, scenario) of every start, in order: warm, the deterministic cold ones, random, extra."""
         M, p = self.grid.intervals, self.problem.nw
         th_nom = self.problem.theta_nominal
-        w0 = np.zeros((M, p))
-        w0 = np.clip(w0, self.w_lb, self.w_ub)
-        cands = [th_nom, self.th_ub, self.th_lb]
-        out, seen = [], []
-        for th in cands:
+        w0 = np.clip(np.zeros((M, p)), self.w_lb, self.w_ub)
+        out = [] if warm is None else [("warm", warm)]
+        cands = [("nominal", th_nom), ("theta_ub", self.th_ub), ("theta_lb", self.th_lb)]
+        cands = cands[:1] if not full else [c for c in cands if c[0] in self.cold_starts]
+        seen = []
+        for kind, th in cands:
             if np.all(np.isfinite(th)) and not any(np.allclose(th, s) for s in seen):
                 seen.append(th)
-                out.append(Scenario(w0.copy(), np.tile(th, (M, 1))))
-        if not full:
-            return out[:1] + list(extra)
-        for _ in range(self.random_starts):
-            lo = np.where(np.isfinite(self.th_lb), self.th_lb, th_nom - 1)
-            hi = np.where(np.isfinite(self.th_ub), self.th_ub, th_nom + 1)
-            wlo = np.where(np.isfinite(self.w_lb), self.w_lb, -0.5)
-            whi = np.where(np.isfinite(self.w_ub), self.w_ub, 0.5)
-            out.append(Scenario(self.rng.uniform(wlo, whi, (M, p)), self.rng.uniform(lo, hi, (M, len(th_nom)))))
-        return out + list(extra)
+                out.append((kind, Scenario(w0.copy(), np.tile(th, (M, 1)))))
+        if full and "random" in self.cold_starts:
+            for _ in range(self.random_starts):
+                lo = np.where(np.isfinite(self.th_lb), self.th_lb, th_nom - 1)
+                hi = np.where(np.isfinite(self.th_ub), self.th_ub, th_nom + 1)
+                wlo = np.where(np.isfinite(self.w_lb), self.w_lb, -0.5)
+                whi = np.where(np.isfinite(self.w_ub), self.w_ub, 0.5)
+                out.append(("random", Scenario(self.rng.uniform(wlo, whi, (M, p)),
+                                               self.rng.uniform(lo, hi, (M, len(th_nom))))))
+        return out + [("extra", sc) for sc in extra]
 
     def solve(self, x0, t_nodes, u_nodes, extra_starts: list[Scenario] | None = None,
-              full: bool = True) -> BestResponseResult:
+              full: bool = True, warm: Scenario | None = None) -> BestResponseResult:
         """Worst (w, θ) against the control u(t) interpolated from (t_nodes, u_nodes).
 
-        ``full=False`` runs only the w = 0, θ-nominal start and ``extra_starts`` (a cheap
-        screen used between exchange rounds); a certificate always uses ``full=True``.
+        ``warm`` is a (w, θ) guess on the grid tried first (a neighbour's worst case);
+        with ``reuse_last`` the previous solve's worst case stands in when it is None.
+        ``full=False`` runs only the w = 0, θ-nominal start, ``warm`` and ``extra_starts``
+        (a cheap screen used between exchange rounds); a certificate always uses ``full=True``.
         """
         start = time.perf_counter()
         x0 = np.asarray(x0, float)
@@ -205,10 +232,19 @@ class BestResponse:
         M = self.grid.intervals
         th_nom_grid = np.tile(self.problem.theta_nominal, (M, 1))
         best: BestResponseResult | None = None
-        iters, per_start, n_starts = 0, [], 0
+        iters, per_start, n_starts, kinds, per_iters = 0, [], 0, [], []
+        if warm is None and self.reuse_last:
+            warm = self.last
+        if warm is not None:
+            warm = self._checked(warm)
         for built in self._solvers:
-            for sc in self._start_scenarios(extra_starts or [], full):
+            starts = self._start_scenarios(extra_starts or [], full, warm)  # fresh random draws per target
+            if not starts:
+                raise ValueError(f"cold_starts: {','.join(self.cold_starts)!r} gives no start for this problem "
+                                 "(an infinite θ bound) and no warm start was given")
+            for kind, sc in starts:
                 n_starts += 1
+                kinds.append(kind)
                 th_init = self.coarse_theta(sc.theta) if built["uses_theta"] else th_nom_grid
                 _, _, states = self.evaluate(x0, ustage, Scenario(sc.w, th_init))
                 x_init = [sc.w.T.ravel(order="F")]
@@ -219,7 +255,9 @@ class BestResponse:
                 xg = np.clip(np.concatenate(x_init), built["lbx"], built["ubx"])
                 params = np.concatenate([x0, ustage.ravel(order="F"), th_nom_grid.T.ravel(order="F")])
                 res = built["solver"](x0=xg, p=params, lbx=built["lbx"], ubx=built["ubx"], lbg=0, ubg=0)
-                iters += int(built["solver"].stats().get("iter_count", 0))
+                it = int(built["solver"].stats().get("iter_count", 0))
+                iters += it
+                per_iters.append(it)
                 xopt = np.asarray(res["x"]).ravel()
                 p, q = self.problem.nw, self.problem.ntheta
                 w = np.clip(xopt[: p * M].reshape(M, p), self.w_lb, self.w_ub)
@@ -239,30 +277,42 @@ class BestResponse:
             raise RuntimeError(f"best response: no start gave a finite cost (per start: {per_start})")
         best.iterations, best.starts = iters, n_starts
         best.solve_time_s = time.perf_counter() - start
-        best.per_start = per_start
+        best.per_start, best.start_kinds, best.per_start_iterations = per_start, kinds, per_iters
+        self.last = best.scenario
         return best
+
+    def _checked(self, sc: Scenario) -> Scenario:
+        """A warm start on this grid, clipped to the bounds; a wrong shape is an error."""
+        M, p, q = self.grid.intervals, self.problem.nw, self.problem.ntheta
+        w, th = np.asarray(sc.w, float), np.asarray(sc.theta, float)
+        if w.shape != (M, p) or th.shape != (M, q):
+            raise ValueError(f"warm: needs w of shape {(M, p)} and theta of shape {(M, q)} on the certificate's "
+                             f"grid, got {w.shape} and {th.shape}")
+        return Scenario(np.clip(w, self.w_lb, self.w_ub), np.clip(th, self.th_lb, self.th_ub))
 
 
 def best_response_for(problem: RobustProblem, *, intervals: int = 150, substeps: int = 2,
                       random_starts: int = 1, graph: str = "auto", jit: bool | None = None,
-                      ipopt: dict | None = None) -> BestResponse:
+                      cold_starts: str = "all", reuse_last: bool = False, ipopt: dict | None = None) -> BestResponse:
     """The problem's best-response workspace for these grid settings, built on first use
     and cached on the problem (one per distinct setting)."""
     cache = problem.extras.setdefault("_best_response", {})
-    key = (intervals, substeps, random_starts, graph, jit, tuple(sorted((ipopt or {}).items())))
+    key = (intervals, substeps, random_starts, graph, jit, cold_starts, reuse_last,
+           tuple(sorted((ipopt or {}).items())))
     if key not in cache:
         cache[key] = BestResponse(problem, intervals=intervals, substeps=substeps, random_starts=random_starts,
-                                  graph=graph, jit=jit, ipopt=ipopt)
+                                  graph=graph, jit=jit, cold_starts=cold_starts, reuse_last=reuse_last, ipopt=ipopt)
     return cache[key]
 
 
-def certify(problem: RobustProblem, solution: Solution, **settings) -> tuple[float, float]:
-    """Fill ``solution.worst_case_cost`` and ``solution.gap``; return both. ``settings``:
+def certify(problem: RobustProblem, solution: Solution, warm: Scenario | None = None, **settings) -> tuple[float, float]:
+    """Fill ``solution.worst_case_cost`` and ``solution.gap``; return both. ``warm``: a (w, θ)
+    guess on the certificate's grid tried first (:meth:`BestResponse.solve`); ``settings``:
     those of :func:`best_response_for` (a solver spec's :meth:`~offline.solvers.protocol.SolverSpec.certificate`)."""
     if solution.status == "failed":
         return float("nan"), float("nan")
     br = best_response_for(problem, **settings)
-    res = br.solve(solution.x0, solution.t, solution.u)
+    res = br.solve(solution.x0, solution.t, solution.u, warm=warm)
     solution.worst_case_cost = res.cost
     solution.gap = relative_gap(res.cost, solution.cost)
     solution.extras["certify_time_s"] = res.solve_time_s

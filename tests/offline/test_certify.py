@@ -1,0 +1,95 @@
+"""The best response's start selection and warm starts (toy2d), and the guard: an
+independent check (every cold start, more random ones, a finer integration) may not
+exceed the worst case a faster setting reports by more than 1 %."""
+
+import numpy as np
+import pytest
+
+from offline.certify import BestResponse, Scenario, certify
+from offline.solvers import make_solver
+from offline.systems import get_system
+
+X0S = [np.array([1.0, 1.0]), np.array([-0.8, 0.6]), np.array([0.4, -1.2]), np.array([1.5, -0.3])]
+
+
+@pytest.fixture(scope="module")
+def toy():
+    return get_system("toy2d").problem(nodes=20)
+
+
+@pytest.fixture(scope="module")
+def nominals(toy):
+    solver = make_solver("nominal", certify=False).build(toy)
+    sols = [solver.solve(x0) for x0 in X0S]
+    assert all(s.status != "failed" for s in sols)
+    return sols
+
+
+def test_cold_starts_names_the_allowed_values(toy):
+    with pytest.raises(ValueError, match="cold_starts: 'all' or a comma-separated subset of nominal, theta_ub"):
+        BestResponse(toy, cold_starts="bounds")
+
+
+def test_all_is_the_full_multi_start(toy, nominals):
+    """'all' runs the same starts as naming every kind, in the same order, to the same values;
+    toy2d's θ_lb is its nominal value, so that start is not repeated."""
+    sol = nominals[0]
+    full = BestResponse(toy, random_starts=2).solve(sol.x0, sol.t, sol.u)
+    named = BestResponse(toy, random_starts=2, cold_starts="random,theta_lb,theta_ub,nominal").solve(sol.x0, sol.t, sol.u)
+    assert full.start_kinds == ["nominal", "theta_ub", "random", "random"]
+    assert named.start_kinds == full.start_kinds
+    assert named.per_start == full.per_start
+    assert full.cost == max(full.per_start)
+
+
+def test_a_subset_runs_only_the_named_starts(toy, nominals):
+    sol = nominals[0]
+    res = BestResponse(toy, cold_starts="theta_ub").solve(sol.x0, sol.t, sol.u)
+    assert res.start_kinds == ["theta_ub"]
+    assert res.starts == 1 and len(res.per_start_iterations) == 1
+
+
+def test_warm_start_from_the_worst_case_converges_at_once(toy, nominals):
+    """Started at its own worst case, the best response stays there in fewer iterations
+    than any cold start needs."""
+    sol = nominals[1]
+    br = BestResponse(toy)
+    cold = br.solve(sol.x0, sol.t, sol.u)
+    warm = BestResponse(toy, cold_starts="nominal").solve(sol.x0, sol.t, sol.u, warm=cold.scenario)
+    assert warm.start_kinds == ["warm", "nominal"]
+    assert warm.per_start[0] >= cold.cost - 1e-9 * abs(cold.cost)
+    assert warm.per_start_iterations[0] < min(cold.per_start_iterations)
+
+
+def test_warm_start_shape_is_checked(toy, nominals):
+    sol = nominals[0]
+    br = BestResponse(toy)
+    with pytest.raises(ValueError, match=r"warm: needs w of shape \(150, 1\)"):
+        br.solve(sol.x0, sol.t, sol.u, warm=Scenario(np.zeros((30, 1)), np.zeros((30, 1))))
+
+
+def test_reuse_last_starts_from_the_previous_worst_case(toy, nominals):
+    br = BestResponse(toy, cold_starts="nominal", reuse_last=True)
+    first = br.solve(nominals[0].x0, nominals[0].t, nominals[0].u)
+    assert first.start_kinds == ["nominal"]
+    second = br.solve(nominals[1].x0, nominals[1].t, nominals[1].u)
+    assert second.start_kinds == ["warm", "nominal"]
+    assert np.array_equal(br.last.w, second.scenario.w)
+
+
+def test_certify_passes_the_warm_start(toy, nominals):
+    sol = nominals[2]
+    ref = BestResponse(toy).solve(sol.x0, sol.t, sol.u)
+    worst, _ = certify(toy, sol, warm=ref.scenario, cold_starts="nominal")
+    assert worst >= ref.cost - 1e-9 * abs(ref.cost)
+
+
+def test_guard_independent_check_within_one_percent(toy, nominals):
+    """The fast setting (one cold start plus the previous point's worst case) against the
+    independent check on every point: the check may not find more than 1 % above it."""
+    fast = BestResponse(toy, cold_starts="nominal", reuse_last=True)
+    check = BestResponse(toy, random_starts=3, substeps=4, seed=7)
+    for sol in nominals:
+        got = fast.solve(sol.x0, sol.t, sol.u).cost
+        ref = check.solve(sol.x0, sol.t, sol.u).cost
+        assert ref <= got + 0.01 * abs(got), (sol.x0, got, ref)
