@@ -57,6 +57,16 @@ class SolverSpec(BaseModel):
         "(nominal, mcp). Exchange's rounds end with that best response, so it certifies either way.",
     )
     certify_starts: int = Field(1, ge=0, le=20, description="Random starts of the best response besides the deterministic ones.")
+    certify_cold_starts: str = Field(
+        "all",
+        description="Which cold starts the certificate's best response runs: 'all', or a comma-separated "
+        "subset of nominal, theta_ub, theta_lb, random (fewer starts search less; measure which win first).",
+    )
+    certify_jit: bool = Field(
+        False,
+        description="Compile the certificate's fine-grid piece functions to C (gcc) once per process: "
+        "slower to build, faster per evaluation.",
+    )
     ipopt: dict[str, str | int | float] = Field(
         default_factory=dict,
         description="Extra IPOPT options for the solver's own NLPs, by IPOPT's names without the 'ipopt.' "
@@ -81,6 +91,16 @@ class SolverSpec(BaseModel):
     @classmethod
     def _known_ipopt_options(cls, value: dict) -> dict:
         return check_ipopt_options(value)
+
+    @field_validator("certify_cold_starts")
+    @classmethod
+    def _known_cold_starts(cls, value: str) -> str:
+        from offline.certify import COLD_STARTS
+
+        kinds = [k.strip() for k in value.split(",")]
+        if value != "all" and (not value.strip() or any(k not in COLD_STARTS for k in kinds)):
+            raise ValueError(f"certify_cold_starts: 'all' or a comma-separated subset of {', '.join(COLD_STARTS)}, got {value!r}")
+        return value
 
     @field_validator("coarse_nodes")
     @classmethod
@@ -108,7 +128,8 @@ class SolverSpec(BaseModel):
 
     def certificate(self) -> dict:
         """Keyword arguments of :func:`offline.certify.best_response_for` for this spec's certificate."""
-        return {"random_starts": self.certify_starts, "ipopt": self.certify_ipopt}
+        return {"random_starts": self.certify_starts, "ipopt": self.certify_ipopt,
+                "cold_starts": self.certify_cold_starts, "jit": self.certify_jit}
 
     def without_certificate(self) -> "SolverSpec":
         """These settings for a solve whose result is only a starting point (the coarse

@@ -93,3 +93,18 @@ def test_guard_independent_check_within_one_percent(toy, nominals):
         got = fast.solve(sol.x0, sol.t, sol.u).cost
         ref = check.solve(sol.x0, sol.t, sol.u).cost
         assert ref <= got + 0.01 * abs(got), (sol.x0, got, ref)
+
+
+def test_a_solver_spec_chooses_its_certificates_starts(toy):
+    """certify_cold_starts reaches the certificate of a solve, and is part of the spec's config."""
+    from offline.certify import best_response_for
+    from offline.problem import SpecError
+
+    spec = make_solver("nominal", certify_cold_starts="theta_ub")
+    sol = spec.build(toy).solve(X0S[0])
+    assert spec.canonical()["certify_cold_starts"] == "theta_ub" and make_solver("nominal").canonical()["certify_cold_starts"] == "all"
+    br = best_response_for(toy, **spec.certificate())
+    assert br.cold_starts == ("theta_ub",)
+    assert sol.worst_case_cost == pytest.approx(br.solve(sol.x0, sol.t, sol.u).cost, rel=1e-12)
+    with pytest.raises(SpecError, match="certify_cold_starts: 'all' or a comma-separated subset of nominal"):
+        make_solver("nominal", certify_cold_starts="bounds")
