@@ -9,6 +9,7 @@ import casadi as ca
 import numpy as np
 from pydantic import Field
 
+from offline.buildcache import build_key, cached_nlpsol
 from offline.certify import certify
 from offline.problem import RobustProblem
 from offline.solution import Solution
@@ -57,7 +58,9 @@ class CollocatedSolver:
             ubg.append(self._checks[2])
         self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
         self.nlp = {"x": self.x.vec(), "p": self.x0, "f": f, "g": ca.vertcat(*g)}
-        self.solver = ca.nlpsol(self.name, "ipopt", self.nlp, ipopt_options(spec, self._ipopt_extra()))
+        key = build_key(problem, spec, f"{type(self).__module__}.{type(self).__qualname__}",
+                        signals=getattr(self, "signals", 0))
+        self.solver = cached_nlpsol(self.name, "ipopt", self.nlp, ipopt_options(spec, self._ipopt_extra()), key)
         self._sens: KKTSensitivity | None = None
 
     def _define(self):

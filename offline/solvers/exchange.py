@@ -40,6 +40,7 @@ import casadi as ca
 import numpy as np
 from pydantic import Field, field_validator
 
+from offline.buildcache import build_key, cached_nlpsol
 from offline.certify import Scenario, best_response_for
 from offline.finegrid import FineGrid, auto_graph, fine_models, simulate_cost, stage_controls
 from library_db.trajectory import interpolate
@@ -197,10 +198,9 @@ class ExchangeSolver:
                 nrow += 1
             rows.append(mine)
         nlp = {"x": X.vec(), "p": P.vec(), "f": tau, "g": ca.vertcat(*g)}
-        extra = {"ipopt.hessian_approximation": self.spec.hessian}
-        solver = ca.nlpsol(f"exchange{k}", "ipopt", nlp, ipopt_options(self.spec, extra))
-        built = {"solver": solver, "X": X, "P": P, "nlp": nlp, "lbg": np.concatenate(lbg), "ubg": np.concatenate(ubg),
-                 "rows": rows}
+        solver = cached_nlpsol(f"exchange{k}", "ipopt", nlp, ipopt_options(self.spec, {"ipopt.hessian_approximation": self.spec.hessian}),
+                               build_key(pr, self.spec, "exchange.epigraph", scenarios=k, graph=self.graph))
+        built = {"solver": solver, "X": X, "P": P, "nlp": nlp, "lbg": np.concatenate(lbg), "ubg": np.concatenate(ubg), "rows": rows}
         self._outer[k] = built
         self._timing["build_s"] += time.perf_counter() - t_build
         return built

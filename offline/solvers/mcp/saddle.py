@@ -15,6 +15,8 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from offline.buildcache import build_key, cached_function
+
 
 class SaddleCheck:
     """The check for one built MCP NLP (``solver``: a
@@ -23,8 +25,9 @@ class SaddleCheck:
     def __init__(self, solver) -> None:
         self.solver = solver
         self.tol = solver.spec.saddle_tol
-        self._curvature_fn = self._build_curvature()
-        self._calm_fn = self._build_calm()
+        key = lambda role: build_key(solver.problem, solver.spec, role, signals=solver.signals)  # noqa: E731
+        self._curvature_fn = cached_function(key("mcp.saddle.curvature"), self._build_curvature)
+        self._calm_fn = cached_function(key("mcp.saddle.calm"), self._build_calm)
 
     def _block_index(self, names) -> np.ndarray:
         blocks = self.solver.x.blocks

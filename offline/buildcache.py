@@ -1,0 +1,201 @@
+"""On-disk cache of built CasADi functions (NLP solvers and their derivatives), so that a
+fresh process does not rebuild the graphs of a problem it has seen.
+
+A built function is stored under a key: a JSON dict naming what was built (the problem's
+spec and a fingerprint of its models' functions, the solver's canonical settings, the
+role of the function, its options and sizes). The file holds a header (format, version
+key, the key itself, a SHA-256 of the payload) and CasADi's own serialisation
+(``Function.serialize``). A file whose header, checksum or loaded signature does not
+match is rebuilt and overwritten; files are written to a temporary name and renamed
+into place, so concurrent writers never leave a partial file.
+
+Settings: ``RTLIB_CACHE_DIR`` is the directory (default ``$XDG_CACHE_HOME/rtlib`` or
+``~/.cache/rtlib``); ``off`` disables the cache.
+
+Callers::
+
+    solver = cached_nlpsol("mcp", "ipopt", nlp, opts, key=build_key(problem, spec, "mcp"))
+    fn = cached_function(key, lambda: ca.Function(...))
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import os
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from library_db.identity import canonical_json
+
+#: Layout of a cache file; bump it when the header or the key's meaning changes.
+CACHE_FORMAT = 1
+_MAGIC = b"RTLIB-BUILD-CACHE\n"
+
+#: Hits, misses and rebuilds of this process (for benchmarks and tests).
+STATS = {"hits": 0, "misses": 0, "rebuilt": 0, "load_s": 0.0, "build_s": 0.0, "save_s": 0.0}
+
+
+def cache_dir() -> Path | None:
+    """The cache directory from ``RTLIB_CACHE_DIR``; None when it is ``off``."""
+    value = os.environ.get("RTLIB_CACHE_DIR")
+    if value is not None and value.strip().lower() in ("off", "0", "none", "false", ""):
+        return None
+    if value:
+        return Path(value).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "rtlib"
+
+
+@functools.cache
+def _version_key() -> tuple:
+    try:
+        from importlib.metadata import version
+
+        rtlib = version("rtlib")
+    except Exception:  # not installed (a bare checkout)
+        rtlib = "unknown"
+    return (("format", CACHE_FORMAT), ("rtlib", rtlib), ("casadi", ca.__version__))
+
+
+def version_key() -> dict:
+    """What invalidates every stored build: the cache format, rtlib's and CasADi's versions."""
+    return dict(_version_key())
+
+
+def _fingerprint(value) -> str:
+    return hashlib.sha256(value.encode() if isinstance(value, str) else value).hexdigest()
+
+
+def problem_fingerprint(problem) -> dict:
+    """The problem's spec plus a hash of each model's CasADi functions and arrays (a model
+    built by other code under the same spec gets another key). Memoised on the problem."""
+    memo = problem.extras.get("_build_fingerprint")
+    if memo is None:
+        models = []
+        for m in problem.models:
+            arrays = b"".join(np.ascontiguousarray(a, float).tobytes() for a in (m.x_lb, m.x_ub, m.P, m.lift))
+            models.append({"name": m.name, "uses_theta": m.uses_theta, "states": list(m.state_names),
+                           "f": _fingerprint(m.f.serialize()), "h": _fingerprint(m.h.serialize()),
+                           "arrays": _fingerprint(arrays)})
+        memo = {"spec": problem.spec.model_dump(mode="json"), "models": models}
+        problem.extras["_build_fingerprint"] = memo
+    return memo
+
+
+def build_key(problem, spec, role: str, **extra) -> dict:
+    """Key of one build: the problem's fingerprint, the solver's canonical settings
+    (``spec`` may be None), the role (which function of the solver) and ``extra``."""
+    return {"role": role, "problem": problem_fingerprint(problem),
+            "solver": None if spec is None else spec.canonical(), "extra": extra}
+
+
+def _path(root: Path, key_text: str) -> Path:
+    return root / f"{_fingerprint(key_text)[:40]}.casadi"
+
+
+def _read(path: Path, key_text: str) -> ca.Function | None:
+    """The stored function, or None when the file is missing, stale or corrupt."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return None
+    except OSError:
+        return None
+    try:
+        if not data.startswith(_MAGIC):
+            raise ValueError("not a cache file")
+        head_end = data.index(b"\n", len(_MAGIC))
+        header = json.loads(data[len(_MAGIC):head_end])
+        payload = data[head_end + 1:]
+        if header.get("version") != version_key() or header.get("key") != key_text:
+            raise ValueError("stale")
+        if header.get("sha256") != _fingerprint(payload):
+            raise ValueError("checksum")
+        return ca.Function.deserialize(payload.decode())
+    except (ValueError, KeyError, UnicodeDecodeError, RuntimeError):
+        STATS["rebuilt"] += 1
+        return None
+
+
+def _write(path: Path, key_text: str, fn: ca.Function) -> None:
+    """Write atomically: a temporary file in the same directory, then a rename."""
+    payload = fn.serialize().encode()
+    header = json.dumps({"version": version_key(), "key": key_text, "sha256": _fingerprint(payload)},
+                        sort_keys=True).encode()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(_MAGIC + header + b"\n" + payload)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def cached_function(key: dict, build: Callable[[], ca.Function],
+                    check: Callable[[ca.Function], bool] | None = None) -> ca.Function:
+    """``build()``, or the function stored under ``key`` (built and stored on a miss).
+
+    ``check(fn)``: whether a loaded function fits the caller (its signature); a failed
+    check counts as stale and the function is rebuilt. With the cache off this is ``build()``.
+    """
+    root = cache_dir()
+    if root is None:
+        return build()
+    key_text = canonical_json({"key": key})
+    path = _path(root, key_text)
+    t0 = time.perf_counter()
+    fn = _read(path, key_text)
+    if fn is not None and (check is None or check(fn)):
+        STATS["hits"] += 1
+        STATS["load_s"] += time.perf_counter() - t0
+        return fn
+    if fn is not None:
+        STATS["rebuilt"] += 1
+    STATS["misses"] += 1
+    t0 = time.perf_counter()
+    fn = build()
+    t1 = time.perf_counter()
+    STATS["build_s"] += t1 - t0
+    try:
+        _write(path, key_text, fn)
+    except OSError:
+        pass  # an unwritable cache only costs the next process a rebuild
+    STATS["save_s"] += time.perf_counter() - t1
+    return fn
+
+
+def _json_options(opts: dict) -> dict:
+    return json.loads(canonical_json({k: (v if isinstance(v, (str, int, float, bool)) or v is None else repr(v))
+                                      for k, v in opts.items()}))
+
+
+def cached_nlpsol(name: str, plugin: str, nlp: dict, opts: dict, key: dict) -> ca.Function:
+    """``ca.nlpsol(name, plugin, nlp, opts)`` through the cache. The key adds the name,
+    the plugin, the options and the NLP's sizes to ``key``; a loaded solver must have
+    the same input sizes."""
+    dims = {"x": int(nlp["x"].numel()), "p": int(nlp["p"].numel()) if "p" in nlp else 0,
+            "g": int(nlp["g"].numel()) if "g" in nlp else 0}
+    full = {**key, "nlpsol": {"name": name, "plugin": plugin, "options": _json_options(opts), "dims": dims}}
+
+    def fits(fn: ca.Function) -> bool:
+        return (fn.name() == name and fn.size1_in("x0") == dims["x"] and fn.size1_in("p") == dims["p"]
+                and fn.size1_in("lbg") == dims["g"])
+
+    return cached_function(full, lambda: ca.nlpsol(name, plugin, nlp, opts), check=fits)
+
+
+__all__ = ["CACHE_FORMAT", "STATS", "build_key", "cache_dir", "cached_function", "cached_nlpsol",
+           "problem_fingerprint", "version_key"]
