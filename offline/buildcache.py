@@ -10,7 +10,10 @@ match is rebuilt and overwritten; files are written to a temporary name and rena
 into place, so concurrent writers never leave a partial file.
 
 Settings: ``RTLIB_CACHE_DIR`` is the directory (default ``$XDG_CACHE_HOME/rtlib`` or
-``~/.cache/rtlib``); ``off`` disables the cache.
+``~/.cache/rtlib``); ``off`` disables the cache. ``RTLIB_CACHE_MAX_MB`` (default 512) caps
+the estimated size of one stored function. A build larger than that, or so large for its
+build time that loading it would not be clearly faster than building it (a fully
+inlined SX graph), is not serialised at all.
 
 Callers::
 
@@ -38,8 +41,15 @@ from library_db.identity import canonical_json
 CACHE_FORMAT = 1
 _MAGIC = b"RTLIB-BUILD-CACHE\n"
 
-#: Hits, misses and rebuilds of this process (for benchmarks and tests).
-STATS = {"hits": 0, "misses": 0, "rebuilt": 0, "load_s": 0.0, "build_s": 0.0, "save_s": 0.0}
+#: Bytes of CasADi's serialisation per SX instruction, roughly (for the size cap).
+_BYTES_PER_INSTRUCTION = 80
+#: A build is stored only when it took at least one second per this many bytes of its
+#: serialisation: loading must be clearly cheaper than building (CasADi deserialises large
+#: SX graphs at a rate comparable to building them, so storing those gains nothing).
+_BYTES_PER_BUILD_SECOND = 8e6
+
+#: Hits, misses, rebuilds and builds not worth storing, in this process (benchmarks, tests).
+STATS = {"hits": 0, "misses": 0, "rebuilt": 0, "not_stored": 0, "load_s": 0.0, "build_s": 0.0, "save_s": 0.0}
 
 
 def cache_dir() -> Path | None:
@@ -67,6 +77,27 @@ def _version_key() -> tuple:
 def version_key() -> dict:
     """What invalidates every stored build: the cache format, rtlib's and CasADi's versions."""
     return dict(_version_key())
+
+
+def max_bytes() -> float:
+    """The size cap of one stored function from ``RTLIB_CACHE_MAX_MB``."""
+    value = os.environ.get("RTLIB_CACHE_MAX_MB", "512")
+    try:
+        return float(value) * 1e6
+    except ValueError:
+        raise ValueError(f"RTLIB_CACHE_MAX_MB: expected a number of megabytes, got {value!r}") from None
+
+
+def estimated_bytes(fn: ca.Function) -> int:
+    """Size of ``fn``'s serialisation estimated from its instructions and those of the
+    functions it holds (an NLP solver's derivatives), without serialising it."""
+    n = 0
+    for f in [fn] + [fn.get_function(name) for name in fn.get_function()]:
+        try:
+            n += int(f.n_instructions())
+        except RuntimeError:  # a function without an instruction list (a plugin)
+            pass
+    return n * _BYTES_PER_INSTRUCTION
 
 
 def _fingerprint(value) -> str:
@@ -144,15 +175,17 @@ def _write(path: Path, key_text: str, fn: ca.Function) -> None:
         raise
 
 
-def cached_function(key: dict, build: Callable[[], ca.Function],
+def cached_function(key: dict | None, build: Callable[[], ca.Function],
                     check: Callable[[ca.Function], bool] | None = None) -> ca.Function:
     """``build()``, or the function stored under ``key`` (built and stored on a miss).
 
     ``check(fn)``: whether a loaded function fits the caller (its signature); a failed
-    check counts as stale and the function is rebuilt. With the cache off this is ``build()``.
+    check counts as stale and the function is rebuilt. With the cache off, or ``key``
+    None (a build that must not be stored: one calling code compiled into this
+    process's scratch directory), this is ``build()``.
     """
     root = cache_dir()
-    if root is None:
+    if root is None or key is None:
         return build()
     key_text = canonical_json({"key": key})
     path = _path(root, key_text)
@@ -169,6 +202,10 @@ def cached_function(key: dict, build: Callable[[], ca.Function],
     fn = build()
     t1 = time.perf_counter()
     STATS["build_s"] += t1 - t0
+    size = estimated_bytes(fn)
+    if size > max_bytes() or size > _BYTES_PER_BUILD_SECOND * (t1 - t0):
+        STATS["not_stored"] += 1
+        return fn
     try:
         _write(path, key_text, fn)
     except OSError:
@@ -182,12 +219,14 @@ def _json_options(opts: dict) -> dict:
                                       for k, v in opts.items()}))
 
 
-def cached_nlpsol(name: str, plugin: str, nlp: dict, opts: dict, key: dict) -> ca.Function:
+def cached_nlpsol(name: str, plugin: str, nlp: dict, opts: dict, key: dict | None) -> ca.Function:
     """``ca.nlpsol(name, plugin, nlp, opts)`` through the cache. The key adds the name,
     the plugin, the options and the NLP's sizes to ``key``; a loaded solver must have
     the same input sizes."""
     dims = {"x": int(nlp["x"].numel()), "p": int(nlp["p"].numel()) if "p" in nlp else 0,
             "g": int(nlp["g"].numel()) if "g" in nlp else 0}
+    if key is None:
+        return ca.nlpsol(name, plugin, nlp, opts)
     full = {**key, "nlpsol": {"name": name, "plugin": plugin, "options": _json_options(opts), "dims": dims}}
 
     def fits(fn: ca.Function) -> bool:

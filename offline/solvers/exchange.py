@@ -199,7 +199,7 @@ class ExchangeSolver:
             rows.append(mine)
         nlp = {"x": X.vec(), "p": P.vec(), "f": tau, "g": ca.vertcat(*g)}
         solver = cached_nlpsol(f"exchange{k}", "ipopt", nlp, ipopt_options(self.spec, {"ipopt.hessian_approximation": self.spec.hessian}),
-                               build_key(pr, self.spec, "exchange.epigraph", scenarios=k, graph=self.graph))
+                               build_key(pr, self.spec, "exchange", k=k, graph=self.graph) if not self.jit else None)
         built = {"solver": solver, "X": X, "P": P, "nlp": nlp, "lbg": np.concatenate(lbg), "ubg": np.concatenate(ubg), "rows": rows}
         self._outer[k] = built
         self._timing["build_s"] += time.perf_counter() - t_build

@@ -37,6 +37,8 @@ def cache(tmp_path, monkeypatch):
     monkeypatch.setenv("RTLIB_CACHE_DIR", str(tmp_path))
     for k in buildcache.STATS:
         monkeypatch.setitem(buildcache.STATS, k, 0 if isinstance(buildcache.STATS[k], int) else 0.0)
+    # store every build here, however quick (the policy has its own test)
+    monkeypatch.setattr(buildcache, "_BYTES_PER_BUILD_SECOND", float("inf"))
     return tmp_path
 
 
@@ -154,3 +156,24 @@ def test_keys_agree_across_processes_and_follow_the_model():
     f2 = ca.Function("f", [x, u, w, th, t], [m.f(x, u, w, th, t) * 1.5], m.f.name_in(), m.f.name_out())
     other = type(pr)(**{**pr.__dict__, "models": (type(m)(**{**m.__dict__, "f": f2}),), "extras": {}})
     assert _key_hash(other, spec) != here
+
+
+def test_builds_not_worth_storing_are_not_stored(cache, monkeypatch):
+    x = ca.SX.sym("x", 50)
+    big = lambda: ca.Function("big", [x], [ca.sum1(ca.sin(x) * ca.cos(x))])  # noqa: E731
+    est = buildcache.estimated_bytes(big())
+    assert 0.5 * len(big().serialize()) < est < 2 * len(big().serialize())
+    monkeypatch.setenv("RTLIB_CACHE_MAX_MB", str(est / 2e6))  # above the size cap
+    buildcache.cached_function({"role": "test.cap"}, big)
+    assert not _files(cache) and buildcache.STATS["not_stored"] == 1
+    monkeypatch.setenv("RTLIB_CACHE_MAX_MB", str(est * 2 / 1e6))
+    monkeypatch.setattr(buildcache, "_BYTES_PER_BUILD_SECOND", est / 0.1)  # worth it from a 0.1 s build
+
+    def slow(seconds):
+        time.sleep(seconds)
+        return big()
+
+    buildcache.cached_function({"role": "test.cap"}, lambda: slow(0.0))
+    assert not _files(cache) and buildcache.STATS["not_stored"] == 2
+    buildcache.cached_function({"role": "test.cap"}, lambda: slow(0.3))
+    assert len(_files(cache)) == 1 and buildcache.STATS["not_stored"] == 2
