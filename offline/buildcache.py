@@ -71,11 +71,24 @@ def _version_key() -> tuple:
         rtlib = version("rtlib")
     except Exception:  # not installed (a bare checkout)
         rtlib = "unknown"
-    return (("format", CACHE_FORMAT), ("rtlib", rtlib), ("casadi", ca.__version__))
+    return (("format", CACHE_FORMAT), ("rtlib", rtlib), ("casadi", ca.__version__), ("source", _source_digest()))
+
+
+def _source_digest() -> str:
+    """SHA-256 over the Python sources of the packages that build NLPs (offline and
+    library_db): an edited transcription invalidates its stored builds even when the
+    version number stays."""
+    root = Path(__file__).resolve().parent.parent
+    h = hashlib.sha256()
+    for pkg in ("offline", "library_db"):
+        for path in sorted((root / pkg).rglob("*.py")):
+            h.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes() + b"\0")
+    return h.hexdigest()
 
 
 def version_key() -> dict:
-    """What invalidates every stored build: the cache format, rtlib's and CasADi's versions."""
+    """What invalidates every stored build: the cache format, rtlib's and CasADi's versions
+    and a digest of the sources that build NLPs."""
     return dict(_version_key())
 
 
