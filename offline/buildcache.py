@@ -117,27 +117,35 @@ def _fingerprint(value) -> str:
     return hashlib.sha256(value.encode() if isinstance(value, str) else value).hexdigest()
 
 
-def problem_fingerprint(problem) -> dict:
+def problem_fingerprint(problem) -> dict | None:
     """The problem's spec plus a hash of each model's CasADi functions and arrays (a model
-    built by other code under the same spec gets another key). Memoised on the problem."""
-    memo = problem.extras.get("_build_fingerprint")
-    if memo is None:
+    built by other code under the same spec gets another key); None when a model function
+    cannot be stored and read back. Memoised on the problem."""
+    if "_build_fingerprint" not in problem.extras:
         models = []
-        for m in problem.models:
-            arrays = b"".join(np.ascontiguousarray(a, float).tobytes() for a in (m.x_lb, m.x_ub, m.P, m.lift))
-            models.append({"name": m.name, "uses_theta": m.uses_theta, "states": list(m.state_names),
-                           "f": _fingerprint(m.f.serialize()), "h": _fingerprint(m.h.serialize()),
-                           "arrays": _fingerprint(arrays)})
-        memo = {"spec": problem.spec.model_dump(mode="json"), "models": models}
+        try:
+            for m in problem.models:
+                arrays = b"".join(np.ascontiguousarray(a, float).tobytes() for a in (m.x_lb, m.x_ub, m.P, m.lift))
+                f, h = m.f.serialize(), m.h.serialize()
+                for text in (f, h):  # a Python callback serialises but cannot be read back
+                    ca.Function.deserialize(text)
+                models.append({"name": m.name, "uses_theta": m.uses_theta, "states": list(m.state_names),
+                               "f": _fingerprint(f), "h": _fingerprint(h), "arrays": _fingerprint(arrays)})
+            memo = {"spec": problem.spec.model_dump(mode="json"), "models": models}
+        except RuntimeError:  # a model function CasADi cannot store
+            memo = None
         problem.extras["_build_fingerprint"] = memo
-    return memo
+    return problem.extras["_build_fingerprint"]
 
 
-def build_key(problem, spec, role: str, **extra) -> dict:
+def build_key(problem, spec, role: str, **extra) -> dict | None:
     """Key of one build: the problem's fingerprint, the solver's canonical settings
-    (``spec`` may be None), the role (which function of the solver) and ``extra``."""
-    return {"role": role, "problem": problem_fingerprint(problem),
-            "solver": None if spec is None else spec.canonical(), "extra": extra}
+    (``spec`` may be None), the role (which function of the solver) and ``extra``.
+    None (do not cache) when the problem has no fingerprint."""
+    fp = problem_fingerprint(problem)
+    if fp is None:
+        return None
+    return {"role": role, "problem": fp, "solver": None if spec is None else spec.canonical(), "extra": extra}
 
 
 def _path(root: Path, key_text: str) -> Path:

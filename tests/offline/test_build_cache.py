@@ -177,3 +177,22 @@ def test_builds_not_worth_storing_are_not_stored(cache, monkeypatch):
     assert not _files(cache) and buildcache.STATS["not_stored"] == 2
     buildcache.cached_function({"role": "test.cap"}, lambda: slow(0.3))
     assert len(_files(cache)) == 1 and buildcache.STATS["not_stored"] == 2
+
+
+class _Twice(ca.Callback):
+    def __init__(self):
+        ca.Callback.__init__(self)
+        self.construct("twice", {})
+
+    def eval(self, args):
+        return [2 * args[0]]
+
+
+def test_a_model_casadi_cannot_serialise_is_not_cached(cache):
+    pr = _problem(nodes=20)
+    m = pr.models[0]
+    cb = _Twice()
+    other = type(pr)(**{**pr.__dict__, "models": (type(m)(**{**m.__dict__, "h": cb}),), "extras": {}})
+    assert buildcache.build_key(other, make_solver("nominal"), "role") is None
+    buildcache.cached_function(None, _square)
+    assert not _files(cache) and buildcache.STATS["misses"] == 0
