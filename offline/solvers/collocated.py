@@ -26,8 +26,8 @@ class CollocatedSpec(SolverSpec):
 
     certify_substeps: int = Field(
         2, ge=1, le=20,
-        description="RK4 steps per piece of the certificate's fine grid. 1 halves the certificate's cost "
-        "at the price of a coarser integration of the worst case.",
+        description="RK4 steps per piece of the certificate's fine grid: fewer make the certificate cheaper "
+        "and its integration of the worst case coarser.",
     )
     bound_checks: int = Field(
         0, ge=0, le=16,

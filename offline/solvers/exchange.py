@@ -71,7 +71,7 @@ class Exchange(SolverSpec):
     scenario_intervals: int = Field(
         0, ge=0, le=5000,
         description="Pieces of the scenario grid of the epigraph NLP; must divide intervals. 0: the fine grid "
-        "(τ then bounds the fine-grid min-max value; see the module docstring for a coarser grid, e.g. 50).",
+        "(τ then bounds the fine-grid min-max value; a coarser grid is described in docs/solvers.md).",
     )
     scenario_substeps: int = Field(0, ge=0, le=20, description="RK4 steps per scenario piece; 0: substeps.")
     jit: bool = Field(

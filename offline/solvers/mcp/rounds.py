@@ -23,8 +23,8 @@ class Siblings:
 
     Only the last one built is kept: a round moves on to k + 1 and does not come back,
     and the next initial state of a chain starts where the last one ended (its signals
-    are handed over). Each expanded robot NLP holds gigabytes, so the older one is freed
-    before the next is built.
+    are handed over). An expanded robot NLP is large, so the older one is freed before
+    the next is built.
     """
 
     def __init__(self, root, build: Callable[[int], object]) -> None:
