@@ -23,11 +23,15 @@ from offline.solvers.protocol import SolverSpec
 class CollocatedSpec(SolverSpec):
     """Settings of the solvers that collocate the control on the LGL nodes."""
 
-
     certify_substeps: int = Field(
         2, ge=1, le=20,
         description="RK4 steps per piece of the certificate's fine grid: fewer make the certificate cheaper "
         "and its integration of the worst case coarser.",
+    )
+    certify_jit: bool = Field(
+        False,
+        description="Compile the certificate's fine-grid piece functions to C (gcc) once per process: "
+        "slower to build, faster per evaluation.",
     )
     bound_checks: int = Field(
         0, ge=0, le=16,
@@ -36,7 +40,7 @@ class CollocatedSpec(SolverSpec):
     )
 
     def certificate(self) -> dict:
-        return {**super().certificate(), "substeps": self.certify_substeps}
+        return {**super().certificate(), "substeps": self.certify_substeps, "jit": self.certify_jit}
 
 
 class CollocatedSolver:

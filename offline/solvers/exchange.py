@@ -55,7 +55,8 @@ class Exchange(SolverSpec):
     """Scenario-exchange minimax solver with a fine-grid certificate."""
 
     option_hints: ClassVar[dict[str, str]] = {
-        "certify_substeps": "exchange certifies on its own grid; set substeps instead"}
+        "certify_substeps": "exchange certifies on its own grid; set substeps instead",
+        "certify_jit": "exchange certifies on its own grid; set jit instead"}
 
     kind: Literal["exchange"] = "exchange"
     gap_tol: float = Field(1e-3, gt=0, lt=1, description="Stop when (best response − bound)/|best response| ≤ gap_tol.")
@@ -117,8 +118,8 @@ class ExchangeSolver:
         if spec.jit and self.graph == "sx":
             raise ValueError("jit: compiled piece functions need graph='mx' (an SX graph inlines every piece)")
         self.jit = bool(spec.jit)
-        self.br = best_response_for(problem, **spec.certificate(),
-                                    intervals=spec.intervals, graph=self.graph, jit=self.jit)
+        self.br = best_response_for(problem, **{**spec.certificate(), "intervals": spec.intervals,
+                                                "graph": self.graph, "jit": self.jit})
         self.grid = self.br.grid
         # Scenario grid of the epigraph NLP: the fine grid itself, or coarse pieces that are
         # unions of ``ratio`` fine pieces.

@@ -62,11 +62,6 @@ class SolverSpec(BaseModel):
         description="Which cold starts the certificate's best response runs: 'all', or a comma-separated "
         "subset of nominal, theta_ub, theta_lb, random (fewer starts search less; measure which win first).",
     )
-    certify_jit: bool = Field(
-        False,
-        description="Compile the certificate's fine-grid piece functions to C (gcc) once per process: "
-        "slower to build, faster per evaluation.",
-    )
     ipopt: dict[str, str | int | float] = Field(
         default_factory=dict,
         description="Extra IPOPT options for the solver's own NLPs, by IPOPT's names without the 'ipopt.' "
@@ -129,7 +124,7 @@ class SolverSpec(BaseModel):
     def certificate(self) -> dict:
         """Keyword arguments of :func:`offline.certify.best_response_for` for this spec's certificate."""
         return {"random_starts": self.certify_starts, "ipopt": self.certify_ipopt,
-                "cold_starts": self.certify_cold_starts, "jit": self.certify_jit}
+                "cold_starts": self.certify_cold_starts}
 
     def without_certificate(self) -> "SolverSpec":
         """These settings for a solve whose result is only a starting point (the coarse

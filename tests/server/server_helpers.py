@@ -1,9 +1,17 @@
-"""Synthetic libraries for the server tests (unique module name: test dirs have no __init__).
+"""Synthetic libraries and a real server process for the server tests (unique module
+name: test dirs have no __init__).
 
 The plans are a *linear* family, u(t; x₀) = K(t) x₀ + c(t), x(t; x₀) = Φ(t) x₀, with the
 exact sensitivity ∂u/∂x₀ = K(t): tangent interpolation must then be exact, and IDW
 must equal its hand-computed weighted mean.
 """
+
+import os
+import subprocess
+import sys
+import time
+from contextlib import contextmanager
+from pathlib import Path
 
 import numpy as np
 
@@ -65,7 +73,7 @@ def synthetic_index(x0, *, m: int = 1, N: int = 7, seed: int = 0, sensitivity: b
 def write_library(engine, name: str, x0, *, N: int = 7, seed: int = 0, failed=(), sensitivity: bool = True):
     """Store a linear-family library in a real database through library_db's write API."""
     from library_db.engine import writer_session
-    from library_db.write import add_trajectories, ensure_library
+    from library_db.write import ensure_library
 
     x0 = np.asarray(x0, dtype=float)
     d = x0.shape[1]
@@ -119,3 +127,50 @@ def add_rows(engine, name, x0, t, K, plan, *, start: int, failed=(), sensitivity
             )
         )
     return add_trajectories(engine, name, rows)
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nobody listens on right now."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextmanager
+def serving(db, *, args=(), env=None, out=None, timeout_s: float = 90.0):
+    """Run ``rtlib serve --db DB`` in a real uvicorn process on a free loopback port and
+    yield its base URL once ``/health`` answers; the process is stopped on exit.
+
+    ``out``: a file for the server's output (default: a pipe, shown if it fails to start).
+    """
+    import httpx
+
+    root = Path(__file__).resolve().parents[2]
+    port = free_port()
+    cmd = [sys.executable, "-c", "import typer; from clients.cli.serve import serve; typer.run(serve)",
+           "--db", str(db), "--port", str(port), *args]
+    env = {**os.environ, "PYTHONPATH": str(root), **(env or {})}
+    proc = subprocess.Popen(cmd, cwd=root, env=env, stdout=out or subprocess.PIPE, stderr=subprocess.STDOUT)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                if httpx.get(base + "/health", timeout=0.5).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            if proc.poll() is not None or time.monotonic() > deadline:
+                proc.kill()
+                shown = proc.stdout.read().decode() if proc.stdout else Path(out.name).read_text()
+                raise RuntimeError("server did not start:\n" + shown)
+            time.sleep(0.1)
+        yield base
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()

@@ -1,26 +1,20 @@
 """The API token: required off loopback, checked on every route but /health, accepted
 from the /ui login cookie, sent by the Python client, and never written to logs or metrics."""
 
-import os
-import subprocess
-import sys
-import time
-from pathlib import Path
 
 import httpx
 import pytest
 import typer
 from fastapi.testclient import TestClient
 from pydantic import ValidationError
+from server_helpers import serving, tensor_grid, write_library
 from typer.testing import CliRunner
 
 from library_db import init_db, make_engine
 from server.app import create_app
 from server.auth import AUTH_MISSING, AUTH_WRONG, COOKIE
 from server.settings import Settings
-from server_helpers import tensor_grid, write_library
 
-ROOT = Path(__file__).resolve().parents[2]
 TOKEN = "s3cret-Token-0123456789abcdef"
 BEARER = {"Authorization": f"Bearer {TOKEN}"}
 
@@ -187,38 +181,18 @@ def test_client_sends_the_token(client, monkeypatch):
 
 # ------------------------------------------------------------------ logs and metrics
 def test_the_token_never_reaches_logs_or_metrics(db, tmp_path):
-    from test_uvicorn import free_port
-
     path, ids = db
-    port = free_port()
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "RTLIB_API_TOKEN": TOKEN}
-    cmd = [sys.executable, "-c", "import typer; from clients.cli.serve import serve; typer.run(serve)", "--db", str(path), "--port", str(port), "--log-level", "debug"]
     log = tmp_path / "server.log"
-    with open(log, "wb") as out:
-        proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=out, stderr=subprocess.STDOUT)
-        try:
-            base = f"http://127.0.0.1:{port}"
-            deadline = time.monotonic() + 90
-            while True:
-                try:
-                    if httpx.get(base + "/health", timeout=0.5).status_code == 200:
-                        break
-                except httpx.TransportError:
-                    pass
-                assert proc.poll() is None and time.monotonic() < deadline, log.read_text()
-                time.sleep(0.1)
-            with httpx.Client(base_url=base, timeout=5) as c:
-                assert c.get("/libraries").status_code == 401
-                assert c.get("/libraries", headers={"Authorization": "Bearer wrong-but-long-enough-123"}).status_code == 401
-                assert c.get("/libraries", headers=BEARER).status_code == 200
-                assert c.post("/libraries/syn/query", json={"state": [0.1, 0.2]}, headers=BEARER).status_code == 200
-                assert c.get(f"/libraries/syn/trajectories/{ids[0]}", headers=BEARER).status_code == 200
-                assert c.post("/ui/login", data={"token": TOKEN, "next": "/ui"}, follow_redirects=True).status_code == 200
-                assert c.post("/ui/login", data={"token": TOKEN + "x", "next": "/ui"}).status_code == 401
-                metrics = c.get("/metrics", headers=BEARER).text
-        finally:
-            proc.terminate()
-            proc.wait(timeout=10)
+    with open(log, "wb") as out, serving(path, args=("--log-level", "debug"), env={"RTLIB_API_TOKEN": TOKEN}, out=out) as base:
+        with httpx.Client(base_url=base, timeout=5) as c:
+            assert c.get("/libraries").status_code == 401
+            assert c.get("/libraries", headers={"Authorization": "Bearer wrong-but-long-enough-123"}).status_code == 401
+            assert c.get("/libraries", headers=BEARER).status_code == 200
+            assert c.post("/libraries/syn/query", json={"state": [0.1, 0.2]}, headers=BEARER).status_code == 200
+            assert c.get(f"/libraries/syn/trajectories/{ids[0]}", headers=BEARER).status_code == 200
+            assert c.post("/ui/login", data={"token": TOKEN, "next": "/ui"}, follow_redirects=True).status_code == 200
+            assert c.post("/ui/login", data={"token": TOKEN + "x", "next": "/ui"}).status_code == 401
+            metrics = c.get("/metrics", headers=BEARER).text
     text = log.read_text()
     assert 'GET /libraries HTTP/1.1" 401' in text and "POST /ui/login" in text  # the access log was captured
     assert 'route="/libraries",status="401"' in metrics
@@ -230,27 +204,12 @@ def test_a_browser_signs_in_and_browses_the_pages(db, tmp_path):
     """Headless Chromium against real uvicorn with a token: the login form, then the pages
     (scripts and styles included) on the HttpOnly cookie, which page scripts cannot read."""
     from test_ui_browser import CHROME_ARGS, CHROMIUM, _need_browser
-    from test_uvicorn import free_port
 
     _need_browser()
     from playwright.sync_api import sync_playwright
 
     path, ids = db
-    port = free_port()
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "RTLIB_API_TOKEN": TOKEN}
-    cmd = [sys.executable, "-c", "import typer; from clients.cli.serve import serve; typer.run(serve)", "--db", str(path), "--port", str(port), "--log-level", "warning"]
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    base = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 90
-        while True:
-            try:
-                if httpx.get(base + "/health", timeout=0.5).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            assert proc.poll() is None and time.monotonic() < deadline
-            time.sleep(0.1)
+    with serving(path, args=("--log-level", "warning"), env={"RTLIB_API_TOKEN": TOKEN}) as base:
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROME_ARGS)
             page = browser.new_page()
@@ -269,6 +228,3 @@ def test_a_browser_signs_in_and_browses_the_pages(db, tmp_path):
             assert page.evaluate("document.cookie") == ""  # HttpOnly
             assert failed == [f"401 {base}/ui/libraries/syn"], failed  # only the first, unauthenticated visit
             browser.close()
-    finally:
-        proc.terminate()
-        proc.wait(timeout=10)

@@ -13,18 +13,14 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import socket
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import httpx
 import pytest
+from server_helpers import serving
 
 pytestmark = pytest.mark.slow
 
-ROOT = Path(__file__).resolve().parents[2]
 CHROMIUM = "/usr/bin/chromium"
 NAME = "toy2d-ui"
 CHROME_ARGS = [
@@ -46,12 +42,6 @@ def _need_browser():
         import playwright.sync_api  # noqa: F401
     except ImportError:
         pytest.skip("playwright is not installed (pip install -e '.[dev]')")
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _build(db: str) -> None:
@@ -78,24 +68,8 @@ def server(tmp_path_factory):
     _need_browser()
     db = tmp_path_factory.mktemp("ui-browser") / "toy2d.sqlite"
     _build(str(db))
-    port = _free_port()
-    cmd = [sys.executable, "-c", "import typer; from clients.cli.serve import serve; typer.run(serve)", "--db", str(db), "--port", str(port), "--log-level", "warning"]
-    proc = subprocess.Popen(cmd, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    base = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 90
-    while True:
-        try:
-            if httpx.get(base + "/health", timeout=0.5).status_code == 200:
-                break
-        except httpx.TransportError:
-            pass
-        if proc.poll() is not None or time.monotonic() > deadline:
-            proc.kill()
-            pytest.fail("server did not start:\n" + proc.stdout.read().decode())
-        time.sleep(0.1)
-    yield base, db
-    proc.terminate()
-    proc.wait(timeout=10)
+    with serving(db, args=("--log-level", "warning")) as base:
+        yield base, db
 
 
 @pytest.fixture(scope="module")

@@ -1,26 +1,12 @@
 """End to end: `serve` (the CLI function) runs real uvicorn on a free loopback port; httpx talks to it."""
 
-import os
-import socket
-import subprocess
-import sys
-import time
-from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
+from server_helpers import serving, tensor_grid, write_library
 
 from library_db import init_db, make_engine
-from server_helpers import tensor_grid, write_library
-
-ROOT = Path(__file__).resolve().parents[2]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture
@@ -29,24 +15,8 @@ def server(tmp_path):
     engine = init_db(make_engine(db))
     ids, plan, _ = write_library(engine, "syn", tensor_grid(2, 4))
     engine.dispose()
-    port = free_port()
-    cmd = [sys.executable, "-c", "import typer; from clients.cli.serve import serve; typer.run(serve)", "--db", str(db), "--port", str(port), "--log-level", "warning"]
-    proc = subprocess.Popen(cmd, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    base = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 90
-    while True:
-        try:
-            if httpx.get(base + "/health", timeout=0.5).status_code == 200:
-                break
-        except httpx.TransportError:
-            pass
-        if proc.poll() is not None or time.monotonic() > deadline:
-            proc.kill()
-            pytest.fail("server did not start:\n" + proc.stdout.read().decode())
-        time.sleep(0.1)
-    yield base, ids, plan
-    proc.terminate()
-    proc.wait(timeout=10)
+    with serving(db, args=("--log-level", "warning")) as base:
+        yield base, ids, plan
 
 
 def test_real_uvicorn_on_loopback(server):
