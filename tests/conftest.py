@@ -4,7 +4,12 @@ import os
 
 import pytest
 
+from clients.threads import default_blas_threads
 from pg import pg_cluster, pg_url  # noqa: F401  (fixtures, registered by import)
+
+# The test process builds solvers as a library worker does: one BLAS thread (the
+# entry points do the same; a value the caller set is kept).
+default_blas_threads()
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -7,6 +7,7 @@ server's answers on it at that time (``tests/data/library_v0001_record.py``).
 """
 
 import json
+import math
 import shutil
 import sqlite3
 from pathlib import Path
@@ -66,10 +67,23 @@ def test_downgrade_drops_the_columns_and_keeps_the_trajectories(old_db):
     assert not cols & {"nodes", "intervals", "u_lb", "u_ub"} and n == 18
 
 
+def _same(a, b) -> bool:
+    """Equal structures whose floats agree to a few units in the last place."""
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, list):
+        return isinstance(b, list) and len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, float) or isinstance(b, float):
+        return isinstance(a, (int, float)) and isinstance(b, (int, float)) and math.isclose(a, b, rel_tol=1e-14, abs_tol=1e-15)
+    return a == b
+
+
 def test_upgraded_database_answers_as_before(old_db):
     """The server upgrades the old database at start-up, and every recorded request
     (queries by each method, batches, trajectories resampled on the 2-interval mesh,
-    library details) gets the recorded answer, bit for bit."""
+    library details) gets the recorded answer: the same keys, ids, flags and texts, and
+    numbers equal to rounding (inverse-distance weights are computed as distance ratios
+    now, which moves their last bits)."""
     from server.app import create_app
     from server.settings import Settings
 
@@ -86,7 +100,7 @@ def test_upgraded_database_answers_as_before(old_db):
                 else:
                     got = client.post(case["route"], json=case["request"])
                 assert got.status_code == 200, (case["route"], got.text)
-                assert got.json() == case["response"], (case["route"], case["request"])
+                assert _same(got.json(), case["response"]), (case["route"], case["request"], got.json())
     eng = make_engine(old_db)
     assert current_revision(eng) == "0002"
     eng.dispose()
