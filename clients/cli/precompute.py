@@ -1,25 +1,7 @@
 """``rtlib precompute``: build or resume a trajectory library from a TOML file and/or flags.
 
-A run file (every key optional; flags win over the file)::
-
-    name = "toy2d-demo"
-    db = "lib.sqlite"
-    grid = "tensor:11"
-    workers = 2
-    backend = "local"          # or "dask" (+ scheduler = "tcp://host:8786")
-    # low = [-1.5, -1.5]       # domain override
-    # high = [1.5, 1.5]
-
-    [problem]                  # system + variant + any ProblemSpec field override
-    system = "toy2d"
-    variant = "single"
-    nodes = 20
-
-    [solver]                   # name + any option of that solver
-    name = "exchange"
-    max_iter = 200
-
-The run file is read and merged with the flags by :mod:`offline.precompute.runfile`; heavy
+The run file (TOML; every key optional, flags win over it) is described, read and merged
+with the flags by :mod:`offline.precompute.runfile`. Heavy
 imports (CasADi, dask) happen inside the command so ``rtlib --help`` stays quick.
 """
 
