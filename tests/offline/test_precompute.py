@@ -16,7 +16,7 @@ import time
 import numpy as np
 import pytest
 from sqlalchemy import func, select
-from sqlalchemy.exc import OperationalError
+from sqlalchemy.exc import DatabaseError, OperationalError
 from sqlalchemy.orm import Session
 
 from library_db import change_token, init_db, list_libraries, load_library, make_engine
@@ -262,28 +262,30 @@ def _reap(proc):
 ARGS = ["--system", "toy2d", "--solver", "nominal", "--nodes", str(NODES), "--workers", "2", "--batch-size", "1", "--no-progress"]
 
 
-@pytest.mark.slow
-def test_kill_9_mid_run_then_rerun_stores_every_point_exactly_once(tmp_path):
-    db = str(tmp_path / "k.sqlite")
-    args = [*ARGS, "--grid", "tensor:4", "--db", db, "--name", "lib"]
-    proc = _start(args, tmp_path)
+def kill_after_done(proc, db: str, done: int, log) -> None:
+    """SIGKILL the precompute ``proc`` once ``done`` jobs of ``db`` are done (it must
+    still be running then); the process is reaped either way."""
     try:
         deadline = time.monotonic() + 240
-        done = 0
         while time.monotonic() < deadline and proc.poll() is None:
-            if os.path.exists(db):
-                try:
-                    done = job_states(db).get("done", 0)
-                except OperationalError:  # schema not created yet
-                    done = 0
-                if done >= 3:
+            try:
+                if ("://" in db or os.path.exists(db)) and job_states(db).get("done", 0) >= done:
                     break
+            except DatabaseError:  # no schema yet
+                pass
             time.sleep(0.2)
-        assert proc.poll() is None, "precompute finished before it could be killed: " + (tmp_path / "precompute.log").read_text()
+        assert proc.poll() is None, "precompute finished before it could be killed: " + log.read_text()
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=30)
     finally:
         _reap(proc)
+
+
+@pytest.mark.slow
+def test_kill_9_mid_run_then_rerun_stores_every_point_exactly_once(tmp_path):
+    db = str(tmp_path / "k.sqlite")
+    args = [*ARGS, "--grid", "tensor:4", "--db", db, "--name", "lib"]
+    kill_after_done(_start(args, tmp_path), db, 3, tmp_path / "precompute.log")
     states = job_states(db)
     assert 3 <= states.get("done", 0) < 16, states
     assert sum(states.values()) == 16  # every point was queued before the kill

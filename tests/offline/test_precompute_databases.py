@@ -8,7 +8,6 @@ database while a hot-reloading server reads it.
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import time
 
@@ -16,7 +15,6 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import select
-from sqlalchemy.exc import OperationalError, ProgrammingError
 from sqlalchemy.orm import Session
 
 from library_db import load_library, make_engine
@@ -25,7 +23,7 @@ from library_db.models import Job, Library, Trajectory
 from offline.precompute import run_precompute
 from server.app import create_app
 from server.settings import Settings
-from test_precompute import ARGS, REPO, _cli, _reap, assert_each_point_once, job_states, nominal, settings, spec
+from test_precompute import ARGS, REPO, _cli, _reap, assert_each_point_once, job_states, kill_after_done, nominal, settings, spec
 
 GRID_3 = 9
 
@@ -61,21 +59,7 @@ def test_two_workers_fill_a_postgresql_library(tmp_path, pg_url):
 @pytest.mark.slow
 def test_kill_9_then_resume_on_postgresql(tmp_path, pg_url):
     args = [*ARGS, "--grid", "tensor:4", "--db", pg_url, "--name", "lib"]
-    proc = _spawn(args, tmp_path / "precompute.log")
-    try:
-        deadline = time.monotonic() + 240
-        while time.monotonic() < deadline and proc.poll() is None:
-            try:
-                if job_states(pg_url).get("done", 0) >= 3:
-                    break
-            except ProgrammingError:  # tables not created yet
-                pass
-            time.sleep(0.2)
-        assert proc.poll() is None, "precompute finished before it could be killed: " + (tmp_path / "precompute.log").read_text()
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=30)
-    finally:
-        _reap(proc)
+    kill_after_done(_spawn(args, tmp_path / "precompute.log"), pg_url, 3, tmp_path / "precompute.log")
     states = job_states(pg_url)
     assert 3 <= states.get("done", 0) < 16 and sum(states.values()) == 16, states
     rerun = subprocess.run(_cli(args), cwd=REPO, env=dict(os.environ, PYTHONPATH=REPO), capture_output=True, text=True, timeout=600)
