@@ -32,7 +32,13 @@ def _kr5() -> System:
     return kr5.SYSTEM
 
 
-_REGISTRY: dict[str, Callable[[], System]] = {"toy2d": _toy2d, "biped3": _biped3, "kr5": _kr5}
+def _atlas15() -> System:
+    from offline.systems import atlas15
+
+    return atlas15.SYSTEM
+
+
+_REGISTRY: dict[str, Callable[[], System]] = {"toy2d": _toy2d, "biped3": _biped3, "kr5": _kr5, "atlas15": _atlas15}
 _LOADED: dict[str, System] = {}
 
 

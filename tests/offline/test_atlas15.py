@@ -1,0 +1,159 @@
+"""atlas15: the generated URDF, the reversed stance leg, and the symbolic dynamics against Pinocchio."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from offline.problem import SpecError
+from offline.systems import atlas15, atlas15_source as src, get_system
+
+RNG_SEED = 4
+
+
+def _random_states(k: int, seed: int = RNG_SEED):
+    rng = np.random.default_rng(seed)
+    lo, hi = atlas15.limits()
+    for _ in range(k):
+        yield rng.uniform(lo, hi), rng.normal(size=15) * 2.0, rng.normal(size=15) * 100.0
+
+
+def test_urdf_is_the_generated_one_and_the_mass_is_atlas_like():
+    assert atlas15.URDF.read_text() == src.urdf_text()  # rerun python -m offline.systems.atlas15_source
+    total = src.total_mass()
+    assert 150.0 <= total <= 180.0
+    model = atlas15.dynamics().model
+    moving = sum(model.inertias[i].mass for i in range(1, model.njoints))
+    # everything but the welded stance foot moves; nothing is lost in the lumping
+    assert moving + src.LINKS["foot"][0] == pytest.approx(total, abs=1e-9)
+
+
+def test_joint_limits_are_table_6_5():
+    lo, hi = atlas15.limits()
+    deg = np.degrees
+    table = {"back_bkx": (-30, 30), "back_bky": (-12.6, 30.9), "back_bkz": (-38, 38), "hpx": (-30, 30),
+             "hpy": (-92.4, 37.7), "kny": (0, 135), "akx": (-25, 25), "aky": (-52, 28)}
+    for k, name in enumerate(atlas15.JOINTS):
+        short = name.split("_")[-1] if name.startswith(("r_", "l_")) else name
+        want = table.get(short) or table.get(name)
+        if short == "hpz":
+            want = (-45, 10) if name.startswith("r_") else (-10, 45)  # left mirrored
+        assert (deg(lo[k]), deg(hi[k])) == pytest.approx(want, abs=1e-6), name
+
+
+def _source_right_leg():
+    """The source's pelvis-rooted right leg (joint origins and axes as in the source URDF)."""
+    m = pin.Model()
+    parent = 0
+    for (name, xyz, axis), link in zip(src.RIGHT_LEG, src.LEG_LINKS):
+        jid = m.addJoint(parent, pin.JointModelRevoluteUnaligned(np.array(axis, float)),
+                         pin.SE3(np.eye(3), np.array(xyz, float)), name)
+        mass, c, I = src.LINKS[link]
+        m.appendBodyToJoint(jid, pin.Inertia(mass, np.array(c), np.diag([I[0], I[3], I[5]])), pin.SE3.Identity())
+        parent = jid
+    return m
+
+
+def test_reversed_stance_leg_has_the_source_kinematics():
+    """Pelvis pose and the leg bodies' COMs relative to the stance foot agree with the source chain."""
+    src_m = _source_right_leg()
+    src_d = src_m.createData()
+    model = atlas15.dynamics().model
+    data = model.createData()
+    names = ["hpz", "hpx", "hpy", "kny", "aky", "akx"]
+    idx = [atlas15.JOINTS.index(f"r_leg_{n}") for n in names]
+    foot_in_world = pin.SE3(np.eye(3), np.array([0, 0, -src.SOLE_Z]))
+    for q, _, _ in _random_states(10):
+        qs = q[idx]
+        pin.forwardKinematics(src_m, src_d, qs)
+        foot_src = src_d.oMi[6]  # foot frame in the source pelvis frame
+        pin.forwardKinematics(model, data, q)
+        pelvis = data.oMi[model.getJointId("r_leg_hpz")]  # pelvis frame sits at the right hip
+        pelvis_origin = pelvis * pin.SE3(np.eye(3), -np.array(src.RIGHT_LEG[0][1]))
+        rel = foot_in_world.inverse() * pelvis_origin
+        want = foot_src.inverse()
+        assert np.allclose(rel.rotation, want.rotation, atol=1e-12)
+        assert np.allclose(rel.translation, want.translation, atol=1e-12)
+        # COM of the source bodies uglut..talus relative to the foot, both ways
+        for k, link in enumerate(src.LEG_LINKS[:-1]):
+            c_src = foot_src.inverse().act(src_d.oMi[k + 1].act(np.array(src.LINKS[link][1])))
+            jid = model.getJointId(f"r_leg_{names[k + 1]}")  # reversed: link k follows joint k + 1
+            c_new = foot_in_world.inverse().act(data.oMi[jid].act(model.inertias[jid].lever))
+            assert np.allclose(c_src, c_new, atol=1e-12), link
+
+
+def test_stand_pose_has_both_feet_flat_and_the_com_between_them():
+    contact = atlas15.swing_contact()
+    xs = atlas15.stand_state()
+    assert np.allclose(np.asarray(contact.phi(xs[:15])).ravel(), 0.0, atol=1e-12)
+    model = atlas15.dynamics().model
+    data = model.createData()
+    pin.forwardKinematics(model, data, xs[:15])
+    R = data.oMi[model.getJointId("l_leg_akx")].rotation
+    assert np.allclose(R, np.eye(3), atol=1e-12)  # left foot parallel to the ground
+    c = np.asarray(atlas15.com_function()(xs, 0.0)[0]).ravel()
+    pin.centerOfMass(model, data, xs[:15])
+    assert np.allclose(c, data.com[0], atol=1e-12)
+    assert src.SOLE_X[1] < c[0] < src.SOLE_X[0] and 0.0 < c[1] < 0.178  # over the double-support polygon
+
+
+def test_symbolic_dynamics_match_pinocchio():
+    dyn = atlas15.dynamics()
+    model = dyn.model
+    data = model.createData()
+    q, v, a = ca.SX.sym("q", 15), ca.SX.sym("v", 15), ca.SX.sym("a", 15)
+    rnea = ca.Function("rnea", [q, v, a], [dyn.rnea(q, v, a)])
+    aba = ca.Function("aba", [q, v, a], [dyn.aba(q, v, a)])
+    M = ca.Function("M", [q], [dyn.mass_matrix(q)])
+    for qq, vv, tau in _random_states(4):
+        acc = np.asarray(aba(qq, vv, tau)).ravel()
+        want = pin.aba(model, data, qq, vv, tau)
+        assert np.max(np.abs(acc - want)) <= 1e-9 * max(1.0, np.max(np.abs(want)))
+        tq = np.asarray(rnea(qq, vv, want)).ravel()
+        assert np.max(np.abs(tq - pin.rnea(model, data, qq, vv, want))) <= 1e-9 * max(1.0, np.max(np.abs(tau)))
+        Mq = np.asarray(M(qq))
+        Mp = pin.crba(model, data, qq)
+        Mp = np.triu(Mp) + np.triu(Mp, 1).T
+        assert np.max(np.abs(Mq - Mp)) <= 1e-9 * np.max(np.abs(Mp))
+
+
+def test_model_push_and_torso_mass_match_the_pinocchio_twin():
+    m = atlas15.nominal_model()
+    rng = np.random.default_rng(7)
+    for qq, vv, u in _random_states(3, seed=11):
+        x = np.concatenate([qq, vv])
+        w, th = rng.normal(size=2) * 100.0, rng.uniform(-10, 10)
+        got = np.asarray(m.f(x, u, w, th, 0.0)).ravel()
+        want = m.numeric(x, u, w, [th])
+        assert np.max(np.abs(got - want)) <= 1e-9 * max(1.0, np.max(np.abs(want)))
+    # a forward push accelerates the standing torso forward; a heavier torso needs more hip torque
+    xs = atlas15.stand_state()
+    g0 = np.asarray(m.f(xs, np.zeros(15), [0, 0], 0.0, 0)).ravel()
+    g1 = np.asarray(m.f(xs, np.zeros(15), [100.0, 0], 0.0, 0)).ravel()
+    dyn = atlas15.dynamics()
+    qsym = ca.SX.sym("q", 15)
+    Jc = ca.Function("Jc", [qsym], [ca.jacobian(dyn.center_of_mass(qsym), qsym)])
+    com_acc = np.asarray(Jc(xs[:15])) @ (g1 - g0)[15:]  # from rest: the push's share of the COM acceleration
+    assert com_acc[0] > 0  # along the push
+    G = dyn.generalized_gravity
+    qs = ca.DM(xs[:15])
+    bky = atlas15.JOINTS.index("back_bky")
+    light = float(G(qs, {"mass:utorso": atlas15.torso_mass() - 10})[bky])
+    heavy = float(G(qs, {"mass:utorso": atlas15.torso_mass() + 10})[bky])
+    assert abs(heavy) > abs(light)
+
+
+def test_registry_spec_and_errors():
+    sys_ = get_system("atlas15")
+    pr = sys_.problem()
+    assert pr.nominal.nx == 30 and pr.nu == 15 and pr.nw == 2 and pr.ntheta == 1
+    assert "contact" not in pr.extras
+    assert "contact" in sys_.problem("contact").extras
+    lo, hi = pr.bounds("u")
+    assert np.all(hi > 0) and np.allclose(lo, -hi)
+    with pytest.raises(SpecError, match="Q: atlas15 has 30 outputs"):
+        sys_.problem(Q=[1.0] * 6)
+    with pytest.raises(SpecError, match="options.bogus"):
+        sys_.problem("contact", options={"bogus": 1.0})
