@@ -26,7 +26,9 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from offline.dynamics import RigidBodyDynamics
+from offline.dynamics import (
+    RigidBodyDynamics, _act_force, _act_inv_motion, _force_cross, _inertia_matrix, _motion_cross,
+)
 from offline.problem import SpecError
 
 
@@ -40,12 +42,39 @@ class ContactPoint:
 
 
 @dataclass(frozen=True)
+class StanceSupport:
+    """A flat base foot on the ground plane z = 0 (world origin on the ground): the sole
+    rectangle [x_min, x_max] × [y_min, y_max] (world, m), friction μ, and the foot's own
+    mass and world COM, which the ground carries too."""
+
+    x_min: float
+    x_max: float
+    y_min: float
+    y_max: float
+    mu: float
+    foot_mass: float
+    foot_com: tuple[float, float, float]
+
+    def rows(self, W):
+        """Constraint rows ≥ 0 on a ground wrench W = (F, N about the origin), 9 per column:
+        F_z ≥ 0, the friction pyramid, the centre of pressure (−N_y/F_z, N_x/F_z) in the sole."""
+        F, N = W[:3, :], W[3:, :]
+        fz = F[2, :]
+        return ca.vertcat(fz, self.mu * fz - F[0, :], self.mu * fz + F[0, :], self.mu * fz - F[1, :],
+                          self.mu * fz + F[1, :], -N[1, :] - self.x_min * fz, self.x_max * fz + N[1, :],
+                          N[0, :] - self.y_min * fz, self.y_max * fz - N[0, :])
+
+
+@dataclass(frozen=True)
 class ContactModel:
     """Ground contacts of model ``model_index`` of a problem (see the module docstring).
 
     ``f(x, u, w, theta, t, lam) -> xdot`` is the model's right-hand side with the contact
     forces; ``numeric`` the same from Pinocchio; ``phi(q)`` the gaps, ``slip(q, dq)`` the
     tangential velocities (x, y per point), ``force(lam)`` the world forces (3 per point, N).
+    With ``stance``, the base is a foot standing on the ground and ``ground_wrench(q, dq,
+    ddq, lam)`` the wrench (F, N about the world origin, N and N·m) the ground exerts on it;
+    :meth:`collocate` then keeps that wrench supportable (:meth:`StanceSupport.rows`).
     """
 
     name: str
@@ -59,6 +88,8 @@ class ContactModel:
     slip: ca.Function
     numeric: Callable = field(compare=False)
     model_index: int = 0
+    stance: StanceSupport | None = None
+    ground_wrench: ca.Function | None = None
 
     @property
     def npoints(self) -> int:
@@ -98,6 +129,12 @@ class ContactModel:
         m = n * nc
         lbg = [np.zeros(m), np.full(m, -np.inf), np.zeros(4 * m), np.full(2 * m, -self.relax)]
         ubg = [np.zeros(m), np.full(m, self.relax), np.full(4 * m, np.inf), np.full(2 * m, self.relax)]
+        if self.stance is not None:
+            Wg = self.ground_wrench.map(len(r))(X[:nq, r], X[nq:2 * nq, r], F[nq:2 * nq, :], LAM[:, r])
+            rows = self.stance.rows(Wg / self.force_scale)
+            g.append(ca.vec(rows))
+            lbg.append(np.zeros(rows.numel()))
+            ubg.append(np.full(rows.numel(), np.inf))
         if 0 not in set(np.asarray(r).tolist()):
             # The first node enters no defect row: its forces follow the others' polynomial
             # (as the square transcription's first control does), else they are free and
@@ -128,6 +165,13 @@ class ContactModel:
             "max_friction_excess": float(max((np.abs(ltx) - self.mu * ln).max(), (np.abs(lty) - self.mu * ln).max())),
             "max_slip_force": float(np.abs(np.hstack([ln, ln]) * slip).max()),
         }
+
+    def stance_conditions(self, x: np.ndarray, acc: np.ndarray, lam: np.ndarray) -> float:
+        """Most negative :meth:`StanceSupport.rows` entry over nodes (N; ≥ 0 wanted)."""
+        n = self.nq
+        W = np.column_stack([np.asarray(self.ground_wrench(xk[:n], xk[n:2 * n], ak, lk)).ravel()
+                             for xk, ak, lk in zip(np.atleast_2d(x), np.atleast_2d(acc), np.atleast_2d(lam))])
+        return float(np.min(np.asarray(ca.DM(self.stance.rows(ca.DM(W))))))
 
 
 def _extrapolation(t: np.ndarray) -> np.ndarray:
@@ -162,7 +206,7 @@ def point_functions(dyn: RigidBodyDynamics, points: Sequence[ContactPoint], coor
 
 def contact_model(name: str, dyn: RigidBodyDynamics, points: Sequence[ContactPoint], rhs: Callable,
                   numeric_rhs: Callable, sizes: tuple[int, int, int], *, mu: float, relax: float,
-                  force_scale: float, model_index: int = 0) -> ContactModel:
+                  force_scale: float, model_index: int = 0, stance: StanceSupport | None = None) -> ContactModel:
     """Build a :class:`ContactModel` on a model with coordinates q = the joint positions.
 
     ``rhs(x, u, w, theta, t, tau_ext)`` builds the model's ẋ (CasADi) with extra joint
@@ -189,8 +233,49 @@ def contact_model(name: str, dyn: RigidBodyDynamics, points: Sequence[ContactPoi
         perm[3 * i + 0, 3 * i + 1] = perm[3 * i + 1, 3 * i + 2] = perm[3 * i + 2, 3 * i + 0] = 1.0
     fwd = _symbolic_rhs(rhs, sizes, n, jac, perm, force_scale)
     numeric = _NumericContact(numeric_rhs, jac, perm, force_scale, n)
+    gw = None
+    if stance is not None:
+        a_, lam = ca.SX.sym("ddq", n), ca.SX.sym("lam", 3 * nc)
+        Fw = force_scale * ca.reshape(ca.mtimes(ca.DM(perm), lam), 3, nc)  # world forces, one column per point
+        Wc = ca.vertcat(ca.sum2(Fw), ca.sum2(ca.horzcat(*[ca.cross(P[:, i], Fw[:, i]) for i in range(nc)])))
+        fc = ca.DM(stance.foot_com)
+        weight = ca.DM([0.0, 0.0, stance.foot_mass * float(-dyn.gravity0[2])])
+        Wf = ca.vertcat(weight, ca.cross(fc, weight))
+        gw = ca.Function("ground_wrench", [q, dq, a_, lam], [root_wrench(dyn, q, dq, a_) - Wc + Wf],
+                         ["q", "dq", "ddq", "lam"], ["W"])
     return ContactModel(name=name, points=tuple(points), mu=float(mu), relax=float(relax), force_scale=float(force_scale),
-                        nq=n, f=fwd, phi=phi, slip=slip, numeric=numeric, model_index=model_index)
+                        nq=n, f=fwd, phi=phi, slip=slip, numeric=numeric, model_index=model_index, stance=stance,
+                        ground_wrench=gw)
+
+
+def root_wrench(dyn: RigidBodyDynamics, q, v, a, values=None):
+    """World wrench (force; moment about the world origin) the fixed base exerts on the
+    chain for the motion (q, q̇, q̈) with gravity and no other external force: the base
+    force of the recursive Newton–Euler algorithm (Featherstone 2008, §5.3)."""
+    g, inert = dyn.resolve(values)
+    loc = dyn._local(q)
+    n = dyn.nv
+    vel, acc, force = [None] * n, [None] * n, [None] * n
+    a0 = ca.vertcat(-g, ca.DM.zeros(3))
+    for k, j in enumerate(dyn.joints):
+        R, p = loc[k]
+        S = ca.DM(j.S)
+        vp = ca.DM.zeros(6) if j.parent == 0 else vel[j.parent - 1]
+        ap = a0 if j.parent == 0 else acc[j.parent - 1]
+        vj = S * v[k]
+        vel[k] = _act_inv_motion(R, p, vp) + vj
+        acc[k] = _act_inv_motion(R, p, ap) + S * a[k] + _motion_cross(vel[k], vj)
+        I6 = _inertia_matrix(*inert[k])
+        force[k] = ca.mtimes(I6, acc[k]) + _force_cross(vel[k], ca.mtimes(I6, vel[k]))
+    total = ca.DM.zeros(6)
+    for k in reversed(range(n)):
+        j = dyn.joints[k]
+        R, p = loc[k]
+        if j.parent > 0:
+            force[j.parent - 1] = force[j.parent - 1] + _act_force(R, p, force[k])
+        else:
+            total = total + _act_force(R, p, force[k])
+    return total
 
 
 def _symbolic_rhs(rhs: Callable, sizes, n: int, jac: ca.Function, perm: np.ndarray, scale: float) -> ca.Function:

@@ -8,7 +8,7 @@ import casadi as ca
 import numpy as np
 from pydantic import Field
 
-from offline.problem import RobustProblem
+from offline.problem import RobustProblem, SpecError
 from offline.solvers.base import square_control_modes, square_rows
 from offline.solvers.collocated import CollocatedSolver, CollocatedSpec
 
@@ -51,6 +51,9 @@ class NominalSolver(CollocatedSolver):
 
     def _define(self):
         pr, col = self.problem, self.col
+        contact = pr.extras.get("contact")
+        if contact is not None and self.spec.certify:
+            raise SpecError("certify: the certificate does not model contacts; solve a contact problem with certify=False")
         U = self._controls()
         W = ca.DM.zeros(pr.nw, col.n)
         TH = ca.DM(np.tile(pr.theta_nominal[:, None], (1, col.n)))
@@ -62,9 +65,30 @@ class NominalSolver(CollocatedSolver):
         self._limit_modes(U, self.control_modes(), g, lbg, ubg)
         for a, m in enumerate(pr.models):
             X = self._model_states(a)
-            d = ca.vertcat(ca.vec(col.defects(m, X, U, W, TH, keep=keep)), self._initial(a, X))
+            if contact is not None and a == contact.model_index:
+                # contact forces and their conditions per node (offline.models.contact)
+                defects, cg, clb, cub = contact.collocate(self.x, col, X, U, W, TH, keep=keep)
+                g += cg
+                lbg += clb
+                ubg += cub
+            else:
+                defects = col.defects(m, X, U, W, TH, keep=keep)
+            d = ca.vertcat(ca.vec(defects), self._initial(a, X))
             g.append(d)
             lbg.append(np.zeros(d.size1()))
             ubg.append(np.zeros(d.size1()))
             costs.append(col.cost(m, X, U, W))
         return self._aggregate(costs, g, lbg, ubg), g, lbg, ubg
+
+    def _run(self, x0, guess, lbx, ubx, sensitivity, with_certificate):
+        contact = self.problem.extras.get("contact")
+        if contact is None:
+            return super()._run(x0, guess, lbx, ubx, sensitivity, with_certificate)
+        if self.spec.certify if with_certificate is None else with_certificate:
+            raise SpecError("certify: the certificate does not model contacts; solve a contact problem with certify=False")
+        sol = super()._run(x0, guess, lbx, ubx, sensitivity, False)
+        if sol.status == "optimal":  # the defect of a re-simulation with the contact forces
+            from offline.models.contact import resimulate
+
+            sol.defect = resimulate(self.problem, sol)[2]
+        return sol

@@ -13,14 +13,15 @@ torso at its lumped centre of mass (J_push its point Jacobian), θ the torso mas
 (kg, ``mass:utorso``). Variant ``contact`` adds the left (swing) foot's four sole corners
 as ground contacts (:mod:`offline.models.contact`, ``problem.extras["contact"]``;
 ``options.mu`` friction, ``options.relax`` the complementarity relaxation ε,
-``options.force_scale`` N per unit of λ); without it the swing foot is free and may
-pass through the ground.
+``options.force_scale`` N per unit of λ) and, with ``options.stance_support`` = 1 (default),
+the stance foot's support: the ground wrench on it (at nominal θ) keeps a normal force
+≥ 0, inside the friction pyramid and its centre of pressure inside the sole. Without the
+variant the swing foot is free and may pass through the ground, and the weld carries any
+wrench.
 
 Cost: h(x) = x − x_stand with x_stand the knee-bent double-support pose
 (:func:`stand_state`), Q = 100 on q and 1 on q̇, R = 10⁻⁴; horizon 1 s. Joint bounds from
 thesis Table 6.5, |q̇| ≤ 12 rad/s. Domain of initial states: x_stand ± (0.02 rad, 0.2 rad/s).
-The stance foot's reaction (unilateral, friction, centre of pressure inside the sole) is
-not modelled: the weld carries any wrench.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ import casadi as ca
 import numpy as np
 
 from offline.dynamics import RigidBodyDynamics
-from offline.models.contact import ContactModel, ContactPoint, contact_model
+from offline.models.contact import ContactModel, ContactPoint, StanceSupport, contact_model
 from offline.models.multi_model import multi_model
 from offline.models.robot import RobotModel
 from offline.problem import ProblemSpec, RobustProblem, SpecError
@@ -47,7 +48,7 @@ TORSO = "utorso"
 SWING_FOOT = "l_foot"
 V_MAX = src.VELOCITY
 KNEE_BEND = 0.3  # rad of hip and ankle pitch in the stand pose (knee twice that)
-DEFAULT_OPTIONS = {"mu": 0.7, "relax": 1e-4, "force_scale": 1000.0}
+DEFAULT_OPTIONS = {"mu": 0.7, "relax": 1e-4, "force_scale": 1000.0, "stance_support": 1.0}
 N = len(JOINTS)
 
 
@@ -167,12 +168,22 @@ def nominal_model() -> RobotModel:
     )
 
 
+def stance_support(mu: float) -> StanceSupport:
+    """The welded right foot's sole on the ground (world frame) and its own weight."""
+    m, c, _ = src.LINKS["foot"]
+    return StanceSupport(x_min=src.SOLE_X[1], x_max=src.SOLE_X[0], y_min=src.SOLE_Y_RIGHT[0], y_max=src.SOLE_Y_RIGHT[1],
+                         mu=mu, foot_mass=m, foot_com=(c[0], c[1], c[2] - src.SOLE_Z))
+
+
 def swing_contact(options: dict | None = None) -> ContactModel:
-    """Ground contacts of the left foot's sole corners (see the module docstring)."""
+    """Ground contacts of the left foot's sole corners, and with ``stance_support`` = 1 the
+    stance foot's support conditions (see the module docstring)."""
     o = {**DEFAULT_OPTIONS, **(options or {})}
-    pin_rhs = PinAtlas()
-    return contact_model("atlas15:l_sole", dynamics(), sole_points("l"), rhs, pin_rhs, (N, 2, 1),
-                         mu=o["mu"], relax=o["relax"], force_scale=o["force_scale"])
+    if o["stance_support"] not in (0.0, 1.0):
+        raise SpecError(f"options.stance_support: must be 0 (weld carries any wrench) or 1, got {o['stance_support']}")
+    stance = stance_support(o["mu"]) if o["stance_support"] else None
+    return contact_model("atlas15:l_sole", dynamics(), sole_points("l"), rhs, PinAtlas(), (N, 2, 1),
+                         mu=o["mu"], relax=o["relax"], force_scale=o["force_scale"], stance=stance)
 
 
 def default_spec(variant: str) -> ProblemSpec:
