@@ -11,7 +11,10 @@ solver that supports it adds, at every node k of the mesh, the contact forces
   eq. 6.37–6.39 with G = φ, H = λn, whose own slack β is λn itself);
 * friction inside the pyramid |λtx|, |λty| ≤ μ λn (linear);
 * no slip under load: |λn_i · ṗt_i| ≤ ε for the tangential point velocities ṗt, so a
-  loaded foot cannot slide (the same relaxation as the gap).
+  loaded foot cannot slide (the same relaxation as the gap);
+* optionally (:class:`StanceSupport`) a fixed base that is a foot standing on the ground:
+  the ground wrench on it keeps F_z ≥ 0, the friction pyramid and its centre of pressure
+  inside the sole, at every collocation row.
 
 Forces are decision variables in units of ``force_scale`` (N), so that ε weighs gap
 (m) and velocity (m/s) against comparable numbers. The ground is the plane z = 0 with
@@ -130,7 +133,7 @@ class ContactModel:
         lbg = [np.zeros(m), np.full(m, -np.inf), np.zeros(4 * m), np.full(2 * m, -self.relax)]
         ubg = [np.zeros(m), np.full(m, self.relax), np.full(4 * m, np.inf), np.full(2 * m, self.relax)]
         if self.stance is not None:
-            Wg = self.ground_wrench.map(len(r))(X[:nq, r], X[nq:2 * nq, r], F[nq:2 * nq, :], LAM[:, r])
+            Wg = self.ground_wrench.map(len(r))(X[:nq, r], X[nq:2 * nq, r], F[nq:2 * nq, :], LAM[:, r], TH[:, r])
             rows = self.stance.rows(Wg / self.force_scale)
             g.append(ca.vec(rows))
             lbg.append(np.zeros(rows.numel()))
@@ -166,11 +169,13 @@ class ContactModel:
             "max_slip_force": float(np.abs(np.hstack([ln, ln]) * slip).max()),
         }
 
-    def stance_conditions(self, x: np.ndarray, acc: np.ndarray, lam: np.ndarray) -> float:
-        """Most negative :meth:`StanceSupport.rows` entry over nodes (N; ≥ 0 wanted)."""
+    def stance_conditions(self, x: np.ndarray, acc: np.ndarray, lam: np.ndarray, theta: np.ndarray) -> float:
+        """Most negative :meth:`StanceSupport.rows` entry over nodes (N; ≥ 0 wanted);
+        x, q̈, λ and θ one row per node."""
         n = self.nq
-        W = np.column_stack([np.asarray(self.ground_wrench(xk[:n], xk[n:2 * n], ak, lk)).ravel()
-                             for xk, ak, lk in zip(np.atleast_2d(x), np.atleast_2d(acc), np.atleast_2d(lam))])
+        W = np.column_stack([np.asarray(self.ground_wrench(xk[:n], xk[n:2 * n], ak, lk, tk)).ravel()
+                             for xk, ak, lk, tk in zip(np.atleast_2d(x), np.atleast_2d(acc), np.atleast_2d(lam),
+                                                       np.atleast_2d(theta))])
         return float(np.min(np.asarray(ca.DM(self.stance.rows(ca.DM(W))))))
 
 
@@ -206,13 +211,16 @@ def point_functions(dyn: RigidBodyDynamics, points: Sequence[ContactPoint], coor
 
 def contact_model(name: str, dyn: RigidBodyDynamics, points: Sequence[ContactPoint], rhs: Callable,
                   numeric_rhs: Callable, sizes: tuple[int, int, int], *, mu: float, relax: float,
-                  force_scale: float, model_index: int = 0, stance: StanceSupport | None = None) -> ContactModel:
+                  force_scale: float, model_index: int = 0, stance: StanceSupport | None = None,
+                  params: Callable | None = None) -> ContactModel:
     """Build a :class:`ContactModel` on a model with coordinates q = the joint positions.
 
     ``rhs(x, u, w, theta, t, tau_ext)`` builds the model's ẋ (CasADi) with extra joint
     torques ``tau_ext``; ``numeric_rhs`` is the same on numpy arrays (Pinocchio); ``sizes``
     = (nu, nw, ntheta). The numeric twin maps λ through the same point Jacobian as the
-    symbolic one (checked against Pinocchio's frame Jacobians in the tests).
+    symbolic one (checked against Pinocchio's frame Jacobians in the tests). ``params(theta)``
+    gives the inertial-parameter values of θ (:meth:`RigidBodyDynamics.resolve`) for the
+    stance ground wrench.
     """
     if not points:
         raise SpecError("points: a contact model needs at least one contact point")
@@ -235,14 +243,15 @@ def contact_model(name: str, dyn: RigidBodyDynamics, points: Sequence[ContactPoi
     numeric = _NumericContact(numeric_rhs, jac, perm, force_scale, n)
     gw = None
     if stance is not None:
-        a_, lam = ca.SX.sym("ddq", n), ca.SX.sym("lam", 3 * nc)
+        a_, lam, th = ca.SX.sym("ddq", n), ca.SX.sym("lam", 3 * nc), ca.SX.sym("theta", sizes[2])
         Fw = force_scale * ca.reshape(ca.mtimes(ca.DM(perm), lam), 3, nc)  # world forces, one column per point
         Wc = ca.vertcat(ca.sum2(Fw), ca.sum2(ca.horzcat(*[ca.cross(P[:, i], Fw[:, i]) for i in range(nc)])))
         fc = ca.DM(stance.foot_com)
         weight = ca.DM([0.0, 0.0, stance.foot_mass * float(-dyn.gravity0[2])])
         Wf = ca.vertcat(weight, ca.cross(fc, weight))
-        gw = ca.Function("ground_wrench", [q, dq, a_, lam], [root_wrench(dyn, q, dq, a_) - Wc + Wf],
-                         ["q", "dq", "ddq", "lam"], ["W"])
+        vals = params(th) if params is not None else None
+        gw = ca.Function("ground_wrench", [q, dq, a_, lam, th], [root_wrench(dyn, q, dq, a_, vals) - Wc + Wf],
+                         ["q", "dq", "ddq", "lam", "theta"], ["W"])
     return ContactModel(name=name, points=tuple(points), mu=float(mu), relax=float(relax), force_scale=float(force_scale),
                         nq=n, f=fwd, phi=phi, slip=slip, numeric=numeric, model_index=model_index, stance=stance,
                         ground_wrench=gw)

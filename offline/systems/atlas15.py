@@ -14,7 +14,7 @@ torso at its lumped centre of mass (J_push its point Jacobian), θ the torso mas
 as ground contacts (:mod:`offline.models.contact`, ``problem.extras["contact"]``;
 ``options.mu`` friction, ``options.relax`` the complementarity relaxation ε,
 ``options.force_scale`` N per unit of λ) and, with ``options.stance_support`` = 1 (default),
-the stance foot's support: the ground wrench on it (at nominal θ) keeps a normal force
+the stance foot's support: the ground wrench on it keeps a normal force
 ≥ 0, inside the friction pyramid and its centre of pressure inside the sole. Without the
 variant the swing foot is free and may pass through the ground, and the weld carries any
 wrench.
@@ -183,7 +183,8 @@ def swing_contact(options: dict | None = None) -> ContactModel:
         raise SpecError(f"options.stance_support: must be 0 (weld carries any wrench) or 1, got {o['stance_support']}")
     stance = stance_support(o["mu"]) if o["stance_support"] else None
     return contact_model("atlas15:l_sole", dynamics(), sole_points("l"), rhs, PinAtlas(), (N, 2, 1),
-                         mu=o["mu"], relax=o["relax"], force_scale=o["force_scale"], stance=stance)
+                         mu=o["mu"], relax=o["relax"], force_scale=o["force_scale"], stance=stance,
+                         params=lambda th: {f"mass:{TORSO}": torso_mass() + th[0]})
 
 
 def default_spec(variant: str) -> ProblemSpec:

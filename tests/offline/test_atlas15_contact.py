@@ -110,7 +110,7 @@ def test_nominal_solve_meets_the_contact_conditions(solved):
     # the stance foot's ground wrench is supportable: F_z ≥ 0, friction, centre of pressure in the sole
     acc = np.array([contact.numeric(xk, uk, wk, tk, t, lk)[15:]
                     for xk, uk, wk, tk, t, lk in zip(sol.x[0], sol.u, sol.w, sol.theta, sol.t, lam)])
-    assert contact.stance_conditions(sol.x[0], acc, lam) >= -1e-6
+    assert contact.stance_conditions(sol.x[0], acc, lam, sol.theta) >= -1e-6
 
 
 @pytest.mark.slow
@@ -145,9 +145,11 @@ def test_root_wrench_is_pinocchio_base_force_and_static_support_is_the_weight():
     # at rest on the stance foot alone the ground carries the weight under the COM
     contact = atlas15.swing_contact()
     xs = atlas15.stand_state()
-    Wg = np.asarray(contact.ground_wrench(xs[:15], np.zeros(15), np.zeros(15), np.zeros(12))).ravel()
+    Wg = np.asarray(contact.ground_wrench(xs[:15], np.zeros(15), np.zeros(15), np.zeros(12), 0.0)).ravel()
     total = sum(model.inertias[i].mass for i in range(1, 16)) + contact.stance.foot_mass
     assert Wg[2] == pytest.approx(total * 9.81, rel=1e-9)
+    heavier = np.asarray(contact.ground_wrench(xs[:15], np.zeros(15), np.zeros(15), np.zeros(12), 10.0)).ravel()
+    assert heavier[2] - Wg[2] == pytest.approx(10.0 * 9.81, rel=1e-9)  # θ: torso mass
     pin.centerOfMass(model, data, xs[:15])
     c_all = (data.com[0] * (total - contact.stance.foot_mass) + contact.stance.foot_mass * np.array(contact.stance.foot_com)) / total
     assert -Wg[4] / Wg[2] == pytest.approx(c_all[0], abs=1e-12) and Wg[3] / Wg[2] == pytest.approx(c_all[1], abs=1e-12)
