@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import ClassVar, Literal
 
 import casadi as ca
 import numpy as np
@@ -18,6 +18,7 @@ class Nominal(CollocatedSpec):
 
 
     kind: Literal["nominal"] = "nominal"
+    supports_contact: ClassVar[bool] = True
     transcription: Literal["full", "square"] = Field(
         "full",
         description="'full': collocate all N nodes of every interval and fix x(0) (thesis §4.3 as written; one "

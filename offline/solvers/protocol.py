@@ -48,6 +48,8 @@ class SolverSpec(BaseModel):
 
     #: Hints for options a solver does not accept although others do (make_solver's error).
     option_hints: ClassVar[dict[str, str]] = {}
+    #: whether the solver transcribes ``problem.extras["contact"]`` (offline.models.contact)
+    supports_contact: ClassVar[bool] = False
 
     max_iter: int = Field(500, ge=1, le=100000, description="IPOPT iteration cap per NLP solve.")
     tol: float = Field(1e-8, gt=0, lt=1, description="IPOPT convergence tolerance.")
@@ -107,6 +109,12 @@ class SolverSpec(BaseModel):
     # -- the protocol ---------------------------------------------------------------------
     def build(self, problem: "RobustProblem") -> BuiltSolver:
         """Check these settings against ``problem`` and build the solver (once, then reuse it)."""
+        if problem.extras.get("contact") is not None and not self.supports_contact:
+            from offline.problem import SpecError
+
+            kind = getattr(self, "kind", type(self).__name__)
+            raise SpecError(f"solver: {kind!r} does not model contacts; problem {problem.spec.system!r} "
+                            f"variant {problem.spec.variant!r} has them; use the nominal solver")
         if self.coarse_nodes:
             from offline.solvers.coarse_to_fine import CoarseToFineSolver
 

@@ -155,3 +155,10 @@ def test_root_wrench_is_pinocchio_base_force_and_static_support_is_the_weight():
     assert -Wg[4] / Wg[2] == pytest.approx(c_all[0], abs=1e-12) and Wg[3] / Wg[2] == pytest.approx(c_all[1], abs=1e-12)
     # ... which is outside the right sole (COM between the feet): single support is not supportable here
     assert c_all[1] > contact.stance.y_max
+
+
+@pytest.mark.parametrize("name", ["exchange", "mcp"])
+def test_solvers_without_contacts_refuse_contact_problems(name):
+    pr = atlas15.SYSTEM.problem("contact", nodes=4, horizon=0.05)
+    with pytest.raises(SpecError, match="does not model contacts"):
+        make_solver(name).build(pr)
