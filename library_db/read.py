@@ -17,14 +17,15 @@ Lookups of unknown names or ids raise :class:`NotFound` (a ``LookupError``).
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from datetime import datetime
 
 import numpy as np
-from sqlalchemy import Engine, func, select
+from sqlalchemy import Engine, Text, cast, func, select
 from sqlalchemy.orm import Session
 
-from library_db.codec import CodecError, decode, decode_many, none_to_nan
+from library_db.codec import DTYPE, CodecError, decode, decode_many, none_to_nan
 from library_db.models import OK_STATUSES, Job, Library, Trajectory
 
 
@@ -191,6 +192,77 @@ def _counts(session: Session, library_id: int) -> dict[str, int]:
     return {status: int(n) for status, n in rows}
 
 
+_ARRAYS = ("x0", "t", "x", "u", "w", "theta", "sensitivity")
+# shapes as their stored JSON text (no per-row JSON parsing); CAST works on SQLite and PostgreSQL alike
+_FAST_COLUMNS = (
+    Trajectory.id, Trajectory.grid_index, Trajectory.status, Trajectory.cost, Trajectory.worst_case_cost, Trajectory.gap, Trajectory.defect,
+    *(getattr(Trajectory, a) for a in _ARRAYS),
+    *(cast(getattr(Trajectory, "x_shapes" if a == "x" else f"{a}_shape"), Text) for a in _ARRAYS),
+)
+
+
+def _stack_uniform(rows, nx: int, m: int, p: int, q: int) -> dict | None:
+    """Stacked arrays of :class:`LibraryData` when every row is uniform, else None.
+
+    Uniform: one shape text per array over all rows, the shapes the library's dimensions
+    ask for, byte counts that match, identical node-time bytes and a sensitivity in every
+    row or in none. Anything else returns None and the caller decodes row by row, which
+    names the offending trajectory (or accepts node times equal to rounding).
+    """
+    n = len(rows)
+    if n == 0:
+        return None
+    k = len(_ARRAYS)
+    blobs = {a: [r[7 + i] for r in rows] for i, a in enumerate(_ARRAYS)}
+    shape_text = {a: {r[7 + k + i] for r in rows} for i, a in enumerate(_ARRAYS)}
+    shapes = {}
+    for a in _ARRAYS:
+        if len(shape_text[a]) != 1:
+            return None
+        (text,) = shape_text[a]
+        shapes[a] = None if text is None else json.loads(text)
+    if shapes["t"] is None or len(shapes["t"]) != 1:
+        return None
+    N = shapes["t"][0]
+    want = {"x0": [nx], "u": [N, m], "w": [N, p], "theta": [N, q]}
+    if any(shapes[a] != s for a, s in want.items()) or not shapes["x"] or shapes["x"][0] != [N, nx]:
+        return None
+    if shapes["sensitivity"] is not None and shapes["sensitivity"] != [N, m, nx]:
+        return None
+    t0 = blobs["t"][0]
+    if t0 is None or any(b != t0 for b in blobs["t"]):
+        return None
+    x_bytes = sum(math.prod(s) for s in shapes["x"]) * DTYPE.itemsize
+
+    def stack(a: str, shape: list, nbytes: int | None = None) -> np.ndarray | None:
+        nbytes = nbytes or math.prod(shape) * DTYPE.itemsize
+        if any(b is None or len(b) != nbytes for b in blobs[a]):
+            return None
+        return np.frombuffer(b"".join(blobs[a]), dtype=DTYPE).reshape(n, nbytes // DTYPE.itemsize).astype(np.float64, copy=True)
+
+    out = {a: stack(a, want[a]) for a in want}
+    x_all = stack("x", shapes["x"][0], x_bytes)
+    sens = None if shapes["sensitivity"] is None else stack("sensitivity", shapes["sensitivity"])
+    if any(v is None for v in out.values()) or x_all is None or (shapes["sensitivity"] is not None and sens is None):
+        return None
+    return dict(
+        ids=np.array([r[0] for r in rows], dtype=np.int64),
+        grid_index=np.array([r[1] for r in rows], dtype=np.int64),
+        x0=out["x0"],
+        t=np.frombuffer(t0, dtype=DTYPE).astype(np.float64),
+        u=out["u"].reshape(n, N, m),
+        x=np.ascontiguousarray(x_all[:, : N * nx]).reshape(n, N, nx),
+        w=out["w"].reshape(n, N, p),
+        theta=out["theta"].reshape(n, N, q),
+        sensitivity=None if sens is None else sens.reshape(n, N, m, nx),
+        cost=np.array([none_to_nan(r[3]) for r in rows]),
+        worst_case_cost=np.array([none_to_nan(r[4]) for r in rows]),
+        gap=np.array([none_to_nan(r[5]) for r in rows]),
+        defect=np.array([none_to_nan(r[6]) for r in rows]),
+        status=np.array([r[2] for r in rows], dtype=object),
+    )
+
+
 def list_libraries(engine: Engine) -> list[LibrarySummary]:
     """All libraries, by name, with counts of usable and failed trajectories."""
     with Session(engine) as s, s.begin():
@@ -226,13 +298,10 @@ def load_library(engine: Engine, name: str, *, statuses: tuple[str, ...] = OK_ST
         lib = _library(s, name)
         nx, m = len(lib.state_names), len(lib.control_names)
         p, q = len(lib.disturbance_names), len(lib.theta_names)
-        rows = s.scalars(
-            select(Trajectory)
-            .where(Trajectory.library_id == lib.id, Trajectory.status.in_(statuses), Trajectory.u.is_not(None))
-            .order_by(Trajectory.id)
-        ).all()
+        where = (Trajectory.library_id == lib.id, Trajectory.status.in_(statuses), Trajectory.u.is_not(None))
         counts = _counts(s, lib.id)
-        recs = [_record(r, lib.name) for r in rows]
+        stacked = _stack_uniform(s.execute(select(*_FAST_COLUMNS).where(*where).order_by(Trajectory.id)).all(), nx, m, p, q)
+        recs = [] if stacked is not None else [_record(r, lib.name) for r in s.scalars(select(Trajectory).where(*where).order_by(Trajectory.id))]
         meta = dict(
             id=lib.id,
             name=lib.name,
@@ -259,6 +328,8 @@ def load_library(engine: Engine, name: str, *, statuses: tuple[str, ...] = OK_ST
             status_counts=counts,
         )
 
+    if stacked is not None:
+        return LibraryData(**meta, **stacked)
     n = len(recs)
     if n == 0:
         return LibraryData(

@@ -34,6 +34,7 @@ from library_db.migrate import current_revision, head_revision, init_db
 from library_db.read import NotFound, get_trajectory
 from library_db.trajectory import interpolate
 from server.auth import TokenMiddleware
+from server.encode import batch_json, query_json
 from server.index import LibraryIndex, QueryError
 from server.middleware import BodyLimitMiddleware, Metrics, MetricsMiddleware
 from server.registry import Entry, Registry
@@ -228,11 +229,13 @@ def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
             "coverage_radius": index.coverage_radius if index is not None and math.isfinite(index.coverage_radius) else None,
         }
 
+    # the query routes return ready JSON bytes (server.encode): response_model documents the
+    # answer in the OpenAPI schema, FastAPI does not re-validate or re-encode it
     @app.post("/libraries/{name}/query", response_model=QueryResponse, responses=BODY_ERRORS)
     async def query(body: QueryRequest, index: IndexDep):
         result = index.query(body.state, k=body.k, t=body.t, method=body.method)
         metrics.queries.labels(index.info.name, result.method, "true" if result.in_domain else "false").inc()
-        return result.to_dict()
+        return Response(query_json(result), media_type="application/json")
 
     @app.post("/libraries/{name}/query/batch", response_model=BatchQueryResponse, responses=BODY_ERRORS)
     async def query_batch(body: BatchQueryRequest, index: IndexDep):
@@ -240,7 +243,7 @@ def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
         if n > settings.max_batch:
             raise HTTPException(422, detail=f"states: at most {settings.max_batch} states per batch, got {n}")
         if n == 0:
-            return {"results": []}
+            return Response(batch_json([]), media_type="application/json")
         lengths = {len(s) for s in body.states}
         if len(lengths) != 1:
             bad = next(i for i, s in enumerate(body.states) if len(s) != index.state_dim)
@@ -257,8 +260,8 @@ def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
         metrics.queries.labels(index.info.name, method, "true").inc(inside)
         metrics.queries.labels(index.info.name, method, "false").inc(n - inside)
         if n > BATCH_INLINE:
-            return {"results": await run_in_threadpool(lambda: [r.to_dict() for r in results])}
-        return {"results": [r.to_dict() for r in results]}
+            return Response(await run_in_threadpool(batch_json, results), media_type="application/json")
+        return Response(batch_json(results), media_type="application/json")
 
     @app.get("/libraries/{name}/trajectories/{id}", response_model=TrajectoryResponse, responses=ERRORS)
     def trajectory(
@@ -312,6 +315,11 @@ def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
         app.add_middleware(TokenMiddleware, token=settings.api_token.get_secret_value())
     app.add_middleware(MetricsMiddleware, metrics=metrics, routes=lambda: app.routes)
     return app
+
+
+def app_from_env() -> FastAPI:
+    """``create_app`` with settings from ``RTLIB_*`` variables (uvicorn's factory for several workers)."""
+    return create_app(Settings())
 
 
 def _declare_bearer(app: FastAPI) -> None:

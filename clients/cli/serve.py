@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import os
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -30,6 +32,9 @@ def serve(
         ),
     ] = None,
     insecure: Annotated[bool, typer.Option("--insecure", help="Serve a non-loopback host without an API token.")] = False,
+    workers: Annotated[int, typer.Option(min=1, help="uvicorn worker processes; each loads its own index.")] = 1,
+    http: Annotated[str, typer.Option(help="uvicorn HTTP parser: auto (httptools when installed), httptools or h11.")] = "auto",
+    loop: Annotated[str, typer.Option(help="uvicorn event loop: auto (uvloop when installed), uvloop or asyncio.")] = "auto",
 ) -> None:
     """Serve trajectory libraries over HTTP (the routes are listed at /docs).
 
@@ -63,4 +68,26 @@ def serve(
         loc = ".".join(str(p) for p in err["loc"])
         msg = err["msg"].removeprefix("Value error, ")
         raise typer.BadParameter(f"{loc}: {msg}" if loc else msg) from None
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level=settings.log_level)
+    if http not in ("auto", "httptools", "h11"):
+        raise typer.BadParameter(f"http: unknown value {http!r}; possible values: auto, httptools, h11", param_hint="--http")
+    if loop not in ("auto", "uvloop", "asyncio"):
+        raise typer.BadParameter(f"loop: unknown value {loop!r}; possible values: auto, uvloop, asyncio", param_hint="--loop")
+    run = dict(host=settings.host, port=settings.port, log_level=settings.log_level, http=http, loop=loop)
+    if workers == 1:
+        uvicorn.run(create_app(settings), **run)
+        return
+    # worker processes build their app from RTLIB_* variables (server.app.app_from_env)
+    os.environ.update(settings_environment(settings))
+    uvicorn.run("server.app:app_from_env", factory=True, workers=workers, **run)
+
+
+def settings_environment(settings) -> dict[str, str]:
+    """``RTLIB_<FIELD>`` variables that rebuild ``settings`` in another process."""
+    out = {}
+    for name, value in settings.model_dump(exclude_unset=True).items():
+        if value is None:
+            continue
+        if hasattr(value, "get_secret_value"):
+            value = value.get_secret_value()
+        out[f"RTLIB_{name.upper()}"] = json.dumps(value) if isinstance(value, (list, dict, bool)) else str(value)
+    return out
