@@ -35,6 +35,7 @@ from library_db.read import NotFound, get_trajectory
 from library_db.trajectory import interpolate
 from server.auth import TokenMiddleware
 from server.encode import batch_json, query_json
+from server.fastpath import FastQuery
 from server.index import LibraryIndex, QueryError
 from server.middleware import BodyLimitMiddleware, Metrics, MetricsMiddleware
 from server.registry import Entry, Registry
@@ -309,7 +310,10 @@ def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
     if settings.api_token is not None:
         _declare_bearer(app)
     app.include_router(ui_router)
-    # the last added is outermost: metrics see the 401s and 413s too; a refused token never reads the body
+    # the last added is outermost: metrics see the 401s and 413s too; a refused token never reads the body;
+    # the fast path of the query route is innermost, behind all three
+    query_route = next(r for r in app.routes if getattr(r, "path", None) == "/libraries/{name}/query")
+    app.add_middleware(FastQuery, state=app.state, metrics=metrics, route=query_route)
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     if settings.api_token is not None:
         app.add_middleware(TokenMiddleware, token=settings.api_token.get_secret_value())
