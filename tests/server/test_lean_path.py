@@ -98,3 +98,71 @@ def test_bad_server_flags_name_the_option(db):
             capture_output=True, text=True, timeout=60,
         )
         assert p.returncode != 0 and f"{flag[2:]}: unknown value {value!r}" in p.stderr
+
+
+class _Downstream:
+    """Stands in for the FastAPI app behind the fast path; records what reaches it."""
+
+    def __init__(self):
+        self.bodies = []
+
+    async def __call__(self, scope, receive, send):
+        body, more = b"", True
+        while more:
+            m = await receive()
+            body += m.get("body", b"")
+            more = m.get("more_body", False)
+        self.bodies.append(body)
+        await send({"type": "http.response.start", "status": 299, "headers": []})
+        await send({"type": "http.response.body", "body": b""})
+
+
+def _call(app, path, body, content_type=b"application/json", chunks=1):
+    import asyncio
+
+    step = max(1, len(body) // chunks)
+    parts = [body[i : i + step] for i in range(0, len(body), step)] or [b""]
+    messages = [{"type": "http.request", "body": p, "more_body": i < len(parts) - 1} for i, p in enumerate(parts)]
+    sent = []
+
+    async def receive():
+        return messages.pop(0)
+
+    async def send(m):
+        sent.append(m)
+
+    scope = {"type": "http", "method": "POST", "path": path, "root_path": "", "headers": [(b"content-type", content_type)]}
+    asyncio.run(app(scope, receive, send))
+    return sent[0]["status"], b"".join(m.get("body", b"") for m in sent[1:])
+
+
+def test_the_fast_path_answers_valid_queries_and_passes_the_rest_on_intact():
+    from types import SimpleNamespace
+
+    from server.fastpath import FastQuery
+    from server.middleware import Metrics
+    from server.options import LibraryInfo
+    from server.registry import Entry
+
+    index, _, _ = synthetic_index(tensor_grid(2, 4))
+    entry = Entry(info=index.info, index=index, n_trajectories=index.n_trajectories, token=(1, 1))
+    state = SimpleNamespace(registry=SimpleNamespace(get={"syn": entry, "empty": Entry(LibraryInfo(name="empty"), None, 0, (1, 0))}.get))
+    down = _Downstream()
+    app = FastQuery(down, state, Metrics())
+    body = json.dumps({"state": [0.2, -0.3], "k": 3, "method": "idw"}).encode()
+    status, out = _call(app, "/libraries/syn/query", body, chunks=3)
+    assert status == 200 and not down.bodies
+    assert json.loads(out) == json.loads(json.dumps(index.query([0.2, -0.3], k=3, method="idw").to_dict()))
+    passed_on = [
+        ("/libraries/syn/query", b'{"state": [0.2, -0.3], "extra": 1}', b"application/json"),  # schema error: FastAPI's 422
+        ("/libraries/syn/query", b'{"state": [NaN, 0.0]}', b"application/json"),  # not strict JSON
+        ("/libraries/syn/query", b'{"state": [0.2]}', b"application/json"),  # the index refuses: its 422
+        ("/libraries/syn/query", b'{"state": [0.2, 0.1], "k": 100000000000000000000000}', b"application/json"),
+        ("/libraries/nope/query", body, b"application/json"),  # unknown library: the route's 404
+        ("/libraries/empty/query", body, b"application/json"),  # no index
+        ("/libraries/syn/query", body, b"text/plain"),
+        ("/libraries/syn/query/batch", body, b"application/json"),
+    ]
+    for path, raw, ctype in passed_on:
+        status, _ = _call(app, path, raw, ctype, chunks=2)
+        assert status == 299 and down.bodies[-1] == raw, (path, raw)
