@@ -197,7 +197,8 @@ def summarise(case: str, runs: list[dict]) -> dict:
                 "cost": cold["cost"], "worst_case": cold["worst_case"], "status": cold["status"]}
     run = runs[0]
     if run.get("failed"):
-        return {"failed": True, "returncode": run["returncode"]}
+        last = (run["stderr"].strip().splitlines() or [""])[-1]
+        return {"failed": True, "returncode": run["returncode"], "error": last, "process_s": run["process_s"]}
     rows = run["rows"]
     rest = rows[1:] or rows
     return {"build_s": run["build_s"], "first_point_s": rows[0]["wall_s"],
@@ -270,7 +271,8 @@ def main(argv=None) -> None:
     for case, res in out["cases"].items():
         what, target = TARGETS[case]
         old, new = (measured(case, res["summary"][v]) for v in ("old", "new"))
-        verdict = ("no target" if target is None else "met" if new <= target
+        verdict = ("failed: " + res["summary"]["new"].get("error", "")[:60] if new != new
+                   else "no target" if target is None else "met" if new <= target
                    else f"missed by {new / target:.1f}x ({new - target:+.2f} s)")
         res["target_s"], res["verdict"] = target, verdict
         print(f"{case:15s} {what:22s} {old:9.3f} {new:9.3f} {old / new:8.1f} {target or float('nan'):7.2f}  {verdict}")
@@ -280,7 +282,8 @@ def main(argv=None) -> None:
             res["worst_case_max_rel_diff"] = dev
             print(f"{'':15s} worst cases new vs old, state by state: max relative difference {dev:.2g}")
         extra = {v: {k: s[k] for k in ("cold_solve_s", "cold_wall_s", "warm_wall_s", "warm_cpu_s", "first_point_s",
-                                       "median_point_cpu_s", "build_s", "peak_rss_gb", "statuses", "rounds")
+                                       "median_point_cpu_s", "build_s", "peak_rss_gb", "statuses", "rounds", "error",
+                                       "process_s")
                      if k in s} for v, s in res["summary"].items()}
         print(f"{'':15s} {json.dumps(extra, default=lambda x: round(x, 3) if isinstance(x, float) else x)}")
     args.json.parent.mkdir(parents=True, exist_ok=True)
