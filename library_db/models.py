@@ -98,6 +98,8 @@ class Library(Base):
     domain_low: Mapped[list] = mapped_column(JSON, nullable=False)
     domain_high: Mapped[list] = mapped_column(JSON, nullable=False)
     grid_spec: Mapped[str | None] = mapped_column(String(500), nullable=True)
+    # distance scale per state of the nearest-neighbour search: (x − centre) / state_scale
+    state_scale: Mapped[list] = mapped_column(JSON, nullable=False, default=list)
     revision: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), nullable=False, default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), nullable=False, default=utcnow)

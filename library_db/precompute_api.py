@@ -41,6 +41,7 @@ class LibraryMeta:
     intervals: int | None = None
     u_lb: Sequence[float] | None = None
     u_ub: Sequence[float] | None = None
+    state_scale: Sequence[float] | None = None  # distance scale per state; None: the domain's half-widths
 
 
 @dataclass(frozen=True)
@@ -99,13 +100,18 @@ def open_library(
             n_models=meta.n_models, state_names=meta.state_names, control_names=meta.control_names,
             disturbance_names=meta.disturbance_names, theta_names=meta.theta_names, domain_low=low, domain_high=high,
             grid_spec=meta.grid_spec, code_version=meta.code_version, nodes=meta.nodes, intervals=meta.intervals,
-            u_lb=meta.u_lb, u_ub=meta.u_ub,
+            u_lb=meta.u_lb, u_ub=meta.u_ub, state_scale=meta.state_scale,
         )
         if not created and (not np.allclose(lib.domain_low, low) or not np.allclose(lib.domain_high, high)):
             raise ConfigMismatch(
                 f"name: library {name!r} exists with a different domain; differing fields:\n"
                 f"  domain.low: stored {lib.domain_low}, requested {low.tolist()}\n"
                 f"  domain.high: stored {lib.domain_high}, requested {high.tolist()}"
+            )
+        if not created and meta.state_scale is not None and lib.state_scale and not np.allclose(lib.state_scale, meta.state_scale):
+            raise ConfigMismatch(
+                f"name: library {name!r} exists with a different distance scale; differing fields:\n"
+                f"  state_scale: stored {lib.state_scale}, requested {list(map(float, meta.state_scale))}"
             )
         _index, new = jobs.register_points(s, lib.id, points)
         jobs.requeue(s, lib.id, failed=retry_failed)

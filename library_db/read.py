@@ -82,6 +82,7 @@ class LibraryData:
     theta_names: tuple[str, ...]
     domain_low: np.ndarray
     domain_high: np.ndarray
+    state_scale: np.ndarray  # distance scale per state of the neighbour search (the domain's half-widths unless set)
     created_at: datetime
     revision: int
     code_version: str
@@ -151,6 +152,14 @@ def _library(session: Session, name: str) -> Library:
         known = session.scalars(select(Library.name).order_by(Library.name)).all()
         raise NotFound(f"library: unknown library {name!r}; known: {', '.join(known) or '(none)'}")
     return lib
+
+
+def _state_scale(lib: Library) -> np.ndarray:
+    """The stored scale, or the domain's half-widths for a library stored without one."""
+    if lib.state_scale:
+        return np.asarray(lib.state_scale, dtype=float)
+    lo, hi = np.asarray(lib.domain_low, dtype=float), np.asarray(lib.domain_high, dtype=float)
+    return np.where(hi > lo, (hi - lo) / 2, 1.0)
 
 
 def _opt(data, shape, field: str) -> np.ndarray | None:
@@ -253,6 +262,7 @@ def load_library(engine: Engine, name: str, *, statuses: tuple[str, ...] = OK_ST
             theta_names=tuple(lib.theta_names),
             domain_low=np.asarray(lib.domain_low, dtype=float),
             domain_high=np.asarray(lib.domain_high, dtype=float),
+            state_scale=_state_scale(lib),
             created_at=lib.created_at,
             revision=int(lib.revision),
             code_version=lib.code_version,

@@ -76,6 +76,7 @@ def ensure_library(
     intervals: int | None = None,
     u_lb: Sequence[float] | None = None,
     u_ub: Sequence[float] | None = None,
+    state_scale: Sequence[float] | None = None,
 ) -> tuple[Library, bool]:
     """Get library ``name`` or create it; returns ``(library, created)``.
 
@@ -107,6 +108,9 @@ def ensure_library(
     if lo.shape != (len(state_names),) or hi.shape != lo.shape:
         raise ValueError(f"domain_low/domain_high: expected {len(state_names)} values each, got {lo.size} and {hi.size}")
     nodes, intervals, ulb, uub = _mesh(config, nodes, intervals, u_lb, u_ub, len(control_names))
+    scale = np.where(hi > lo, (hi - lo) / 2, 1.0) if state_scale is None else np.asarray(state_scale, dtype=float).ravel()
+    if scale.shape != lo.shape or not np.all(np.isfinite(scale)) or not np.all(scale > 0):
+        raise ValueError(f"state_scale: expected {lo.size} finite values > 0, got {list(state_scale)}")
     lib = Library(
         name=name,
         system=system,
@@ -127,6 +131,7 @@ def ensure_library(
         domain_low=lo.tolist(),
         domain_high=hi.tolist(),
         grid_spec=grid_spec,
+        state_scale=scale.tolist(),
         code_version=code_version,
         revision=0,
     )

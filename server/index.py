@@ -163,8 +163,10 @@ class LibraryIndex:
         low = np.asarray(info.domain_low, dtype=float)
         high = np.asarray(info.domain_high, dtype=float)
         self._low, self._high = low, high
+        # distances in the library's own scale (recorded with it), else the domain's half-widths
+        scale = np.asarray(info.state_scale, dtype=float) if info.state_scale else (high - low) / 2
         self.neighbors = ScaledNeighbors(
-            center=(low + high) / 2, half_width=(high - low) / 2, algorithm=opt.algorithm, metric=opt.metric, leaf_size=opt.leaf_size
+            center=(low + high) / 2, half_width=scale, algorithm=opt.algorithm, metric=opt.metric, leaf_size=opt.leaf_size
         ).fit(self.x0)
         self._max_abs = float(_MAX_SCALED * np.min(np.abs(high - low) / 2) - np.max(np.abs((low + high) / 2)))
         geometry = {"euclidean": math.sqrt(d) / 2, "manhattan": d / 2, "chebyshev": 0.5}[opt.metric]

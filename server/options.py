@@ -89,6 +89,7 @@ class LibraryInfo:
     intervals: int = 1
     domain_low: tuple[float, ...] = ()
     domain_high: tuple[float, ...] = ()
+    state_scale: tuple[float, ...] = ()  # distance scale per state; empty: the domain's half-widths
     config: dict = field(default_factory=dict)
     config_hash: str = ""
     revision: int = 0
@@ -110,6 +111,7 @@ class LibraryInfo:
             intervals=int(getattr(data, "intervals", 1)),
             domain_low=tuple(float(v) for v in data.domain_low),
             domain_high=tuple(float(v) for v in data.domain_high),
+            state_scale=tuple(float(v) for v in getattr(data, "state_scale", ())),
             config=dict(data.config or {}),
             config_hash=getattr(data, "config_hash", ""),
             revision=int(getattr(data, "revision", 0)),

@@ -1,7 +1,7 @@
 """The ``rtlib`` command line: one typer app, one subcommand per job.
 
 clients is the top layer, so this is where the commands of every package meet: solve
-(:mod:`clients.cli.solve`), precompute (:mod:`clients.cli.precompute`), inspect and
+(:mod:`clients.cli.solve`), precompute (:mod:`clients.cli.precompute`), grow (:mod:`clients.cli.grow`), inspect and
 export (:mod:`clients.cli.inspect`), serve (:mod:`clients.cli.serve`), simulate and demo
 (:mod:`clients.cli.sim`). The command modules import only typer at the top; CasADi,
 SQLAlchemy, FastAPI and matplotlib are imported inside the command bodies, so
@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import typer
 
-from clients.cli import inspect, precompute, serve, sim, solve
+from clients.cli import grow, inspect, precompute, serve, sim, solve
 from clients.threads import default_blas_threads
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
@@ -27,6 +27,7 @@ def _before_any_command() -> None:
 
 app.command("solve")(solve.solve)
 app.command("precompute")(precompute.precompute)
+app.command("grow")(grow.grow)
 app.command("inspect")(inspect.inspect)
 app.command("export")(inspect.export)
 app.command("serve")(serve.serve)

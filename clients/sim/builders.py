@@ -27,9 +27,24 @@ def _needs_server(name: str, ctx) -> None:
         raise ValueError(f"controller: {name!r} needs a library server (--server URL --library NAME)")
 
 
+def _warn_if_other_problem(scenario, ctx) -> None:
+    """Warn, naming the fields, when the served library was solved for another problem
+    than the scenario's controllers solve (see :func:`clients.sim.library.problem_differences`)."""
+    import warnings
+
+    from clients.sim.library import problem_differences
+
+    info = ctx.client.library(ctx.library)
+    diff = problem_differences(info.config, ctx.problem(scenario, scenario.library_variant).spec)
+    if diff:
+        warnings.warn(f"library {ctx.library!r} was solved for another problem than the controllers of "
+                      f"{scenario.key}; differing fields: " + "; ".join(diff), UserWarning, stacklevel=3)
+
+
 def _library_rhc(name: str, per_step: bool):
     def build(scenario, ctx) -> LibraryRHC:
         _needs_server(name, ctx)
+        _warn_if_other_problem(scenario, ctx)
         cs = scenario.controllers
         return LibraryRHC(ctx.client, ctx.library, ctx.problem(scenario).nu, scenario.replan_period,
                           per_step=per_step, k=cs.library_k, method=cs.library_method, name=name,

@@ -40,3 +40,37 @@ def problem_overrides(config: dict) -> dict[str, Any]:
             fill = float("-inf") if k.endswith("_lb") else float("inf")
             p[k] = [fill if e is None else e for e in v]
     return p
+
+
+def problem_differences(library_config: dict, problem_spec) -> list[str]:
+    """The fields in which a library's stored problem differs from ``problem_spec`` (a
+    :class:`~offline.problem.ProblemSpec`), each as ``"field: library …, scenario …"``.
+
+    A library serves the plans of the problem it was solved for; a controller whose own
+    problem differs (horizon, mesh, weights, bounds, γ) replans with plans of another problem.
+    """
+    import json
+
+    stored = problem_overrides(library_config)
+    stored.update({k: library_config.get("problem", library_config).get(k) for k in ("system", "variant")})
+    mine = json.loads(problem_spec.canonical_json())
+    norm = lambda v: json.loads(json.dumps(v, default=float))  # noqa: E731 - tuples and inf as the JSON sees them
+    out = []
+    for k in sorted(set(stored) | set(mine)):
+        a, b = norm(stored.get(k)), norm(mine.get(k))
+        if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+            same = all(x == y or (x is None and y in (float("inf"), float("-inf"))) for x, y in zip(a, b))
+        else:
+            same = a == b
+        if not same:
+            out.append(f"{k}: library {a!r}, scenario {b!r}")
+    return out
+
+
+def check_library_problem(library_config: dict, problem_spec, *, strict: bool) -> list[str]:
+    """Refuse (``strict``: ValueError naming the fields) or return the differences, for a warning."""
+    diff = problem_differences(library_config, problem_spec)
+    if diff and strict:
+        raise ValueError("library: its problem differs from the scenario's controller problem; differing fields:\n  "
+                         + "\n  ".join(diff))
+    return diff

@@ -64,13 +64,13 @@ def _grid(problem, problem_spec: ProblemSpec, settings: PrecomputeSettings) -> G
     return grid
 
 
-def _meta(problem, solver_spec, grid: Grid) -> LibraryMeta:
+def _meta(problem, solver_spec, grid: Grid, state_scale=None) -> LibraryMeta:
     return LibraryMeta(
         system=problem.spec.system, variant=problem.spec.variant, solver=solver_spec.kind, horizon=problem.horizon,
         n_models=len(problem.models), state_names=problem.nominal.state_names, control_names=problem.control_names,
         disturbance_names=problem.disturbance_names, theta_names=problem.theta_names, domain_low=grid.low,
         domain_high=grid.high, grid_spec=grid.spec, code_version=_code_version(), nodes=problem.spec.nodes,
-        intervals=problem.spec.intervals, u_lb=problem.spec.u_lb, u_ub=problem.spec.u_ub,
+        intervals=problem.spec.intervals, u_lb=problem.spec.u_lb, u_ub=problem.spec.u_ub, state_scale=state_scale,
     )
 
 
@@ -89,7 +89,7 @@ def run_precompute(problem_spec: ProblemSpec, solver_spec, settings: PrecomputeS
     engine = init_db(make_engine(settings.db))
     try:
         lib = open_library(
-            engine, settings.name, _config(problem_spec, solver_spec), _meta(problem, solver_spec, grid), grid.points,
+            engine, settings.name, _config(problem_spec, solver_spec), _meta(problem, solver_spec, grid, settings.state_scale), grid.points,
             retry_failed=settings.retry_failed,
         )
         neighbours = Neighbours(grid.low, grid.high)

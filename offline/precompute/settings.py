@@ -20,6 +20,8 @@ class PrecomputeSettings(BaseModel):
     low: list[float] | None = Field(None, description="Domain lower corner (default: the system's).")
     high: list[float] | None = Field(None, description="Domain upper corner (default: the system's).")
     seed: int = Field(0, description="Scrambling seed of Sobol/Halton grids.")
+    state_scale: list[float] | None = Field(None, description="Distance scale per state of the library's neighbour "
+                                            "search, recorded with it; None: the domain's half-widths.")
     workers: int = Field(1, ge=1, le=1024, description="Worker processes.")
     backend: Literal["local", "dask"] = Field("local", description="Process pool or dask.distributed.")
     scheduler: str | None = Field(None, description="Dask scheduler address (tcp://host:port); None starts a LocalCluster.")

@@ -192,7 +192,7 @@ def test_alembic_head_matches_the_orm(tmp_path):
     eng = make_engine(tmp_path / "m.sqlite")
     assert current_revision(eng) is None
     init_db(eng)
-    assert current_revision(eng) == head_revision() == "0002"
+    assert current_revision(eng) == head_revision() == "0003"
     init_db(eng)  # idempotent
     with eng.connect() as conn:
         diff = compare_metadata(MigrationContext.configure(conn, opts={"compare_type": True}), Base.metadata)

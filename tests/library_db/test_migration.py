@@ -42,7 +42,7 @@ def test_upgrade_fills_the_mesh_columns_and_keeps_the_stored_identity(old_db):
     eng = make_engine(old_db)
     assert current_revision(eng) == "0001"
     init_db(eng)
-    assert current_revision(eng) == head_revision() == "0002"
+    assert current_revision(eng) == head_revision() == "0003"
     after = _libraries(old_db)
     for name in before:  # every old column unchanged, the hash and config text included
         assert {k: after[name][k] for k in before[name]} == before[name]
@@ -102,7 +102,7 @@ def test_upgraded_database_answers_as_before(old_db):
                 assert got.status_code == 200, (case["route"], got.text)
                 assert _same(got.json(), case["response"]), (case["route"], case["request"], got.json())
     eng = make_engine(old_db)
-    assert current_revision(eng) == "0002"
+    assert current_revision(eng) == "0003"
     eng.dispose()
 
 

@@ -1,0 +1,280 @@
+"""Grow a library where the closed loop goes (thesis §6.5, adaptive instead of a grid).
+
+Round 0 runs closed-loop rollouts of a scenario family with a cheap controller (LQR or
+nominal RHC) and solves the states they visit. Every later round runs the same family
+with the library's own RHC in the loop (an in-process index, the server's arithmetic)
+and adds the states whose query was out of domain, plus those whose served plan was
+poor: its certified worst case above ``quality_ratio`` times a fresh certified solve's,
+checked on a sample of the round's queries. Growth stops when a round adds nothing, or
+raises the in-domain fraction by less than ``min_gain`` and finds no poor plan, or when
+the round budget is used up.
+
+The solving goes through :mod:`offline.precompute.grow` (the precompute coordinator);
+this module owns only the rollouts, which need :mod:`clients.sim`.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from clients.sim.signals import Signal
+
+
+class FamilySettings(BaseModel):
+    """The scenario family the rollouts draw from (one base scenario, randomised)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    scenario: str = Field(description="Base scenario from the catalog (plant, timing, controllers' problem).")
+    rollouts: int = Field(8, ge=1, le=10000, description="Rollouts per round.")
+    duration: float | None = Field(None, gt=0, description="Seconds per rollout (default: the scenario's).")
+    x0_spread: float = Field(1.0, ge=0, description="Initial states uniform in centre ± spread·half-width of the "
+                             "library domain (0: the scenario's x0).")
+    push: float = Field(0.0, ge=0, description="Push size of round 1: a pulse on one disturbance channel at a "
+                        "random time, amplitude uniform in [push/2, push]; 0: no pushes.")
+    push_growth: float = Field(1.5, ge=1, description="Push size factor per round (pushes of growing size).")
+    push_duration: float = Field(0.1, gt=0, description="Pulse length in seconds.")
+    sine_amplitude: float = Field(0.0, ge=0, description="Largest amplitude of a sinusoidal disturbance per "
+                                  "channel (uniform in [0, it], random phase); 0: none.")
+    sine_omega: float = Field(6.283185307179586, gt=0, description="Its angular frequency in rad/s.")
+    mass_offset: float = Field(0.0, ge=0, description="True θ constant, uniform in ±this (θ's nominal value "
+                               "plus the offset); 0: nominal.")
+    seed_controller: Literal["lqr", "nominal-rhc"] = Field("lqr", description="Controller of round 0.")
+    method: Literal["nearest", "idw", "tangent"] | None = Field(None, description="Blend of the library RHC "
+                                                                 "(index default if None).")
+
+
+class PushSine(Signal):
+    """offset + a·sin(ω t + φ) per channel plus a rectangular pulse on one channel."""
+
+    def __init__(self, amp, omega, phase, channel: int, push: float, t0: float, length: float):
+        self.a, self.om, self.ph = np.asarray(amp, float), float(omega), np.asarray(phase, float)
+        self.dim = self.a.size
+        self.channel, self.push, self.t0, self.t1 = int(channel), float(push), float(t0), float(t0 + length)
+
+    def value(self, t, x):
+        v = self.a * np.sin(self.om * t + self.ph)
+        if self.push and self.t0 <= t < self.t1:
+            v = v.copy()
+            v[self.channel] += self.push
+        return v
+
+    def breakpoints(self, t0, t1):
+        return [b for b in (self.t0, self.t1) if self.push and t0 < b < t1]
+
+
+@dataclass
+class Draw:
+    """One member of the family: its initial state, disturbance and true θ."""
+
+    x0: np.ndarray
+    w: PushSine
+    theta: np.ndarray
+
+
+def draw(family: FamilySettings, problem, low, high, base_x0, duration: float, round_no: int, i: int,
+         seed: int) -> Draw:
+    """Rollout ``i`` of round ``round_no``: the same draw in every round (so that rounds
+    compare) except for the push, whose size grows by ``push_growth`` per round."""
+    rng = np.random.default_rng([seed, i])
+    mid, half = (low + high) / 2, (high - low) / 2
+    x0 = np.asarray(base_x0, float) if family.x0_spread == 0 else mid + half * family.x0_spread * rng.uniform(-1, 1, mid.size)
+    nw = problem.nw
+    amp = rng.uniform(0, family.sine_amplitude, nw) if family.sine_amplitude else np.zeros(nw)
+    phase = rng.uniform(0, 2 * np.pi, nw)
+    size = family.push * family.push_growth ** max(round_no - 1, 0)
+    push = size * rng.uniform(0.5, 1.0) * rng.choice([-1.0, 1.0]) if family.push else 0.0
+    w = PushSine(amp, family.sine_omega, phase, int(rng.integers(nw)), push, rng.uniform(0, duration / 2), family.push_duration)
+    th = problem.theta_nominal + (rng.uniform(-family.mass_offset, family.mass_offset, problem.ntheta)
+                                  if family.mass_offset else 0.0)
+    return Draw(x0=x0, w=w, theta=np.atleast_1d(np.asarray(th, float)))
+
+
+class RecordingIndexClient:
+    """The library client's ``query`` answered by an in-process :class:`server.index.LibraryIndex`;
+    every query's state, in-domain flag and plan are kept."""
+
+    def __init__(self, index) -> None:
+        self.index = index
+        self.queries: list[tuple[np.ndarray, bool, np.ndarray, np.ndarray]] = []
+
+    def query(self, library, state, k=None, method=None):
+        from clients.client import QueryResult
+
+        r = self.index.query(np.asarray(state, float), k=k, method=method)
+        self.queries.append((np.array(state, float), bool(r.in_domain), np.array(r.plan_t), np.array(r.plan_u)))
+        return QueryResult.model_validate(r.to_dict())
+
+    def close(self) -> None:
+        pass
+
+
+@dataclass
+class RoundResult:
+    """What a round saw: visited states, rollouts that failed their success test, queries (library rounds)."""
+
+    visited: list = field(default_factory=list)
+    unsuccessful: int = 0  # rollouts that failed the scenario's success test
+    queries: list = field(default_factory=list)
+
+
+def run_rollouts(family: FamilySettings, scenario, ctx, problem, low, high, round_no: int, seed: int,
+                 index=None, progress: bool = True) -> RoundResult:
+    """The round's rollouts: the seed controller (``index`` None) or the library RHC."""
+    from tqdm import tqdm
+
+    from clients.sim.controllers import LibraryRHC
+    from clients.sim.runner import build_controller, build_true_system, simulate
+    from clients.sim.signals import ConstantSignal
+
+    duration = family.duration or scenario.duration
+    out = RoundResult()
+    every = max(1, int(round(scenario.replan_period / scenario.control_period)))
+    for i in tqdm(range(family.rollouts), desc=f"round {round_no} rollouts", unit="run", disable=not progress,
+                  file=sys.stderr, dynamic_ncols=True):
+        d = draw(family, problem, low, high, scenario.x0, duration, round_no, i, seed)
+        sc = scenario.with_(x0=d.x0.tolist(), duration=duration, theta=ConstantSignal(value=d.theta.tolist()).model_dump())
+        system = build_true_system(sc, ctx)
+        system.disturbance = d.w
+        if index is None:
+            ctrl = build_controller(family.seed_controller, sc, ctx)
+        else:
+            client = RecordingIndexClient(index)
+            ctrl = LibraryRHC(client, "grow", problem.nu, sc.replan_period, method=family.method,
+                              control_period=sc.control_period)
+        rec = simulate(sc, ctrl, ctx, system=system)
+        out.unsuccessful += not rec.metrics["success"]
+        out.visited.extend(rec.x[::every])
+        if index is not None:
+            out.queries.extend(client.queries)
+    return out
+
+
+def _quality(check, result: RoundResult, sample: int, rng, nearest) -> list[dict]:
+    inside = [q for q in result.queries if q[1]]
+    if not inside or not sample:
+        return []
+    pick = rng.choice(len(inside), size=min(sample, len(inside)), replace=False)
+    return [check.ratio(inside[j][0], inside[j][2], inside[j][3], warm=nearest(inside[j][0])) for j in pick]
+
+
+def grow(family: FamilySettings, settings, problem_spec_overrides: dict | None, solver_spec, *,
+         progress: bool = True, echo=print) -> list[dict]:
+    """Run the rounds (resuming finished ones from the grow directory); returns their summaries."""
+    from clients.sim.catalog import get_scenario
+    from clients.sim.context import Context
+    from library_db import get_trajectory, init_db, load_library, make_engine
+    from offline.precompute import grow as og
+    from offline.precompute.neighbours import solution_from_record
+    from server.index import LibraryIndex
+
+    scenario = get_scenario(family.scenario)
+    if problem_spec_overrides:
+        scenario = scenario.with_(problem={**scenario.problem, **problem_spec_overrides})
+    ctx = Context()
+    problem = ctx.problem(scenario)
+    spec = problem.spec
+    low = problem.domain_low if settings.low is None else np.asarray(settings.low, float)
+    high = problem.domain_high if settings.high is None else np.asarray(settings.high, float)
+    scale = og.scale_of(settings, low, high)
+    og.check_run(settings, {"grow": settings.model_dump(exclude={"rounds", "workers"}), "family": family.model_dump(),
+                            "solver": solver_spec.canonical(), "problem": dict(problem_spec_overrides or {})})
+    check = None
+    summaries: list[dict] = []
+    prev_in = None
+    for r in range(settings.rounds):
+        pts, done = og.read_round(settings, r)
+        if done is not None:
+            summaries.append(done)
+            echo(_line(done) + "  (done before)")
+            prev_in = done.get("in_domain", prev_in)
+            if done.get("stop"):
+                break
+            continue
+        t0 = time.perf_counter()
+        engine = init_db(make_engine(settings.db))
+        try:
+            try:
+                lib = load_library(engine, settings.name)
+            except LookupError:
+                lib = None
+        finally:
+            engine.dispose()
+        stored = lib.x0 if lib is not None and lib.x0.size else np.zeros((0, low.size))
+        index = None
+        if r > 0 and lib is not None and lib.ids.size:
+            index = LibraryIndex.from_library(lib)
+        result = run_rollouts(family, scenario, ctx, problem, low, high, r, settings.seed, index, progress)
+        visited = np.asarray(result.visited, float).reshape(-1, low.size)
+        quality: list[dict] = []
+        if index is not None:
+            xs = np.asarray([q[0] for q in result.queries]).reshape(-1, low.size)
+            inside = np.asarray([q[1] for q in result.queries], bool)
+            candidates = xs[~inside]
+            if settings.quality_sample:
+                if check is None:
+                    check = og.QualityCheck(problem, solver_spec)
+                def nearest(x):  # the nearest stored plan: where a failed fresh solve continues from
+                    j = int(np.argmin(np.linalg.norm((lib.x0 - x) / scale, axis=1)))
+                    eng = make_engine(settings.db)
+                    try:
+                        return solution_from_record(get_trajectory(eng, settings.name, int(lib.ids[j])), solver_spec.kind)
+                    finally:
+                        eng.dispose()
+                quality = _quality(check, result, settings.quality_sample, np.random.default_rng([settings.seed, r, 99]), nearest)
+            poor = np.asarray([q["x0"] for q in quality if np.isfinite(q["ratio"]) and q["ratio"] > settings.quality_ratio])
+            in_frac = float(inside.mean()) if inside.size else float("nan")
+        else:
+            candidates, poor, in_frac = visited, np.zeros((0, low.size)), float("nan")
+        boxed = og.in_box(candidates, low, high)
+        if pts is None:
+            new = og.novel_points(candidates[boxed], stored, scale, settings.min_distance, settings.max_points)
+            if len(poor):  # a poor plan's state is added even close to a stored one
+                near = og.novel_points(poor, np.vstack([stored, new]), scale, settings.min_distance / 10)
+                new = np.vstack([new, near])
+            pts = new
+            og.write_round(settings, r, pts)
+        report = og.solve_points(spec, solver_spec, settings, pts, r, progress=progress, low=low, high=high) if len(pts) else None
+        ratios = [q["ratio"] for q in quality if np.isfinite(q["ratio"])]
+        gain = float("nan") if prev_in is None or not np.isfinite(in_frac) else in_frac - prev_in
+        stop = len(pts) == 0 or (np.isfinite(gain) and gain < settings.min_gain and len(poor) == 0)
+        summary = {
+            "round": r, "controller": family.seed_controller if index is None else "library-rhc",
+            "library_points_before": int(stored.shape[0]), "rollouts": family.rollouts, "unsuccessful": result.unsuccessful,
+            "queries": len(result.queries), "in_domain": in_frac, "outside_box": int((~boxed).sum()),
+            "candidates": int(len(candidates)), "added": int(len(pts)),
+            "done": 0 if report is None else report.done, "failed": 0 if report is None else report.failed,
+            "quality": {"checked": len(quality), "valid": len(ratios), "poor": int(len(poor)),
+                        "median_ratio": float(np.median(ratios)) if ratios else float("nan"),
+                        "max_ratio": float(np.max(ratios)) if ratios else float("nan"), "checks": quality},
+            "precompute": None if report is None else report.summary(), "time_s": time.perf_counter() - t0,
+            "stop": bool(stop and r > 0),
+        }
+        og.write_summary(settings, r, summary)
+        summaries.append(summary)
+        echo(_line(summary))
+        if np.isfinite(in_frac):
+            prev_in = in_frac
+        if summary["stop"]:
+            echo(f"stopped after round {r}: " + ("no new points" if len(pts) == 0 else
+                 f"in-domain fraction gained {gain:.3f} < min_gain {settings.min_gain:g} and no poor plan"))
+            break
+    return summaries
+
+
+def _line(s: dict) -> str:
+    q = s["quality"]
+    qual = f"quality median {q['median_ratio']:.3f} max {q['max_ratio']:.3f} ({q['poor']} poor of {q['valid']})" if q["valid"] else "quality n/a"
+    ind = "n/a" if not np.isfinite(s["in_domain"]) else f"{s['in_domain']:.3f}"
+    return (f"round {s['round']} [{s['controller']}]: {s['added']} points added ({s['done']} done, {s['failed']} failed) "
+            f"to {s['library_points_before']}; in-domain {ind} of {s['queries']} queries; {s['unsuccessful']}/{s['rollouts']} "
+            f"rollouts failed the success test; {s['outside_box']} visited states outside the domain box; {qual}; {s['time_s']:.1f} s")
+
+
+__all__ = ["FamilySettings", "PushSine", "draw", "RecordingIndexClient", "run_rollouts", "grow"]

@@ -1,0 +1,86 @@
+"""``rtlib grow`` on toy2d: seed round, a library-RHC round, resume, refusals."""
+
+import json
+
+import numpy as np
+import pytest
+
+from clients.grow import FamilySettings, PushSine, draw, grow
+from clients.sim.library import check_library_problem, problem_differences
+from library_db import init_db, job_counts, load_library, make_engine
+from offline.precompute.grow import GrowSettings, novel_points
+from offline.problem import SpecError
+from offline.solvers import make_solver
+from offline.systems import get_system
+
+
+def test_novel_points_against_a_brute_force_oracle():
+    rng = np.random.default_rng(3)
+    stored, cand, scale = rng.uniform(-1, 1, (5, 2)), rng.uniform(-1, 1, (60, 2)), np.array([1.0, 2.0])
+    kept = novel_points(cand, stored, scale, 0.3)
+    for i, x in enumerate(kept):
+        assert np.min(np.linalg.norm((stored - x) / scale, axis=1)) > 0.3
+        others = np.delete(kept, i, axis=0)
+        assert not len(others) or np.min(np.linalg.norm((others - x) / scale, axis=1)) > 0.3
+    # every dropped candidate is within 0.3 of a stored or kept point
+    ref = np.vstack([stored, kept])
+    for x in cand:
+        if not any(np.array_equal(x, k) for k in kept):
+            assert np.min(np.linalg.norm((ref - x) / scale, axis=1)) <= 0.3
+    assert len(novel_points(cand, stored, scale, 0.3, limit=2)) == 2
+    assert len(novel_points(stored, stored, scale, 1e-9)) == 0  # a stored state is never queued again
+
+
+def test_draws_repeat_across_rounds_and_pushes_grow():
+    pr = get_system("toy2d").problem("single")
+    fam = FamilySettings(scenario="toy2d-nodist", push=0.2, push_growth=2.0, mass_offset=0.5)
+    lo, hi = pr.domain_low, pr.domain_high
+    a, b, c = (draw(fam, pr, lo, hi, [1.0, 1.0], 2.0, r, 4, 0) for r in (1, 1, 3))
+    np.testing.assert_array_equal(a.x0, c.x0)
+    assert a.w.push == b.w.push and abs(c.w.push) == pytest.approx(4 * abs(a.w.push))
+    assert np.all(a.x0 >= lo) and np.all(a.x0 <= hi) and abs(a.theta[0]) <= 0.5
+    w = PushSine([0.0], 1.0, [0.0], 0, 2.0, 0.5, 0.1)
+    assert w.value(0.55, None)[0] == 2.0 and w.value(0.7, None)[0] == 0.0 and w.breakpoints(0, 1) == [0.5, pytest.approx(0.6)]
+
+
+def test_problem_differences_name_the_fields():
+    spec = get_system("toy2d").spec("single")
+    config = {"problem": spec.model_dump(mode="json"), "solver": {}}
+    assert problem_differences(config, spec) == []
+    other = get_system("toy2d").spec("single", horizon=2.0, nodes=9)
+    diff = problem_differences(config, other)
+    assert any(d.startswith("horizon:") for d in diff) and any(d.startswith("nodes:") for d in diff)
+    with pytest.raises(ValueError, match="horizon: library"):
+        check_library_problem(config, other, strict=True)
+
+
+def test_grow_toy2d_end_to_end_and_resume(tmp_path):
+    db = tmp_path / "g.sqlite"
+    fam = FamilySettings(scenario="toy2d-nodist", rollouts=2, duration=1.0)
+    settings = GrowSettings(name="g", db=str(db), rounds=2, quality_sample=1, state_scale=[1.0, 2.0], min_distance=0.2)
+    solver = make_solver("nominal", certify_cold_starts="nominal")
+    lines = []
+    out = grow(fam, settings, {}, solver, progress=False, echo=lines.append)
+    assert [s["controller"] for s in out] == ["lqr", "library-rhc"][: len(out)]
+    first = out[0]
+    assert first["added"] > 0 and first["done"] + first["failed"] == first["added"]
+    eng = init_db(make_engine(db))
+    lib = load_library(eng, "g")
+    assert lib.state_scale.tolist() == [1.0, 2.0]  # the library records its distance scale
+    assert len(out) == 2
+    second = out[1]
+    assert second["queries"] == 2 * 10 and 0.0 <= second["in_domain"] <= 1.0
+    q = second["quality"]
+    assert q["checked"] == 1 and all(c["served_worst_case"] > 0 for c in q["checks"])
+    assert lib.ids.size == sum(s["done"] for s in out)
+    # stored points are pairwise farther apart than min_distance in the recorded scale
+    z = lib.x0 / lib.state_scale
+    d = np.linalg.norm(z[:, None] - z[None], axis=2) + np.eye(len(z)) * 9
+    assert d.min() > 0.2 - 1e-12
+    before = job_counts(eng, "g")
+    again = grow(fam, settings, {}, solver, progress=False, echo=lines.append)  # resume: nothing solved again
+    assert json.loads(json.dumps(again, default=float)) == json.loads(json.dumps(out, default=float))
+    assert job_counts(eng, "g") == before and "(done before)" in lines[-1]
+    eng.dispose()
+    with pytest.raises(SpecError, match="family.rollouts: stored 2, requested 3"):
+        grow(fam.model_copy(update={"rollouts": 3}), settings, {}, solver, progress=False, echo=lines.append)
