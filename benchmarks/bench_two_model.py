@@ -1,13 +1,15 @@
 """Two-model (mm_filter) robust solves on biped3: cold starts against continuation.
 
     .venv/bin/python benchmarks/bench_two_model.py [--states 30] [--spread 0.8] [--max-iter 500]
-        [--theta-rounds 0] [--ways old,new] [--old-every 1] [--problem JSON] [--solver-options JSON] [--json out.json]
+        [--theta-rounds 0] [--ways old,new,relax] [--eps-path 1e-2,1e-4] [--old-every 1] [--problem JSON] [--solver-options JSON] [--json out.json]
 
 Both ways use one built MCP solver (square transcription, 3 control modes per interval,
 θ on 5 pieces of the 10 × 7 mesh) and the cheap certificate (θ-upper-bound start,
 compiled pieces):
 
 * ``old``: every state from the solver's cold start (the nominal two-model plan);
+* ``relax``: each state cold, through solves with the complementarity relaxed to
+  μ·slack ≤ ε for each ε of ``--eps-path`` in turn, then at the spec's ε from the last;
 * ``new``: the states ordered from the domain centre outwards, each warm started from
   the nearest state solved so far (the centre itself first, from cold), with
   :func:`offline.solvers.continuation.solve_by_continuation` walking the segment from
@@ -47,6 +49,22 @@ def draw_states(problem, n: int, spread: float, seed: int = 1) -> np.ndarray:
     return mid + half * rng.uniform(-spread, spread, (n, len(mid)))
 
 
+def solve_relaxed_path(solver, x0, eps_path):
+    """Cold solves at each relaxed ε in turn, each from the one before, then the solve at
+    the spec's ε (with its certificate) from the last; the first relaxed solve that fails
+    is skipped (the next one starts from the last success, or cold)."""
+    warm, its, tries = None, 0, []
+    for eps in eps_path:
+        rel = solver.solve_relaxed(x0, eps, warm)
+        its += rel.iterations
+        tries.append({"eps": eps, "status": rel.status, "iterations": rel.iterations})
+        if rel.success:
+            warm = rel
+    sol = solver.solve(x0, warm_start=warm)
+    sol.extras["continuation"] = {"steps": 1, "iterations": its + sol.iterations, "relaxed": tries}
+    return sol
+
+
 def row(sol, wall: float, guess: str) -> dict:
     cont = sol.extras.get("continuation", {})
     return {"status": sol.status, "converged": bool(sol.success), "cost": sol.cost,
@@ -77,6 +95,7 @@ def main() -> None:
     ap.add_argument("--theta-rounds", type=int, default=0)
     ap.add_argument("--gap-tol", type=float, default=1e-2)
     ap.add_argument("--ways", default="old,new")
+    ap.add_argument("--eps-path", default="1e-2,1e-4", help="relaxed ε of the 'relax' way's solves before the strict one")
     ap.add_argument("--old-every", type=int, default=1, help="run the old way on every k-th state only (it is slow)")
     ap.add_argument("--problem", default="{}", metavar="JSON")
     ap.add_argument("--solver-options", default="{}", metavar="JSON")
@@ -84,8 +103,9 @@ def main() -> None:
     a = ap.parse_args()
     limit_blas_threads()
     ways = [w.strip() for w in a.ways.split(",")]
-    if not set(ways) <= {"old", "new"} or not ways:
-        raise SystemExit(f"--ways: a comma-separated subset of old,new, got {a.ways!r}")
+    if not set(ways) <= {"old", "new", "relax"} or not ways:
+        raise SystemExit(f"--ways: a comma-separated subset of old,new,relax, got {a.ways!r}")
+    eps_path = [float(v) for v in a.eps_path.split(",")]
     pr = biped3.SYSTEM.problem("mm_filter", **{**PROBLEM, **json.loads(a.problem)})
     opts = {**SOLVER, "max_iter": a.max_iter, "gap_tol": a.gap_tol, **json.loads(a.solver_options)}
     if a.theta_rounds:
@@ -97,7 +117,7 @@ def main() -> None:
     nb = Neighbours(pr.domain_low, pr.domain_high)
     order = np.argsort(np.linalg.norm(nb.z(states), axis=1), kind="stable")
     out = {"problem": pr.spec.model_dump(mode="json"), "solver": opts, "build_s": build, "spread": a.spread,
-           "load_average": os.getloadavg()[0], "anchor": None, "states": [], "old": [], "new": []}
+           "load_average": os.getloadavg()[0], "anchor": None, "states": [], "old": [], "new": [], "relax": []}
     print(f"load average {os.getloadavg()[0]:.1f}; build {build:.1f} s; {a.states} states, spread {a.spread}")
     if "new" in ways:
         t1 = time.perf_counter()
@@ -119,6 +139,8 @@ def main() -> None:
             if way == "old":
                 sol = solver.solve(x0)
                 guess = "cold"
+            elif way == "relax":
+                sol, guess = solve_relaxed_path(solver, x0, eps_path), "relaxed"
             else:
                 warm = nb.nearest(x0)
                 sol = solve_by_continuation(solver, x0, warm)

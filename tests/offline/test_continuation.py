@@ -2,6 +2,7 @@
 warm start works only from close by: the walk must take the steps it needs, no more."""
 
 import numpy as np
+import pytest
 
 from offline.solution import Solution
 from offline.solvers.continuation import solve_by_continuation
@@ -50,3 +51,19 @@ def test_reports_failure_with_the_tries():
     assert [t["steps"] for t in sol.extras["continuation"]["tries"]] == [1, 2, 4]
     cold = solve_by_continuation(Reach(1.0), [1.0, 0.0], None)  # no neighbour: the solver's own cold start only
     assert not cold.success and cold.extras["continuation"]["tries"] == [{"steps": 1, "status": "failed"}]
+
+
+def test_mcp_relaxed_solve_restores_its_bounds_and_starts_the_strict_one():
+    from offline.solvers import make_solver
+    from offline.systems import get_system
+
+    pr = get_system("toy2d").problem("single", nodes=8, w_lb=[-0.2], w_ub=[0.2])  # bounded w: complementarity rows
+    s = make_solver("mcp", certify=False, gain_check=False).build(pr)
+    strict = s.ubg.copy()
+    x0 = [0.5, -0.5]
+    rel = s.solve_relaxed(x0, 1e-2)
+    np.testing.assert_array_equal(s.ubg, strict)
+    assert rel.success and np.any(strict == s.spec.eps)
+    cold, warm = s.solve(x0), s.solve(x0, warm_start=rel)
+    assert cold.success and warm.success
+    assert warm.cost == pytest.approx(cold.cost, rel=1e-4)

@@ -87,6 +87,19 @@ class MCPSolver(SquareGame):
             sol.message = f"not a saddle point ({sol.message}): " + "; ".join(chk["reasons"])
         return sol
 
+    def solve_relaxed(self, x0, eps: float, warm_start: Solution | None = None) -> Solution:
+        """One solve of the game with the complementarity relaxed to μ·slack ≤ ``eps``
+        (thesis eq. 6.39 with a larger ε), no certificate and no saddle-point verdict: a
+        start for the solve at the spec's ε (Scholtes-type relaxation continuation)."""
+        x0 = self.problem.check_x0(x0)
+        strict = self.ubg
+        relaxed = np.where(np.asarray(strict) == self.spec.eps, float(eps), strict)
+        try:
+            self.ubg = relaxed
+            return self._run(x0, self.guess(warm_start, x0), self.x.lb, self.x.ub, False, False)
+        finally:
+            self.ubg = strict
+
     def saddle_check(self, xopt, x0, claimed: float, U: np.ndarray) -> dict:
         """:class:`~offline.solvers.mcp.saddle.SaddleCheck` of this NLP (built on first use)."""
         if self._saddle is None:
