@@ -20,6 +20,7 @@ import numpy as np
 
 from library_db.trajectory import interpolate
 from offline.finegrid import FineGrid, FineModel, auto_graph, fine_models, simulate_cost, stage_controls
+from offline.models.uncertainty import ThetaClass
 from offline.problem import RobustProblem
 from offline.solution import Solution, relative_gap
 
@@ -73,7 +74,11 @@ class BestResponse:
         -O0). ``None`` means False: compiling is a noticeable one-off cost per process.
     theta_pieces:
         θ(t) is piecewise constant on this many equal pieces (must divide ``intervals``);
-        ``None``: the problem's ``theta_pieces``, where 0 means one value per grid piece.
+        ``None``: those of ``theta_class``, by default the problem's ``theta_pieces``, where 0
+        means one value per grid piece.
+    theta_class:
+        The class of θ(t) searched (:class:`offline.models.uncertainty.ThetaClass`), the one
+        the solver defends against; ``None``: the problem's pieces, no rate bound.
     cold_starts:
         Which cold starts run: 'all' (the full multi-start: w = 0 with θ at its nominal value
         ('nominal') and at each bound ('theta_ub', 'theta_lb'), plus ``random_starts`` random
@@ -90,7 +95,8 @@ class BestResponse:
     def __init__(self, problem: RobustProblem, *, intervals: int = 150, substeps: int = 2,
                  random_starts: int = 1, max_iter: int = 200, seed: int = 0, graph: str = "auto",
                  jit: bool | None = None, theta_pieces: int | None = None, cold_starts: str = "all",
-                 reuse_last: bool = False, ipopt: dict | None = None) -> None:
+                 reuse_last: bool = False, ipopt: dict | None = None,
+                 theta_class: ThetaClass | None = None) -> None:
         if intervals < 150:
             raise ValueError(f"intervals: the certificate needs a fine grid of ≥ 150 pieces, got {intervals}")
         if graph not in ("auto", "sx", "mx"):
@@ -104,7 +110,11 @@ class BestResponse:
         self.last: Scenario | None = None
         self.problem = problem
         self.grid = FineGrid(problem.horizon, intervals, substeps)
-        pieces = problem.spec.theta_pieces if theta_pieces is None else theta_pieces
+        self.theta_class = theta_class or ThetaClass()
+        if theta_pieces is not None and self.theta_class.kind != "problem":
+            raise ValueError("theta_pieces: give the θ pieces through theta_class or theta_pieces, not both")
+        pieces = self.theta_class.pieces_for(problem) if theta_pieces is None else theta_pieces
+        self.theta_step = self.theta_class.step_bound(problem)  # |θ_{k+1} − θ_k| ≤ this, or None
         self.theta_pieces = pieces or intervals
         if intervals % self.theta_pieces:
             raise ValueError(f"theta_pieces: must divide the certificate's {intervals} intervals, got {pieces}")
@@ -136,8 +146,11 @@ class BestResponse:
         th_fixed = ca.MX.sym("THfix", q, M)
         T0 = ca.DM(g.starts).T
         dec, g_eq, J = [W], [], 0
+        g_rate = []
         if TH is not None:
             dec.append(TH)
+            if self.theta_step is not None and K > 1:  # the rate class: bounded steps between pieces
+                g_rate.append(ca.vec(TH[:, 1:] - TH[:, :-1]))
             if K != M:  # each θ piece spans M / K pieces of the grid
                 TH = ca.mtimes(TH, ca.DM(np.kron(np.eye(K), np.ones((1, M // K)))))
         zs = []
@@ -153,7 +166,7 @@ class BestResponse:
             J = J + ca.sum2(run) + pr.terminal_cost(fm.model, Z[:, -1])
         xvec = ca.vertcat(*[ca.vec(d) for d in dec])
         params = ca.vertcat(x0, ca.vec(U), ca.vec(th_fixed))
-        nlp = {"x": xvec, "p": params, "f": -J, "g": ca.vertcat(*g_eq)}
+        nlp = {"x": xvec, "p": params, "f": -J, "g": ca.vertcat(*g_eq, *g_rate)}
         opts = dict(IPOPT_QUIET, **{"ipopt.max_iter": self.max_iter, "ipopt.tol": 1e-8, "expand": self.graph == "sx"})
         opts.update({f"ipopt.{k}": v for k, v in self.ipopt.items()})
         solver = ca.nlpsol("best_response", "ipopt", nlp, opts)
@@ -167,9 +180,12 @@ class BestResponse:
             n = pr.models[a].nx * M
             lbx.append(np.full(n, -inf))
             ubx.append(np.full(n, inf))
+        n_eq = sum(int(e.size1()) for e in g_eq)
+        step = np.tile(self.theta_step, K - 1) if g_rate else np.zeros(0)
         return {
             "solver": solver, "target": target, "uses_theta": uses_theta,
             "lbx": np.concatenate(lbx), "ubx": np.concatenate(ubx), "ng": int(nlp["g"].size1()),
+            "lbg": np.concatenate([np.zeros(n_eq), -step]), "ubg": np.concatenate([np.zeros(n_eq), step]),
         }
 
     # -- evaluation -------------------------------------------------------------------
@@ -254,7 +270,8 @@ class BestResponse:
                     x_init.append(states[a][1:].ravel())  # (M, nx) rows → column-major of (nx, M)
                 xg = np.clip(np.concatenate(x_init), built["lbx"], built["ubx"])
                 params = np.concatenate([x0, ustage.ravel(order="F"), th_nom_grid.T.ravel(order="F")])
-                res = built["solver"](x0=xg, p=params, lbx=built["lbx"], ubx=built["ubx"], lbg=0, ubg=0)
+                res = built["solver"](x0=xg, p=params, lbx=built["lbx"], ubx=built["ubx"], lbg=built["lbg"],
+                                      ubg=built["ubg"])
                 it = int(built["solver"].stats().get("iter_count", 0))
                 iters += it
                 per_iters.append(it)
@@ -263,7 +280,8 @@ class BestResponse:
                 w = np.clip(xopt[: p * M].reshape(M, p), self.w_lb, self.w_ub)
                 if built["uses_theta"]:
                     K = self.theta_pieces
-                    th = np.repeat(np.clip(xopt[p * M : p * M + q * K].reshape(K, q), self.th_lb, self.th_ub),
+                    # projected onto the class: the scenario evaluated is admissible even when IPOPT stopped early
+                    th = np.repeat(self.theta_class.project(xopt[p * M : p * M + q * K].reshape(K, q), self.problem),
                                    M // K, axis=0)
                 else:
                     th = th_nom_grid
@@ -293,15 +311,17 @@ class BestResponse:
 
 def best_response_for(problem: RobustProblem, *, intervals: int = 150, substeps: int = 2,
                       random_starts: int = 1, graph: str = "auto", jit: bool | None = None,
-                      cold_starts: str = "all", reuse_last: bool = False, ipopt: dict | None = None) -> BestResponse:
+                      cold_starts: str = "all", reuse_last: bool = False, ipopt: dict | None = None,
+                      theta_class: ThetaClass | None = None) -> BestResponse:
     """The problem's best-response workspace for these grid settings, built on first use
     and cached on the problem (one per distinct setting)."""
     cache = problem.extras.setdefault("_best_response", {})
     key = (intervals, substeps, random_starts, graph, jit, cold_starts, reuse_last,
-           tuple(sorted((ipopt or {}).items())))
+           tuple(sorted((ipopt or {}).items())), None if theta_class is None else theta_class.model_dump_json())
     if key not in cache:
         cache[key] = BestResponse(problem, intervals=intervals, substeps=substeps, random_starts=random_starts,
-                                  graph=graph, jit=jit, cold_starts=cold_starts, reuse_last=reuse_last, ipopt=ipopt)
+                                  graph=graph, jit=jit, cold_starts=cold_starts, reuse_last=reuse_last, ipopt=ipopt,
+                                  theta_class=theta_class)
     return cache[key]
 
 

@@ -10,16 +10,32 @@ controller settings and the context's problems:
   from the previous plan, cold, or from the library's plan for the current state;
 * ``mm-theta-rhc`` / ``mm-filter-rhc`` — online robust RHC on a multi-model variant;
 * ``mm-filter-nominal-rhc`` — the two-model design solved by the nominal solver;
-* ``library-rhc`` / ``library-rhc-step`` — the library server, replanning or per step.
+* ``library-rhc`` / ``library-rhc-step`` — the library server, replanning or per step;
+* ``value-function`` — the HJI value-function feedback (thesis Ch. 3, Fig. 6.2) for the
+  systems in :data:`VALUE_FUNCTION_SETTINGS`.
 """
 
 from __future__ import annotations
 
-from clients.sim.controllers import LQR, LibraryRHC, OnlineRHC
+from clients.sim.controllers import LQR, LibraryRHC, OnlineRHC, ValueFunctionFeedback
+
+#: the Galerkin settings of the value-function controller by system: a degree-4 polynomial
+#: Ṽ for toy2d (2 states) and a quadratic one for biped3 (6 states, Smolyak quadrature)
+VALUE_FUNCTION_SETTINGS = {
+    "toy2d": {"basis": "polynomial", "order": 4},
+    "biped3": {"basis": "polynomial", "order": 2},
+}
 
 
 def lqr(scenario, ctx) -> LQR:
     return LQR(ctx.problem(scenario))
+
+
+def value_function(scenario, ctx) -> ValueFunctionFeedback:
+    if scenario.system not in VALUE_FUNCTION_SETTINGS:
+        raise ValueError(f"controller: 'value-function' supports the systems {', '.join(VALUE_FUNCTION_SETTINGS)}, "
+                         f"not {scenario.system!r}")
+    return ValueFunctionFeedback(ctx.problem(scenario), **VALUE_FUNCTION_SETTINGS[scenario.system])
 
 
 def _needs_server(name: str, ctx) -> None:
@@ -105,5 +121,6 @@ def register_shared_controllers(registry) -> None:
         ("library-rhc", _library_rhc("library-rhc", per_step=False)),
         ("library-rhc-step", _library_rhc("library-rhc-step", per_step=True)),
         ("warm-rhc", _robust_rhc("warm-rhc", "library")),
+        ("value-function", value_function),
     ):
         registry.add_controller(name, factory)

@@ -14,6 +14,8 @@ thesis's "apply the obtained control inputs for a fixed duration").
   state — the "memory of motion" warm start).
 * :class:`LibraryRHC` — asks the library server over HTTP; either replans like
   the others (plan from the query) or takes the server's ``u`` at every step.
+* :class:`ValueFunctionFeedback` — the HJI value function's feedback u*(x) of thesis
+  eq. 3.19 (Galerkin, :mod:`offline.value_function`), clipped to the control bounds.
 """
 
 from __future__ import annotations
@@ -124,6 +126,38 @@ class LQR(Controller):
         return -self.K @ x
 
 
+class ValueFunctionFeedback(Controller):
+    """u = clip(u*(x)) from an approximate HJI value function Ṽ (thesis eq. 3.19, Fig. 6.2):
+    u* = −½ R⁻¹ g₂(x)ᵀ ∇Ṽ(x), evaluated at every control step, no replanning.
+
+    ``problem``: the controllers' RobustProblem (its Q, R, γ, θ bounds and domain define
+    the game, :func:`offline.value_function.from_model.value_function_for_problem`);
+    ``settings``: that function's keywords (basis, order, …). The solved Ṽ is cached on
+    the problem, so runs of one experiment share it.
+    """
+
+    name = "value-function"
+
+    def __init__(self, problem, **settings):
+        super().__init__()
+        from offline.value_function import ValueFunctionController
+        from offline.value_function.from_model import value_function_for_problem
+
+        cache = problem.extras.setdefault("_value_function", {})
+        key = tuple(sorted(settings.items()))
+        if key not in cache:
+            t0 = time.perf_counter()
+            vf = value_function_for_problem(problem, **settings)
+            if not vf.success:
+                raise RuntimeError(f"value function: the Galerkin solve did not converge ({vf.status}: {vf.message})")
+            cache[key] = (vf, time.perf_counter() - t0)
+        self.vf, self.build_time_s = cache[key]
+        self.feedback = ValueFunctionController(self.vf, u_lb=problem.spec.u_lb, u_ub=problem.spec.u_ub)
+
+    def control(self, t, x):
+        return self.feedback(np.asarray(x, float))
+
+
 class _Planner(Controller):
     """Shared RHC logic: replan on a period, play the plan in between."""
 
@@ -187,13 +221,22 @@ class OnlineRHC(_Planner):
         A solver spec from ``offline.solvers.make_solver``; built once here.
     warm:
         ``"none"``, ``"previous"`` or ``"library"`` (needs ``client`` and ``library``).
+    fallback:
+        ``"hold"``: a failed replan keeps the old plan playing; ``"nominal"``: a replan
+        that failed or whose certificate did not close (status ``not_certified``) is
+        replaced by the nominal solver's plan from the same state, so only certified robust
+        plans (or nominal ones) reach the plant.
     """
 
     def __init__(self, name: str, problem, solver, replan_period: float = 0.1, warm: str = "previous",
-                 client=None, library: str | None = None, control_period: float = 0.01):
+                 client=None, library: str | None = None, control_period: float = 0.01, fallback: str = "hold"):
         super().__init__(replan_period, control_period)
         if warm not in ("none", "previous", "library"):
             raise ValueError(f"warm: must be one of none, previous, library; got {warm!r}")
+        if fallback not in ("hold", "nominal"):
+            raise ValueError(f"fallback: must be one of hold, nominal; got {fallback!r}")
+        self.fallback = fallback
+        self._nominal = None
         if warm == "library" and (client is None or library is None):
             raise ValueError("warm: 'library' needs a LibraryClient and a library name")
         self.name = name
@@ -208,6 +251,13 @@ class OnlineRHC(_Planner):
     def reset(self, t0, x0):
         super().reset(t0, x0)
         self._last = None
+
+    def _nominal_solver(self):
+        if self._nominal is None:
+            from offline.solvers import make_solver
+
+            self._nominal = make_solver("nominal", certify=False).build(self.problem)
+        return self._nominal
 
     def _library_guess(self, x: np.ndarray):
         from offline.solution import Solution
@@ -238,6 +288,16 @@ class OnlineRHC(_Planner):
             self.stats.solve_times.append(sol.solve_time_s)
             self.stats.iterations.append(sol.iterations)
             self._count(sol.status)
+            if self.fallback == "nominal" and sol.status in ("failed", "not_certified"):
+                nominal = self._nominal_solver().solve(x)
+                self._count("fallback_nominal")
+                self.stats.solve_times[-1] += nominal.solve_time_s
+                if nominal.success:
+                    # the robust solution stays the warm start of the next replan (its θ(t) signals)
+                    self._set_plan(t, nominal.t, nominal.u)
+                    if sol.success:
+                        self._last = sol
+                    return self._play(t, self.problem.nu)
             if sol.success:
                 self._set_plan(t, sol.t, sol.u)
                 self._last = sol

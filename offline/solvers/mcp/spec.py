@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING, Literal
 
 from pydantic import Field
 
+from offline.models.uncertainty import ThetaClass
 from offline.problem import RobustProblem, SpecError
 from offline.solvers.collocated import CollocatedSpec
 
@@ -39,6 +40,13 @@ class MCP(CollocatedSpec):
         "adversary and the game is solved again, until gap ≤ gap_tol (status certified) or this many signals "
         "were added (not_certified). 0: none, the thesis's formulation. Needs certify=True.",
     )
+    theta_class: ThetaClass = Field(
+        default_factory=ThetaClass,
+        description="The θ(t) signals the game defends against and its certificate searches "
+        "(offline.models.uncertainty): {'kind': 'problem'} (the problem's theta_pieces), {'kind': 'constant'}, "
+        "{'kind': 'piecewise', 'pieces': K} or {'kind': 'rate', 'pieces': K, 'rate': [ρ]}. Needs "
+        "theta_mode='vertices' unless 'problem'.",
+    )
     gap_tol: float = Field(1e-2, gt=0, lt=1, description="Gap that ends the θ(t) rounds (``theta_rounds``).")
     gain_check: bool = Field(
         True,
@@ -52,6 +60,10 @@ class MCP(CollocatedSpec):
         "and reduced inner Hessian eigenvalues ≤ tol·max(1, max |eigenvalue|).",
     )
 
+    def certificate(self) -> dict:
+        # the certificate searches the class the game defends against
+        return {**super().certificate(), "theta_class": self.theta_class}
+
     def without_certificate(self) -> "MCP":
         # the θ(t) rounds come from the certificate
         return super().without_certificate().model_copy(update={"theta_rounds": 0})
@@ -59,7 +71,12 @@ class MCP(CollocatedSpec):
     def _build(self, problem: RobustProblem) -> "MCPSolver":
         from offline.solvers.mcp.solver import MCPSolver
 
-        pieces, intervals = problem.spec.theta_pieces, problem.spec.intervals
+        pieces, intervals = self.theta_class.pieces_for(problem), problem.spec.intervals
+        if self.theta_class.kind != "problem" and problem.ntheta:
+            if self.theta_mode != "vertices":
+                raise SpecError(f"theta_class: {self.theta_class.describe()} needs theta_mode='vertices' (with "
+                                "'nodes' θ is free at every node, outside the class)")
+            self.theta_class.step_bound(problem)  # checks the number of rates
         if self.theta_rounds and problem.ntheta:
             if not self.certify:
                 raise SpecError("theta_rounds: the θ(t) rounds come from the certificate; set certify=True "
@@ -68,6 +85,7 @@ class MCP(CollocatedSpec):
                 raise SpecError(
                     f"theta_rounds: the certificate's θ(t) steps must fall on mesh-interval boundaries, so the "
                     f"problem's intervals ({intervals}) must be a multiple of its theta_pieces "
-                    f"({pieces}{' = one value per fine-grid piece' if not pieces else ''}); "
+                    f"({pieces}{' = one value per fine-grid piece' if not pieces else ''})"
+                    f"{'' if self.theta_class.kind == 'problem' else ' of theta_class: ' + self.theta_class.describe()}; "
                     "e.g. theta_pieces=5 with intervals=10")
         return MCPSolver(self, problem)

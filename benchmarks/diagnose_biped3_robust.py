@@ -1,0 +1,193 @@
+"""Why online robust RHC loses to nominal RHC on biped3: short closed loops with every
+replan logged, and ablations of the robust controller's design.
+
+Each *arm* runs the first ``--duration`` seconds of a biped3 scenario with one controller
+and records, per replan: the state, the solve's status / certificate / θ(t) signals
+(carried in and handed on), the plan's torques over the first replan period, the nominal
+plan's from the same state, and the jump from the previous plan (what the previous plan
+would have played over the same period). One JSON per arm under
+``benchmarks/results/diagnose_biped3_robust/`` (an arm already there is skipped:
+resumable); ``--plot`` draws the arms side by side.
+
+    nice -n 5 python benchmarks/diagnose_biped3_robust.py --arm nominal --arm robust-v4 --duration 0.5
+    python benchmarks/diagnose_biped3_robust.py --plot docs/findings/biped3-robust-rhc.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from clients.sim.catalog import get_scenario
+from clients.sim.context import Context
+from clients.sim.controllers import plan_values
+from clients.sim.runner import build_controller, simulate
+
+OUT = Path(__file__).with_name("results") / "diagnose_biped3_robust"
+
+#: arm → (controller name, robust_options update, robust_problem update, controller attributes)
+ARMS = {
+    "nominal": ("nominal-rhc", {}, {}, {}),
+    "robust-v4": ("robust-rhc", {}, {}, {}),
+    "robust-cold": ("robust-rhc-cold", {}, {}, {}),
+    "robust-const": ("robust-rhc", {"theta_class": {"kind": "constant"}}, {}, {}),
+    "robust-pieces5": ("robust-rhc", {"theta_class": {"kind": "piecewise", "pieces": 5}}, {}, {}),
+    "robust-rate": ("robust-rhc", {"theta_class": {"kind": "rate", "pieces": 5, "rate": [10 * np.pi]}}, {}, {}),
+    "robust-fallback": ("robust-rhc", {}, {}, {"fallback": "nominal"}),
+    "robust-const-fallback": ("robust-rhc", {"theta_class": {"kind": "constant"}}, {}, {"fallback": "nominal"}),
+}
+
+
+def _scenario(name: str, arm: str, duration: float):
+    sc = get_scenario(name)
+    _, ropt, rprob, _ = ARMS[arm]
+    cs = sc.controllers.model_copy(update={
+        "robust_options": {**sc.controllers.robust_options, **ropt},
+        "robust_problem": {**sc.controllers.robust_problem, **rprob},
+    })
+    return sc.model_copy(update={"controllers": cs, "duration": duration})
+
+
+class _Logger:
+    """Wraps a built solver's ``solve``: every replan's numbers go to ``log``."""
+
+    def __init__(self, ctrl, nominal, period: float, dt: float) -> None:
+        self.ctrl, self.nominal, self.period, self.dt = ctrl, nominal, period, dt
+        self.log: list[dict] = []
+        self.grid = np.arange(int(round(period / dt))) * dt
+        self._solve = ctrl.built.solve
+        self._prev = None  # (t, plan t, plan u) of the last adopted plan
+        ctrl.built.solve = self
+
+    def __call__(self, x, warm_start=None, sensitivity=False):
+        t_now = self.ctrl._t_next if np.isfinite(self.ctrl._t_next) else 0.0
+        carried = len(warm_start.extras.get("theta_signals", [])) if warm_start is not None else 0
+        c0 = time.perf_counter()
+        sol = self._solve(x, warm_start=warm_start, sensitivity=sensitivity)
+        wall = time.perf_counter() - c0
+        nom = self.nominal.solve(x)
+        rec = {
+            "t": float(t_now), "x": np.asarray(x, float).tolist(), "status": sol.status, "message": sol.message[:300],
+            "cost": float(sol.cost), "worst_case": float(sol.worst_case_cost), "gap": float(sol.gap),
+            "wall_s": wall, "signals_in": carried,
+            "signals_out": [np.asarray(s).tolist() for s in sol.extras.get("theta_signals", [])],
+            "rounds": sol.extras.get("theta_rounds", []),
+            "u_first": plan_values(sol.t, sol.u, self.grid).tolist() if sol.success else None,
+            "u_nominal_first": plan_values(nom.t, nom.u, self.grid).tolist(),
+            "nominal_cost": float(nom.cost),
+        }
+        if sol.success:
+            from library_db.trajectory import interpolate
+
+            rec["u_first_mesh"] = interpolate(sol.t, sol.u, self.grid).tolist()
+            rec["theta_plan"] = np.asarray(sol.theta, float)[:, 0].tolist()
+            rec["plan_t"] = np.asarray(sol.t, float).tolist()
+        if self._prev is not None and sol.success:
+            t0, tn, un = self._prev
+            rec["u_prev_same_window"] = plan_values(tn, un, self.grid + (t_now - t0)).tolist()
+        if sol.success:
+            self._prev = (t_now, sol.t, sol.u)
+        self.log.append(rec)
+        print(f"  replan t={t_now:.2f} status={sol.status} cost={sol.cost:.4g} worst={sol.worst_case_cost:.4g} "
+              f"gap={sol.gap:.3g} signals in={carried} out={len(rec['signals_out'])} wall={wall:.1f}s "
+              f"max|u0.1|={np.max(np.abs(rec['u_first'])) if rec['u_first'] else float('nan'):.0f} "
+              f"nominal max|u0.1|={np.max(np.abs(rec['u_nominal_first'])):.0f}", flush=True)
+        return sol
+
+
+def run_arm(scenario_name: str, arm: str, duration: float) -> dict:
+    from offline.solvers import make_solver
+
+    sc = _scenario(scenario_name, arm, duration)
+    ctx = Context()
+    name, _, _, attrs = ARMS[arm]
+    ctrl = build_controller(name, sc, ctx)
+    for k, v in attrs.items():
+        setattr(ctrl, k, v)
+    nominal = make_solver("nominal", max_iter=300).build(ctx.problem(sc))
+    logger = _Logger(ctrl, nominal, sc.replan_period, sc.control_period) if hasattr(ctrl, "built") else None
+    c0 = time.perf_counter()
+    rec = simulate(sc, ctrl, ctx)
+    out = {
+        "scenario": scenario_name, "arm": arm, "controller": name, "duration": duration,
+        "robust_options": sc.controllers.robust_options, "robust_problem": sc.controllers.robust_problem,
+        "attrs": attrs, "wall_s": time.perf_counter() - c0, "metrics": rec.metrics,
+        "stats": rec.controller_stats, "t": rec.t.tolist(), "x": rec.x.tolist(), "u": rec.u.tolist(),
+        "replans": logger.log if logger else [],
+    }
+    return out
+
+
+def summary(d: dict) -> str:
+    u = np.abs(np.asarray(d["u"]))
+    x = np.abs(np.asarray(d["x"]))
+    reps = d["replans"]
+    st = {}
+    for r in reps:
+        st[r["status"]] = st.get(r["status"], 0) + 1
+    jumps = [np.max(np.abs(np.asarray(r["u_first"])[0] - np.asarray(r["u_prev_same_window"])[0]))
+             for r in reps if r.get("u_prev_same_window") and r["u_first"]]
+    return (f"{d['arm']:<22} cost={d['metrics']['cost']:.4g} max|u|={u.max():.0f} max|dq|={x[:, 3:].max():.2f} "
+            f"max|q|={x[:, :3].max():.3f} statuses={st} mean jump at replan={np.mean(jumps) if jumps else float('nan'):.0f} "
+            f"wall={d['wall_s']:.0f}s")
+
+
+def plot(paths: list[Path], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    data = [json.loads(p.read_text()) for p in paths]
+    fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    for d in data:
+        t = np.asarray(d["t"])
+        x = np.asarray(d["x"])
+        u = np.asarray(d["u"])
+        axes[0].plot(t[: len(u)], np.max(np.abs(u), axis=1), label=d["arm"])
+        axes[1].plot(t, np.max(np.abs(x[:, 3:]), axis=1), label=d["arm"])
+        axes[2].plot(t, np.max(np.abs(x[:, :3]), axis=1), label=d["arm"])
+    axes[0].set_ylabel("max |u| [N·m]")
+    axes[1].set_ylabel("max |q̇| [rad/s]")
+    axes[2].set_ylabel("max |q| [rad]")
+    axes[2].set_xlabel("t [s]")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"{data[0]['scenario']}: first {data[0]['duration']:g} s, robust RHC arms vs nominal RHC")
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=90)
+    print(f"wrote {out}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="biped3-s2")
+    ap.add_argument("--arm", action="append", choices=sorted(ARMS), default=[])
+    ap.add_argument("--duration", type=float, default=0.5)
+    ap.add_argument("--force", action="store_true", help="Re-run arms already stored.")
+    ap.add_argument("--plot", type=Path, default=None, help="Draw the stored arms of --scenario into this PNG.")
+    args = ap.parse_args()
+    OUT.mkdir(parents=True, exist_ok=True)
+    for arm in args.arm:
+        path = OUT / f"{args.scenario}_{arm}_{args.duration:g}s.json"
+        if path.exists() and not args.force:
+            print(f"{arm}: stored ({path})")
+        else:
+            print(f"{arm}: running {args.duration:g} s of {args.scenario}", flush=True)
+            path.write_text(json.dumps(run_arm(args.scenario, arm, args.duration)))
+        print(summary(json.loads(path.read_text())), flush=True)
+    if args.plot:
+        paths = sorted(OUT.glob(f"{args.scenario}_*.json"))
+        if args.arm:
+            paths = [OUT / f"{args.scenario}_{a}_{args.duration:g}s.json" for a in args.arm]
+        plot(paths, args.plot)
+
+
+if __name__ == "__main__":
+    main()
