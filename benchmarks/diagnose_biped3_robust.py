@@ -55,8 +55,9 @@ def _scenario(name: str, arm: str, duration: float):
 class _Logger:
     """Wraps a built solver's ``solve``: every replan's numbers go to ``log``."""
 
-    def __init__(self, ctrl, nominal, period: float, dt: float) -> None:
+    def __init__(self, ctrl, nominal, period: float, dt: float, partial: Path | None = None) -> None:
         self.ctrl, self.nominal, self.period, self.dt = ctrl, nominal, period, dt
+        self.partial = partial  # every replan's record is appended here as it comes (JSON lines)
         self.log: list[dict] = []
         self.grid = np.arange(int(round(period / dt))) * dt
         self._solve = ctrl.built.solve
@@ -92,6 +93,9 @@ class _Logger:
         if sol.success:
             self._prev = (t_now, sol.t, sol.u)
         self.log.append(rec)
+        if self.partial is not None:
+            with self.partial.open("a") as fh:
+                fh.write(json.dumps(rec) + "\n")
         print(f"  replan t={t_now:.2f} status={sol.status} cost={sol.cost:.4g} worst={sol.worst_case_cost:.4g} "
               f"gap={sol.gap:.3g} signals in={carried} out={len(rec['signals_out'])} wall={wall:.1f}s "
               f"max|u0.1|={np.max(np.abs(rec['u_first'])) if rec['u_first'] else float('nan'):.0f} "
@@ -99,7 +103,7 @@ class _Logger:
         return sol
 
 
-def run_arm(scenario_name: str, arm: str, duration: float) -> dict:
+def run_arm(scenario_name: str, arm: str, duration: float, partial: Path | None = None) -> dict:
     from offline.solvers import make_solver
 
     sc = _scenario(scenario_name, arm, duration)
@@ -109,7 +113,7 @@ def run_arm(scenario_name: str, arm: str, duration: float) -> dict:
     for k, v in attrs.items():
         setattr(ctrl, k, v)
     nominal = make_solver("nominal", max_iter=300).build(ctx.problem(sc))
-    logger = _Logger(ctrl, nominal, sc.replan_period, sc.control_period) if hasattr(ctrl, "built") else None
+    logger = _Logger(ctrl, nominal, sc.replan_period, sc.control_period, partial) if hasattr(ctrl, "built") else None
     c0 = time.perf_counter()
     rec = simulate(sc, ctrl, ctx)
     out = {
@@ -119,6 +123,55 @@ def run_arm(scenario_name: str, arm: str, duration: float) -> dict:
         "stats": rec.controller_stats, "t": rec.t.tolist(), "x": rec.x.tolist(), "u": rec.u.tolist(),
         "replans": logger.log if logger else [],
     }
+    return out
+
+
+#: θ classes of the replay (robust_options["theta_class"]; "v4" is the scenario's own)
+REPLAY_CLASSES = {
+    "v4": None,
+    "constant": {"kind": "constant"},
+    "rate": {"kind": "rate", "pieces": 5, "rate": [10 * np.pi]},
+}
+
+
+def replay(scenario_name: str, x0: np.ndarray, classes: list[str]) -> list[dict]:
+    """One cold robust replan from ``x0`` per θ class, and the nominal plan from ``x0``
+    certified against the same class (what the robust plan buys against that adversary)."""
+    from offline.certify import certify
+    from offline.models.uncertainty import ThetaClass
+    from offline.solvers import make_solver
+
+    sc = get_scenario(scenario_name)
+    ctx = Context()
+    pr = ctx.problem(sc, robust=True)
+    cs = sc.controllers
+    nominal = make_solver("nominal", max_iter=300).build(pr).solve(x0)
+    grid = np.arange(int(round(sc.replan_period / sc.control_period))) * sc.control_period
+    out = []
+    for name in classes:
+        cls = REPLAY_CLASSES[name]
+        opts = {**cs.solver_options, **cs.robust_options, **({"theta_class": cls} if cls else {})}
+        spec = make_solver(cs.robust_solver, **opts)
+        c0 = time.perf_counter()
+        sol = spec.build(pr).solve(x0)
+        wall = time.perf_counter() - c0
+        import copy
+
+        nom = copy.deepcopy(nominal)
+        worst_nom, _ = certify(pr, nom, **spec.certificate())
+        rec = {"class": name, "theta_class": (ThetaClass(**cls) if cls else ThetaClass()).describe(),
+               "status": sol.status, "cost": float(sol.cost), "worst_case": float(sol.worst_case_cost),
+               "gap": float(sol.gap), "wall_s": wall,
+               "max_u_first": np.abs(plan_values(sol.t, sol.u, grid)).max(axis=0).tolist() if sol.success else None,
+               "max_u_plan": np.abs(sol.u).max(axis=0).tolist() if sol.success else None,
+               "nominal_max_u_first": np.abs(plan_values(nominal.t, nominal.u, grid)).max(axis=0).tolist(),
+               "nominal_cost": float(nominal.cost), "nominal_worst_case": float(worst_nom),
+               "signals": len(sol.extras.get("theta_signals", []))}
+        print(f"  {name:<9} {rec['status']:<13} claim={rec['cost']:.4g} worst={rec['worst_case']:.4g} "
+              f"max|u|(0.1 s)={np.round(rec['max_u_first'] or [np.nan], 0)} nominal: worst={worst_nom:.4g} "
+              f"max|u|(0.1 s)={np.round(rec['nominal_max_u_first'], 0)} signals={rec['signals']} wall={wall:.0f}s",
+              flush=True)
+        out.append(rec)
     return out
 
 
@@ -165,6 +218,43 @@ def plot(paths: list[Path], out: Path) -> None:
     print(f"wrote {out}")
 
 
+def plot_replans(logs: list[Path], out: Path) -> None:
+    """Per replan: the plan's largest torque over its first period, the nominal plan's from
+    the same state and what the previous plan would have played over that period."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for k, path in enumerate(logs):
+        recs = [json.loads(line) for line in path.read_text().splitlines()]
+        t = np.array([r["t"] for r in recs])
+        label = path.name.split("_")[1]
+        peak = [np.abs(r["u_first"]).max() if r["u_first"] else np.nan for r in recs]
+        nom = [np.abs(r["u_nominal_first"]).max() for r in recs]
+        prev = [np.abs(r["u_prev_same_window"]).max() if r.get("u_prev_same_window") else np.nan for r in recs]
+        axes[0].plot(t, peak, "o-", label=f"{label}: its plan")
+        axes[0].plot(t, nom, "x--", label=f"{label}: nominal plan, same state")
+        axes[0].plot(t, prev, "s:", label=f"{label}: previous plan, same window", alpha=0.6)
+        axes[1].plot(t, [r["worst_case"] for r in recs], "o-", label=f"{label}: certified worst case")
+        axes[1].plot(t, [r["nominal_cost"] for r in recs], "x--", label=f"{label}: nominal plan's cost")
+        for r in recs:
+            if r["status"] != "certified":
+                axes[1].annotate(r["status"], (r["t"], r["worst_case"]), fontsize=7)
+    axes[0].set_ylabel("max |u| over the first 0.1 s [N·m]")
+    axes[1].set_ylabel("cost to go")
+    axes[1].set_xlabel("replan time t [s]")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle("biped3-s2: robust RHC replans against nominal plans from the same states")
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=90)
+    print(f"wrote {out}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="biped3-s2")
@@ -172,7 +262,26 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=0.5)
     ap.add_argument("--force", action="store_true", help="Re-run arms already stored.")
     ap.add_argument("--plot", type=Path, default=None, help="Draw the stored arms of --scenario into this PNG.")
+    ap.add_argument("--replay", type=Path, default=None,
+                    help="A .partial.jsonl replan log: replay its replan at --at with each --theta-class.")
+    ap.add_argument("--plot-replans", type=Path, nargs="+", default=None,
+                    help="Replan logs (.partial.jsonl) to draw; the PNG goes to --plot.")
+    ap.add_argument("--at", type=float, default=0.5, help="Replan time to replay [s].")
+    ap.add_argument("--theta-class", action="append", choices=sorted(REPLAY_CLASSES), default=[])
     args = ap.parse_args()
+    if args.plot_replans:
+        plot_replans(args.plot_replans, args.plot)
+        return
+    if args.replay:
+        recs = [json.loads(line) for line in args.replay.read_text().splitlines()]
+        rec = min(recs, key=lambda r: abs(r["t"] - args.at))
+        print(f"replay of the replan at t = {rec['t']:.2f} s from x = {np.round(rec['x'], 4).tolist()}", flush=True)
+        res = replay(args.scenario, np.asarray(rec["x"]), args.theta_class or list(REPLAY_CLASSES))
+        path = OUT / f"{args.scenario}_replay_{rec['t']:.2f}s.json"
+        old = json.loads(path.read_text()) if path.exists() else {"x": rec["x"], "t": rec["t"], "results": []}
+        old["results"] += res
+        path.write_text(json.dumps(old))
+        return
     OUT.mkdir(parents=True, exist_ok=True)
     for arm in args.arm:
         path = OUT / f"{args.scenario}_{arm}_{args.duration:g}s.json"
@@ -180,7 +289,9 @@ def main() -> None:
             print(f"{arm}: stored ({path})")
         else:
             print(f"{arm}: running {args.duration:g} s of {args.scenario}", flush=True)
-            path.write_text(json.dumps(run_arm(args.scenario, arm, args.duration)))
+            partial = path.with_suffix(".partial.jsonl")
+            partial.unlink(missing_ok=True)
+            path.write_text(json.dumps(run_arm(args.scenario, arm, args.duration, partial)))
         print(summary(json.loads(path.read_text())), flush=True)
     if args.plot:
         paths = sorted(OUT.glob(f"{args.scenario}_*.json"))
