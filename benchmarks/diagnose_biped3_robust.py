@@ -32,6 +32,10 @@ OUT = Path(__file__).with_name("results") / "diagnose_biped3_robust"
 #: arm → (controller name, robust_options update, robust_problem update, controller attributes)
 ARMS = {
     "nominal": ("nominal-rhc", {}, {}, {}),
+    # the nominal solver on the robust controller's mesh (10 × 7 LGL): transcription vs robustness
+    "nominal-mesh": ("nominal-mesh", {}, {}, {}),
+    # the same, planning for the robust plans' worst vertex (torso 75 kg) on the 65 kg plant
+    "nominal-heavy": ("nominal-mesh", {}, {"theta_nominal": [10.0]}, {}),
     "robust-v4": ("robust-rhc", {}, {}, {}),
     "robust-cold": ("robust-rhc-cold", {}, {}, {}),
     "robust-const": ("robust-rhc", {"theta_class": {"kind": "constant"}}, {}, {}),
@@ -109,10 +113,16 @@ def run_arm(scenario_name: str, arm: str, duration: float, partial: Path | None 
     sc = _scenario(scenario_name, arm, duration)
     ctx = Context()
     name, _, _, attrs = ARMS[arm]
-    ctrl = build_controller(name, sc, ctx)
+    if name == "nominal-mesh":
+        from clients.sim.controllers import OnlineRHC
+
+        ctrl = OnlineRHC(name, ctx.problem(sc, robust=True), make_solver("nominal", max_iter=300, certify=False), sc.replan_period,
+                         control_period=sc.control_period)
+    else:
+        ctrl = build_controller(name, sc, ctx)
     for k, v in attrs.items():
         setattr(ctrl, k, v)
-    nominal = make_solver("nominal", max_iter=300).build(ctx.problem(sc))
+    nominal = make_solver("nominal", max_iter=300, certify=False).build(ctx.problem(sc))
     logger = _Logger(ctrl, nominal, sc.replan_period, sc.control_period, partial) if hasattr(ctrl, "built") else None
     c0 = time.perf_counter()
     rec = simulate(sc, ctrl, ctx)
