@@ -22,7 +22,7 @@ demo: $(STAMP)
 	$(VENV)/bin/rtlib demo
 
 test: $(STAMP)
-	$(PY) -m pytest -q --durations=15
+	$(PY) -m pytest -q -n 2 --dist loadgroup --durations=15
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_optimizer.py
