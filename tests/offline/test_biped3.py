@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -9,7 +11,8 @@ import pytest
 from offline.certify import certify
 from offline.simulate import relative_pin_defect, resimulate_pin
 from offline.solvers import make_solver
-from offline.systems import biped3
+from offline.solvers.base import legendre_high_modes
+from offline.systems import biped3, get_system
 
 X0S = [
     np.array([0.05, -0.05, 0.05, 0.3, -0.3, 0.2]),
@@ -140,6 +143,10 @@ def test_two_model_design_on_a_mesh_needs_the_square_transcription(two_model_mes
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(os.environ.get("RTLIB_ROBOT_KNIFE_EDGE") != "1",
+                    reason="documents a non-convergence (150 iterations of a biped3 two-model MCP, about 1.5 "
+                           "minutes); test_mcp_control_modes_limit_a_two_model_control runs the same code path; "
+                           "set RTLIB_ROBOT_KNIFE_EDGE=1")
 @pytest.mark.xfail(strict=True, reason="knife-edge from a cold start: with 2 OpenBLAS threads it converged (61 "
                    "iterations, acceptable level), with rtlib's 1 thread it had not converged after 500 "
                    "(docs/findings/two-model-mcp-knife-edge.md)")
@@ -153,6 +160,23 @@ def test_robust_two_model_mcp_converges_with_three_control_modes(two_model_mesh)
     assert sol.cost > nominal.cost  # the claim is against the worst w and θ, above the calm cost
     for a in (0, 1):
         assert relative_pin_defect(pr, sol, a) < 2e-2
+
+
+def test_mcp_control_modes_limit_a_two_model_control():
+    """The opt-in test above at toy2d's size: MCP on a two-model mesh problem with
+    control_modes = 3 keeps the shared control to 3 Legendre modes per interval (with the
+    default 4 it does not) and returns a checked saddle point above the calm cost."""
+    pr = get_system("toy2d").problem("mm_filter", nodes=6, intervals=3, theta_pieces=3)
+    x0 = np.array([1.0, 1.0])
+    P = legendre_high_modes(pr.transcription, 3)
+    sol = make_solver("mcp", certify=False, control_modes=3).build(pr).solve(x0)
+    assert sol.status == "optimal", sol.message
+    assert sol.extras["saddle_check"]["ok"], sol.extras["saddle_check"]
+    assert np.abs(P @ sol.u).max() < 1e-6 * max(1.0, np.abs(sol.u).max())
+    four = make_solver("mcp", certify=False).build(pr).solve(x0)
+    assert four.status == "optimal" and np.abs(P @ four.u).max() > 1e-3
+    nominal = make_solver("nominal", certify=False, transcription="square").build(pr).solve(x0)
+    assert sol.cost > nominal.cost
 
 
 def test_coarse_to_fine_warm_start_reduces_iterations():
