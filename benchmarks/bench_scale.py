@@ -41,6 +41,7 @@ import multiprocessing as mp
 import os
 import platform
 import resource
+import shutil
 import socket
 import subprocess
 import sys
@@ -229,6 +230,21 @@ def memory_mb(pids) -> dict:
         except OSError:
             pass
     return {"rss_mb": rss / 1024, "pss_mb": pss / 1024, "processes": len(pids)}
+
+
+def schema_for_old_code(db: Path, copy: Path, revision: str = "0002") -> Path:
+    """A copy of ``db`` migrated down to the schema the old code reads (the lean-path
+    refs predate the state-scale column)."""
+    from library_db.engine import make_engine
+    from library_db.migrate import downgrade
+
+    shutil.copyfile(db, copy)
+    engine = make_engine(f"sqlite:///{copy}")
+    try:
+        downgrade(engine, revision)
+    finally:
+        engine.dispose()
+    return copy
 
 
 def start_server(variant: dict, db: Path, port: int) -> tuple[subprocess.Popen, float, float]:
@@ -445,7 +461,10 @@ def main() -> None:
         # the in-process reload wrote one row more; serve the library as the variants see it
         rows = []
         for name in chosen:
-            r = bench_variant(variants[name], db, n, requests, args.max_seconds, args.methods.split(","))
+            served = db if variants[name]["root"] == ROOT else schema_for_old_code(db, work / f"syn{n}-{name}.sqlite")
+            r = bench_variant(variants[name], served, n, requests, args.max_seconds, args.methods.split(","))
+            if served != db:
+                served.unlink()
             result["http"].append(r)
             for run in r["runs"]:
                 rows.append({"variant": name, "startup_s": r["startup_s"], "rss_mb": r["memory"]["rss_mb"], "pss_mb": r["memory"]["pss_mb"], **run,

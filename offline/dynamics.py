@@ -289,8 +289,9 @@ class RigidBodyDynamics:
         return acc / total
 
     # ------------------------------------------------------------ algorithms
-    def rnea(self, q, v, a, values: Mapping[str, object] | None = None):
-        """Inverse dynamics τ = M(q)a + C(q, v)v + G(q) (recursive Newton–Euler)."""
+    def _body_forces(self, q, v, a, values: Mapping[str, object] | None = None):
+        """Forward pass of recursive Newton–Euler: each joint's local placement and the
+        net spatial force its body needs for the motion (q, q̇, q̈) under gravity."""
         g, inert = self.resolve(values)
         loc = self._local(q)
         n = self.nv
@@ -306,6 +307,12 @@ class RigidBodyDynamics:
             acc[k] = _act_inv_motion(R, p, ap) + S * a[k] + _motion_cross(vel[k], vj)
             I6 = _inertia_matrix(*inert[k])
             force[k] = ca.mtimes(I6, acc[k]) + _force_cross(vel[k], ca.mtimes(I6, vel[k]))
+        return loc, force
+
+    def rnea(self, q, v, a, values: Mapping[str, object] | None = None):
+        """Inverse dynamics τ = M(q)a + C(q, v)v + G(q) (recursive Newton–Euler)."""
+        loc, force = self._body_forces(q, v, a, values)
+        n = self.nv
         tau = [None] * n
         for k in reversed(range(n)):
             j = self.joints[k]
@@ -314,6 +321,21 @@ class RigidBodyDynamics:
                 R, p = loc[k]
                 force[j.parent - 1] = force[j.parent - 1] + _act_force(R, p, force[k])
         return ca.vertcat(*tau)
+
+    def base_wrench(self, q, v, a, values: Mapping[str, object] | None = None):
+        """World wrench (force; moment about the world origin) the fixed base exerts on the
+        chain for the motion (q, q̇, q̈) with gravity and no other external force: the base
+        force of recursive Newton–Euler (Featherstone 2008, §5.3)."""
+        loc, force = self._body_forces(q, v, a, values)
+        total = ca.DM.zeros(6)
+        for k in reversed(range(self.nv)):
+            j = self.joints[k]
+            R, p = loc[k]
+            if j.parent > 0:
+                force[j.parent - 1] = force[j.parent - 1] + _act_force(R, p, force[k])
+            else:
+                total = total + _act_force(R, p, force[k])
+        return total
 
     def mass_matrix(self, q, values: Mapping[str, object] | None = None):
         """Joint-space inertia M(q) by the composite-rigid-body algorithm (symmetric)."""

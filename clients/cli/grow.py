@@ -13,14 +13,7 @@ from typing import Annotated, Optional
 
 import typer
 
-
-def _floats(text: str | None, field: str) -> list[float] | None:
-    if text is None:
-        return None
-    try:
-        return [float(v) for v in text.split(",")]
-    except ValueError:
-        raise typer.BadParameter(f"{field}: expected comma-separated numbers, got {text!r}") from None
+from clients.cli.precompute import parse_floats
 
 
 def _object(text: str, field: str) -> dict:
@@ -75,8 +68,8 @@ def grow(
         family = FamilySettings(scenario=scenario, rollouts=rollouts, duration=duration, x0_spread=x0_spread, push=push,
                                 push_growth=push_growth, sine_amplitude=sine_amplitude, mass_offset=mass_offset,
                                 seed_controller=seed_controller, method=method)
-        settings = GrowSettings(name=name, db=db, directory=directory, rounds=rounds, low=_floats(low, "low"),
-                                high=_floats(high, "high"), state_scale=_floats(state_scale, "state_scale"),
+        settings = GrowSettings(name=name, db=db, directory=directory, rounds=rounds, low=parse_floats(low, "low"),
+                                high=parse_floats(high, "high"), state_scale=parse_floats(state_scale, "state_scale"),
                                 min_distance=min_distance, max_points=max_points, quality_sample=quality_sample,
                                 quality_ratio=quality_ratio, workers=workers, seed=seed)
         spec = make_solver(solver, **_object(solver_options, "solver_options"))

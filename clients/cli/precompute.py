@@ -14,7 +14,8 @@ from typing import Annotated, Optional
 import typer
 
 
-def _floats(text: str | None, field: str) -> list[float] | None:
+def parse_floats(text: str | None, field: str) -> list[float] | None:
+    """Comma-separated numbers of a command-line option, or None when it is not given."""
     if text is None:
         return None
     try:
@@ -52,8 +53,8 @@ def precompute(
     from offline.problem import SpecError
 
     flags = dict(
-        name=name, db=db, grid=grid, workers=workers, backend=backend, scheduler=scheduler, low=_floats(low, "low"),
-        high=_floats(high, "high"), warm_start=warm_start, sensitivity=sensitivity, retry_failed=retry_failed,
+        name=name, db=db, grid=grid, workers=workers, backend=backend, scheduler=scheduler, low=parse_floats(low, "low"),
+        high=parse_floats(high, "high"), warm_start=warm_start, sensitivity=sensitivity, retry_failed=retry_failed,
         batch_size=batch_size, limit=limit,
     )
     problem_flags = {"system": system, "variant": variant, "nodes": nodes, "horizon": horizon}

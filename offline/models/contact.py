@@ -29,9 +29,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from offline.dynamics import (
-    RigidBodyDynamics, _act_force, _act_inv_motion, _force_cross, _inertia_matrix, _motion_cross,
-)
+from offline.dynamics import RigidBodyDynamics
 from offline.problem import SpecError
 
 
@@ -258,33 +256,8 @@ def contact_model(name: str, dyn: RigidBodyDynamics, points: Sequence[ContactPoi
 
 
 def root_wrench(dyn: RigidBodyDynamics, q, v, a, values=None):
-    """World wrench (force; moment about the world origin) the fixed base exerts on the
-    chain for the motion (q, q̇, q̈) with gravity and no other external force: the base
-    force of the recursive Newton–Euler algorithm (Featherstone 2008, §5.3)."""
-    g, inert = dyn.resolve(values)
-    loc = dyn._local(q)
-    n = dyn.nv
-    vel, acc, force = [None] * n, [None] * n, [None] * n
-    a0 = ca.vertcat(-g, ca.DM.zeros(3))
-    for k, j in enumerate(dyn.joints):
-        R, p = loc[k]
-        S = ca.DM(j.S)
-        vp = ca.DM.zeros(6) if j.parent == 0 else vel[j.parent - 1]
-        ap = a0 if j.parent == 0 else acc[j.parent - 1]
-        vj = S * v[k]
-        vel[k] = _act_inv_motion(R, p, vp) + vj
-        acc[k] = _act_inv_motion(R, p, ap) + S * a[k] + _motion_cross(vel[k], vj)
-        I6 = _inertia_matrix(*inert[k])
-        force[k] = ca.mtimes(I6, acc[k]) + _force_cross(vel[k], ca.mtimes(I6, vel[k]))
-    total = ca.DM.zeros(6)
-    for k in reversed(range(n)):
-        j = dyn.joints[k]
-        R, p = loc[k]
-        if j.parent > 0:
-            force[j.parent - 1] = force[j.parent - 1] + _act_force(R, p, force[k])
-        else:
-            total = total + _act_force(R, p, force[k])
-    return total
+    """World wrench the fixed base exerts on the chain (:meth:`RigidBodyDynamics.base_wrench`)."""
+    return dyn.base_wrench(q, v, a, values)
 
 
 def _symbolic_rhs(rhs: Callable, sizes, n: int, jac: ca.Function, perm: np.ndarray, scale: float) -> ca.Function:
