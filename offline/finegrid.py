@@ -83,8 +83,10 @@ def _jit_dir() -> str:
 def jit_options() -> dict:
     """Compiler settings for ``jit`` piece functions: gcc -O0 through CasADi's shell
     importer. Its sources, objects and libraries go to :func:`_jit_dir`, not to the
-    working directory, where CasADi puts them by default."""
-    return {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O0"], "verbose": False, "directory": _jit_dir()}}
+    working directory, where CasADi puts them by default; that directory is removed at
+    exit, so CasADi's own clean-up (which would run after it and warn) is off."""
+    return {"jit": True, "jit_cleanup": False, "compiler": "shell",
+            "jit_options": {"flags": ["-O0"], "verbose": False, "directory": _jit_dir(), "cleanup": False}}
 
 
 def jit_available() -> bool:
