@@ -27,6 +27,7 @@ from sqlalchemy.orm import Session
 
 from library_db.codec import DTYPE, CodecError, decode, decode_many, none_to_nan
 from library_db.models import OK_STATUSES, Job, Library, Trajectory
+from library_db.scale import state_scale
 
 
 class NotFound(LookupError):
@@ -153,14 +154,6 @@ def _library(session: Session, name: str) -> Library:
         known = session.scalars(select(Library.name).order_by(Library.name)).all()
         raise NotFound(f"library: unknown library {name!r}; known: {', '.join(known) or '(none)'}")
     return lib
-
-
-def _state_scale(lib: Library) -> np.ndarray:
-    """The stored scale, or the domain's half-widths for a library stored without one."""
-    if lib.state_scale:
-        return np.asarray(lib.state_scale, dtype=float)
-    lo, hi = np.asarray(lib.domain_low, dtype=float), np.asarray(lib.domain_high, dtype=float)
-    return np.where(hi > lo, (hi - lo) / 2, 1.0)
 
 
 def _opt(data, shape, field: str) -> np.ndarray | None:
@@ -331,7 +324,7 @@ def load_library(engine: Engine, name: str, *, statuses: tuple[str, ...] = OK_ST
             theta_names=tuple(lib.theta_names),
             domain_low=np.asarray(lib.domain_low, dtype=float),
             domain_high=np.asarray(lib.domain_high, dtype=float),
-            state_scale=_state_scale(lib),
+            state_scale=state_scale(lib.domain_low, lib.domain_high, lib.state_scale),
             created_at=lib.created_at,
             revision=int(lib.revision),
             code_version=lib.code_version,

@@ -18,6 +18,7 @@ from sqlalchemy.orm import Session
 from library_db.codec import encode, encode_many, float_or_none
 from library_db.engine import writer_session
 from library_db.identity import canonical_json, config_hash
+from library_db.scale import state_scale as resolve_state_scale
 from library_db.models import TRAJECTORY_STATUSES, Library, Trajectory, utcnow
 
 
@@ -108,9 +109,7 @@ def ensure_library(
     if lo.shape != (len(state_names),) or hi.shape != lo.shape:
         raise ValueError(f"domain_low/domain_high: expected {len(state_names)} values each, got {lo.size} and {hi.size}")
     nodes, intervals, ulb, uub = _mesh(config, nodes, intervals, u_lb, u_ub, len(control_names))
-    scale = np.where(hi > lo, (hi - lo) / 2, 1.0) if state_scale is None else np.asarray(state_scale, dtype=float).ravel()
-    if scale.shape != lo.shape or not np.all(np.isfinite(scale)) or not np.all(scale > 0):
-        raise ValueError(f"state_scale: expected {lo.size} finite values > 0, got {list(state_scale)}")
+    scale = resolve_state_scale(lo, hi, state_scale)
     lib = Library(
         name=name,
         system=system,

@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from library_db.scale import state_scale
 from library_db.trajectory import interpolation_matrix_mesh
 from server.neighbors import ScaledNeighbors
 from server.options import METHODS, IndexOptions, LibraryInfo, Method
@@ -164,7 +165,7 @@ class LibraryIndex:
         high = np.asarray(info.domain_high, dtype=float)
         self._low, self._high = low, high
         # distances in the library's own scale (recorded with it), else the domain's half-widths
-        scale = np.asarray(info.state_scale, dtype=float) if info.state_scale else (high - low) / 2
+        scale = state_scale(low, high, info.state_scale)
         self.neighbors = ScaledNeighbors(
             center=(low + high) / 2, half_width=scale, algorithm=opt.algorithm, metric=opt.metric, leaf_size=opt.leaf_size
         ).fit(self.x0)

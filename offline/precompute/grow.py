@@ -20,6 +20,8 @@ from pathlib import Path
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from library_db.scale import state_scale
+
 from offline.precompute.coordinator import run_precompute
 from offline.precompute.settings import PrecomputeReport, PrecomputeSettings
 from offline.problem import ProblemSpec, SpecError
@@ -63,12 +65,10 @@ class GrowSettings(BaseModel):
 
 def scale_of(settings: GrowSettings, low: np.ndarray, high: np.ndarray) -> np.ndarray:
     """The library's distance scale: ``state_scale`` or the domain's half-widths."""
-    if settings.state_scale is None:
-        return np.where(high > low, (high - low) / 2, 1.0)
-    s = np.asarray(settings.state_scale, float)
-    if s.shape != low.shape or not np.all(np.isfinite(s)) or not np.all(s > 0):
-        raise SpecError(f"state_scale: expected {low.size} finite values > 0, got {settings.state_scale}")
-    return s
+    try:
+        return state_scale(low, high, settings.state_scale)
+    except ValueError as exc:
+        raise SpecError(str(exc)) from None
 
 
 def novel_points(candidates, stored, scale, min_distance: float, limit: int | None = None) -> np.ndarray:
