@@ -13,7 +13,10 @@ Settings: ``RTLIB_CACHE_DIR`` is the directory (default ``$XDG_CACHE_HOME/rtlib`
 ``~/.cache/rtlib``); ``off`` disables the cache. ``RTLIB_CACHE_MAX_MB`` (default 512) caps
 the estimated size of one stored function. A build larger than that, or so large for its
 build time that loading it would not be clearly faster than building it (a fully
-inlined SX graph), is not serialised at all.
+inlined SX graph), is not serialised at all. ``RTLIB_CACHE_LIMIT_MB`` (default 4096) caps
+the whole directory: after a write that takes it over the cap, files of another version
+key go first (stale after an upgrade or a source edit: this version never reads them),
+then the least recently used. ``rtlib cache prune`` removes every stale file at once.
 
 Callers::
 
@@ -30,6 +33,7 @@ import os
 import tempfile
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
@@ -213,6 +217,7 @@ def cached_function(key: dict | None, build: Callable[[], ca.Function],
     t0 = time.perf_counter()
     fn = _read(path, key_text)
     if fn is not None and (check is None or check(fn)):
+        _touch(path)
         STATS["hits"] += 1
         STATS["load_s"] += time.perf_counter() - t0
         return fn
@@ -229,6 +234,7 @@ def cached_function(key: dict | None, build: Callable[[], ca.Function],
         return fn
     try:
         _write(path, key_text, fn)
+        prune(root, limit_bytes=limit_bytes(), stale=False, keep=path)
     except OSError:
         pass  # an unwritable cache only costs the next process a rebuild
     STATS["save_s"] += time.perf_counter() - t1
@@ -257,5 +263,124 @@ def cached_nlpsol(name: str, plugin: str, nlp: dict, opts: dict, key: dict | Non
     return cached_function(full, lambda: ca.nlpsol(name, plugin, nlp, opts), check=fits)
 
 
-__all__ = ["CACHE_FORMAT", "STATS", "build_key", "cache_dir", "cached_function", "cached_nlpsol",
-           "problem_fingerprint", "version_key"]
+def limit_bytes() -> float:
+    """The cap on the whole cache directory from ``RTLIB_CACHE_LIMIT_MB``."""
+    value = os.environ.get("RTLIB_CACHE_LIMIT_MB", "4096")
+    try:
+        limit = float(value)
+    except ValueError:
+        limit = -1.0
+    if not limit >= 0:
+        raise ValueError(f"RTLIB_CACHE_LIMIT_MB: expected a non-negative number of megabytes, got {value!r}")
+    return limit * 1e6
+
+
+def _touch(path: Path) -> None:
+    """Mark a file as used now (its modification time orders the LRU eviction)."""
+    try:
+        os.utime(path)
+    except OSError:
+        pass
+
+
+@dataclass(frozen=True)
+class CacheEntry:
+    """One file of the cache directory."""
+
+    path: Path
+    bytes: int
+    used: float  #: last write or hit, seconds since the epoch
+    stale: bool  #: another version key, or not a readable cache file: never loadable again
+
+
+def _header_version(path: Path) -> dict | None:
+    """The version key in a file's header, read from its first line only; None when the
+    file is not a cache file."""
+    try:
+        with path.open("rb") as fh:
+            if fh.read(len(_MAGIC)) != _MAGIC:
+                return None
+            return json.loads(fh.readline()).get("version")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+def entries(root: Path | None = None) -> list[CacheEntry]:
+    """The files of the cache directory (default :func:`cache_dir`), least recently used first."""
+    root = cache_dir() if root is None else Path(root)
+    if root is None or not root.is_dir():
+        return []
+    current = version_key()
+    found = []
+    for path in root.glob("*.casadi"):
+        try:
+            st = path.stat()
+        except FileNotFoundError:  # removed by another process meanwhile
+            continue
+        found.append(CacheEntry(path, st.st_size, st.st_mtime, _header_version(path) != current))
+    return sorted(found, key=lambda e: e.used)
+
+
+@dataclass(frozen=True)
+class PruneResult:
+    removed: int
+    freed_bytes: int
+    kept: int
+    kept_bytes: int
+
+
+def prune(root: Path | None = None, *, limit_bytes: float | None = None, stale: bool = True,
+          everything: bool = False, keep: Path | None = None) -> PruneResult:
+    """Remove the stale files (with ``stale``), then files until the rest is at most
+    ``limit_bytes`` (no cap when None), stale ones first and then the least recently used;
+    ``everything`` empties the cache. ``keep`` (the file just written) is never removed.
+    Files another process removes meanwhile are skipped; a reader that loses its file
+    only rebuilds it."""
+    listed = entries(root)
+    removed = freed = 0
+    kept = []
+    for e in listed:
+        if e.path != keep and (everything or (stale and e.stale)):
+            if _unlink(e.path):
+                removed, freed = removed + 1, freed + e.bytes
+        else:
+            kept.append(e)
+    total = sum(e.bytes for e in kept)
+    removed += _remove_orphans(listed[0].path.parent if listed else (cache_dir() if root is None else Path(root)))
+    if limit_bytes is not None:
+        for e in sorted(kept, key=lambda e: not e.stale):  # stale first, each group least recently used first
+            if total <= limit_bytes:
+                break
+            if e.path != keep and _unlink(e.path):
+                removed, freed, total = removed + 1, freed + e.bytes, total - e.bytes
+                kept.remove(e)
+    return PruneResult(removed, freed, len(kept), total)
+
+
+#: A temporary file older than this was left by a writer that died.
+_ORPHAN_AGE_S = 3600.0
+
+
+def _remove_orphans(root: Path | None) -> int:
+    if root is None or not root.is_dir():
+        return 0
+    now, n = time.time(), 0
+    for tmp in root.glob("*.casadi.*.tmp"):
+        try:
+            if now - tmp.stat().st_mtime > _ORPHAN_AGE_S:
+                n += _unlink(tmp)
+        except FileNotFoundError:
+            pass
+    return n
+
+
+def _unlink(path: Path) -> bool:
+    try:
+        path.unlink()
+        return True
+    except FileNotFoundError:
+        return False
+
+
+__all__ = ["CACHE_FORMAT", "STATS", "CacheEntry", "PruneResult", "build_key", "cache_dir", "cached_function",
+           "cached_nlpsol", "entries", "limit_bytes", "problem_fingerprint", "prune", "version_key"]

@@ -3,7 +3,7 @@
 clients is the top layer, so this is where the commands of every package meet: solve
 (:mod:`clients.cli.solve`), precompute (:mod:`clients.cli.precompute`), grow (:mod:`clients.cli.grow`), inspect and
 export (:mod:`clients.cli.inspect`), serve (:mod:`clients.cli.serve`), simulate and demo
-(:mod:`clients.cli.sim`). The command modules import only typer at the top; CasADi,
+(:mod:`clients.cli.sim`), and the build cache (:mod:`clients.cli.cache`). The command modules import only typer at the top; CasADi,
 SQLAlchemy, FastAPI and matplotlib are imported inside the command bodies, so
 ``rtlib --help`` stays quick.
 """
@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import typer
 
-from clients.cli import grow, inspect, precompute, serve, sim, solve
+from clients.cli import cache, grow, inspect, precompute, serve, sim, solve
 from clients.threads import default_blas_threads
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
@@ -33,6 +33,7 @@ app.command("export")(inspect.export)
 app.command("serve")(serve.serve)
 app.command("simulate")(sim.simulate)
 app.command("demo")(sim.demo)
+app.add_typer(cache.app, name="cache")
 
 if __name__ == "__main__":
     app()
