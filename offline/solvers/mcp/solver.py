@@ -60,8 +60,8 @@ class MCPSolver(SquareGame):
     def _ipopt_extra(self) -> dict:
         # METIS ordering, MUMPS without its own scaling and IPOPT's adaptive barrier update:
         # fewer iterations and less time on the game's KKT systems, same optima.
-        return {**super()._ipopt_extra(), "ipopt.mumps_pivot_order": 5, "ipopt.mumps_scaling": 0,
-                "ipopt.mu_strategy": "adaptive"}
+        return {**super()._ipopt_extra(), "expand": self.graph == "sx", **self._graph_opts,
+                "ipopt.mumps_pivot_order": 5, "ipopt.mumps_scaling": 0, "ipopt.mu_strategy": "adaptive"}
 
     # Solve -----------------------------------------------------------------------------
     def solve(self, x0, warm_start: Solution | None = None, sensitivity: bool = False) -> Solution:

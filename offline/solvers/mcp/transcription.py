@@ -19,6 +19,19 @@ import numpy as np
 from offline.problem import RobustProblem, SpecError
 from offline.solvers.base import node0_extrapolation, square_control_modes, square_rows
 from offline.solvers.collocated import CollocatedSolver
+from offline.solvers.mcp.pieces import NodePieces, PieceGraph, comp_piece, extrapolation_matrix
+
+#: Instructions of one evaluation of the models' dynamics from which ``graph="auto"``
+#: builds the MX NLP over per-node SX functions instead of the expanded SX one.
+MX_FROM_INSTRUCTIONS = 1000
+
+
+def auto_graph(problem: RobustProblem) -> str:
+    """'sx' (the whole NLP expanded) for small dynamics, 'mx' (per-node SX functions in an
+    MX graph, :mod:`~offline.solvers.mcp.pieces`) from ``MX_FROM_INSTRUCTIONS`` on: the
+    expanded NLP's exact Hessian holds third derivatives of f inlined at every node."""
+    size = sum(int(m.f.expand().n_instructions()) for m in problem.models)
+    return "sx" if size < MX_FROM_INSTRUCTIONS else "mx"
 
 
 @dataclass
@@ -69,6 +82,9 @@ class SquareGame(CollocatedSolver):
 
     def __init__(self, spec, problem: RobustProblem, signals: int = 0) -> None:
         self.signals = signals
+        self.graph = spec.graph if spec.graph != "auto" else auto_graph(problem)
+        self._pieces: dict[int, NodePieces] = {}
+        self._graph_opts: dict = {}
         super().__init__(spec, problem)
 
     def _setup_nodes(self) -> None:
@@ -140,7 +156,13 @@ class SquareGame(CollocatedSolver):
             slack = (var - ca.repmat(b, 1, n)) if side == "L" else (ca.repmat(b, 1, n) - var)
             slack = slack * ca.DM(np.tile(finite[:, None].astype(float), (1, n)))
             term = term + ca.dot(ca.vec(mu), ca.vec(slack))
-            prod = ca.vec(mu * slack)
+            if self.graph == "mx":
+                const = np.vstack([np.tile(np.where(finite, bound, 0.0)[:, None], (1, n)),
+                                   np.tile(finite[:, None].astype(float), (1, n)),
+                                   np.full((1, n), 1.0 if side == "L" else -1.0)])
+                prod = ca.vec(self._pg.call(comp_piece(len(bound)), ca.vertcat(mu, var), const))
+            else:
+                prod = ca.vec(mu * slack)
             g.append(prod)
             lbg.append(np.full(prod.size1(), -np.inf))
             ubg.append(np.full(prod.size1(), eps))
@@ -149,6 +171,7 @@ class SquareGame(CollocatedSolver):
     def _define(self):
         pr, col = self.problem, self.col
         self._setup_nodes()
+        self._pg = PieceGraph()
         n1 = col.n - 1
         U = self._controls()
         w_lo, w_hi = pr.bounds("w")
@@ -167,26 +190,39 @@ class SquareGame(CollocatedSolver):
             else:
                 TH = ca.DM(np.tile(sc.theta[:, None], (1, n1)))
             J, lag, xs, dyns = 0, 0, [], []
+            stat_x, grad_w, grad_th = [], 0, 0  # graph "mx": the stationarity conditions term by term
             for a in sc.group:
                 m = pr.models[a]
                 X = self._model_states(a, f"s{k}")
                 xs.append(X)
-                d = self._defects(m, X, U, W, TH)
+                lam = self.x.add(f"LAM{a}s{k}", m.nx, n1)
+                nu = self.x.add(f"NU{a}s{k}", m.nx, 1)
+                if self.graph == "mx":
+                    d, Ja, sx, gw, gth = self._node_terms(a, X, U, W, TH, lam, nu)
+                    stat_x.append(sx)
+                    grad_w, grad_th = grad_w + gw, grad_th + gth
+                else:
+                    d, Ja = self._defects(m, X, U, W, TH), col.cost(m, X, U, self.full_nodes(W))
                 init = self._initial(a, X)
                 dyn = ca.vertcat(ca.vec(d), init)
                 dyns.append(dyn)
                 g.append(dyn)
                 lbg.append(np.zeros(dyn.size1()))
                 ubg.append(np.zeros(dyn.size1()))
-                lam = self.x.add(f"LAM{a}s{k}", m.nx, d.size2())
-                nu = self.x.add(f"NU{a}s{k}", m.nx, 1)
-                J = J + col.cost(m, X, U, self.full_nodes(W))
+                J = J + Ja
                 lag = lag + ca.dot(ca.vec(lam), ca.vec(d)) + ca.dot(nu, init)
             lag = lag + J + self._bounded(f"W{k}", W, w_lo, w_hi, g, lbg, ubg)
-            stat = [ca.vec(ca.gradient(lag, X)) for X in xs] + [ca.vec(ca.gradient(lag, W))]
+            if self.graph == "mx":
+                # the μ-terms of ℒ are affine in x: their gradient is exact on the MX graph
+                stat = [ca.vec(sx) for sx in stat_x] + [ca.vec(grad_w + ca.gradient(lag - J, W))]
+            else:
+                stat = [ca.vec(ca.gradient(lag, X)) for X in xs] + [ca.vec(ca.gradient(lag, W))]
             if sc.theta is None and not sc.signal:
                 lag = lag + self._bounded(f"TH{k}", TH, th_lo, th_hi, g, lbg, ubg)
-                stat.append(ca.vec(ca.gradient(lag, TH)))
+                if self.graph == "mx":
+                    stat.append(ca.vec(grad_th + ca.gradient(lag - J, TH)))
+                else:
+                    stat.append(ca.vec(ca.gradient(lag, TH)))
             s = ca.vertcat(*stat)
             g.append(s)
             lbg.append(np.zeros(s.size1()))
@@ -205,8 +241,51 @@ class SquareGame(CollocatedSolver):
                 g.append(f - sc.cost)
                 lbg.append(np.zeros(1))
                 ubg.append(np.full(1, np.inf))
+        if self.graph == "mx":
+            if self._checks is not None:  # the base class would append them after IPOPT's derivatives are built
+                g.append(self._checks[0])
+                lbg.append(self._checks[1])
+                ubg.append(self._checks[2])
+                self._checks = None
+            others = [e for sc in self.scenarios for e in (sc.cost, sc.lag, sc.dyn)]
+            f, gv, others, self._graph_opts = self._pg.finish(self.x.vec(), self.x0, f, ca.vertcat(*g), others)
+            g = [gv]
+            for k, sc in enumerate(self.scenarios):
+                sc.cost, sc.lag, sc.dyn = others[3 * k: 3 * k + 3]
+        self._pg = None
         self.scenario_cost = ca.Function("scenario_cost", [self.x.vec(), self.x0], [sc.cost for sc in self.scenarios])
         return f, g, lbg, ubg
+
+    def _node_terms(self, a: int, X, U, W, TH, lam, nu):
+        """Graph "mx": model ``a``'s defects, cost and its terms of the inner Lagrangian's
+        gradient, from the pieces of :class:`~offline.solvers.mcp.pieces.NodePieces`.
+
+        With ℒ = J + Σⱼ λⱼᵀ dⱼ + νᵀ(X₀ − x₀) + μ-terms, d = X Dᵀ − F and J = Σᵢ qᵢ ℓᵢ + φ:
+        ∂ℒ/∂X = ∇ₓℓ·diag(q) + λD − [0, ∇ₓ(λᵀF)] + [ν, 0] + [0, ∇φ], and the cost reaches W
+        through the node-0 extrapolation W_full = W E. Returns (d, J, ∂ℒ/∂X, its W and Θ
+        parts without the μ-terms).
+        """
+        pr, col = self.problem, self.col
+        m = pr.models[a]
+        if a not in self._pieces:
+            self._pieces[a] = NodePieces(pr, m)
+        pc = self._pieces[a]
+        nx, _, nw, nq = pc.sizes
+        n, n1 = col.n, col.n - 1
+        Dk = ca.DM(col.D[self.keep])  # rows: nodes 1 … n − 1
+        E = ca.DM(extrapolation_matrix(self.extrap, n))
+        Y = self._pg.call(pc.dyn, ca.vertcat(X[:, 1:], U[:, 1:], W, TH, lam), col.t[1:][None, :])
+        F, gx, gw, gth = ca.vertsplit(Y, np.cumsum([0, nx, nx, nw, nq]).tolist())
+        d = ca.mtimes(X, Dk.T) - F
+        S = self._pg.call(pc.stage, ca.vertcat(X, U, ca.mtimes(W, E)))
+        ell, lx, lw = ca.vertsplit(S, np.cumsum([0, 1, nx, nw]).tolist())
+        T = self._pg.call(pc.terminal, X[:, -1])
+        Q = ca.diag(ca.DM(col.q))
+        J = ca.mtimes(ell, ca.DM(col.q)) + T[0, 0]
+        zero_col, zero_rest = ca.DM.zeros(nx, 1), ca.DM.zeros(nx, n1)
+        stat_x = (ca.mtimes(lx, Q) + ca.mtimes(lam, Dk) - ca.horzcat(zero_col, gx)
+                  + ca.horzcat(nu, zero_rest) + ca.horzcat(zero_rest, T[1:, :]))
+        return d, J, stat_x, ca.mtimes(ca.mtimes(lw, Q), E.T) - gw, -gth
 
     def signal_bounds(self, signals) -> tuple[np.ndarray, np.ndarray]:
         """Variable bounds with each signal scenario's Θ block held at its signal's node
