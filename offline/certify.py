@@ -21,6 +21,7 @@ import numpy as np
 from library_db.trajectory import interpolate
 from offline.finegrid import FineGrid, FineModel, auto_graph, fine_models, simulate_cost, stage_controls
 from offline.models.uncertainty import ThetaClass
+from offline.pieces import Piece, PieceGraph
 from offline.problem import RobustProblem
 from offline.solution import Solution, relative_gap
 
@@ -68,7 +69,10 @@ class BestResponse:
         IPOPT iteration cap per start.
     graph:
         'sx' inlines every piece into one SX NLP (small models); 'mx' maps one piece
-        function over the grid (robots); 'auto' chooses by size (:func:`offline.finegrid.auto_graph`).
+        function over the grid (robots); 'pieces' maps it too, with IPOPT's Jacobian and
+        Hessian assembled from the piece's own (:class:`offline.pieces.PieceGraph`); 'auto'
+        chooses by size (:func:`offline.finegrid.auto_graph`), 'pieces' where that gives
+        'mx' without ``jit``.
     jit:
         Compile the piece function and its derivatives to C (only with an 'mx' graph; gcc
         -O0). ``None`` means False: compiling is a noticeable one-off cost per process.
@@ -99,8 +103,8 @@ class BestResponse:
                  theta_class: ThetaClass | None = None) -> None:
         if intervals < 150:
             raise ValueError(f"intervals: the certificate needs a fine grid of ≥ 150 pieces, got {intervals}")
-        if graph not in ("auto", "sx", "mx"):
-            raise ValueError(f"graph: allowed values are 'auto', 'sx', 'mx', got {graph!r}")
+        if graph not in ("auto", "sx", "mx", "pieces"):
+            raise ValueError(f"graph: allowed values are 'auto', 'sx', 'mx', 'pieces', got {graph!r}")
         kinds = COLD_STARTS if cold_starts == "all" else tuple(k.strip() for k in cold_starts.split(","))
         if not kinds or any(k not in COLD_STARTS for k in kinds):
             raise ValueError(f"cold_starts: 'all' or a comma-separated subset of {', '.join(COLD_STARTS)}, "
@@ -119,7 +123,9 @@ class BestResponse:
         if intervals % self.theta_pieces:
             raise ValueError(f"theta_pieces: must divide the certificate's {intervals} intervals, got {pieces}")
         self.graph = auto_graph(problem, self.grid) if graph == "auto" else graph
-        if jit and self.graph == "sx":
+        if graph == "auto" and self.graph == "mx" and not jit:
+            self.graph = "pieces"  # the same NLP as 'mx', with cheaper derivatives
+        if jit and self.graph != "mx":
             raise ValueError("jit: compiled piece functions need graph='mx' (an SX graph inlines every piece)")
         self.jit = bool(jit)
         self.fms = fine_models(problem, self.grid, jit=self.jit)
@@ -132,6 +138,7 @@ class BestResponse:
         agg = problem.spec.aggregate
         # max: each model has its own adversary (max_w max_α = max_α max_w); sum: one shared.
         self.targets = [[a] for a in range(len(problem.models))] if agg == "max" else [list(range(len(problem.models)))]
+        self._piece_cache: dict[int, tuple[Piece, Piece]] = {}
         self._solvers = [self._build(t) for t in self.targets]
 
     def _build(self, target: list[int]):
@@ -154,6 +161,7 @@ class BestResponse:
             if K != M:  # each θ piece spans M / K pieces of the grid
                 TH = ca.mtimes(TH, ca.DM(np.kron(np.eye(K), np.ones((1, M // K)))))
         zs = []
+        pg = PieceGraph() if self.graph == "pieces" else None
         for a in target:
             fm = self.fms[a]
             Z = ca.MX.sym(f"Z{a}", fm.model.nx, M)
@@ -161,13 +169,24 @@ class BestResponse:
             dec.append(Z)
             xa0 = ca.mtimes(ca.DM(fm.model.lift), x0)
             starts = ca.horzcat(xa0, Z[:, :-1])
-            xf, run = fm.mapped(starts, U, W, TH if TH is not None else th_fixed, T0)
+            th_a = TH if TH is not None else th_fixed
+            if pg is None:
+                xf, run = fm.mapped(starts, U, W, th_a, T0)
+                J = J + ca.sum2(run) + pr.terminal_cost(fm.model, Z[:, -1])
+            else:
+                piece, terminal = self._pieces(a)
+                Y = pg.call(piece, ca.vertcat(starts, W, th_a), ca.vertcat(U, T0))
+                xf, run = Y[: fm.model.nx, :], Y[fm.model.nx, :]
+                J = J + ca.sum2(run) + pg.call(terminal, Z[:, -1])[0, 0]
             g_eq.append(ca.vec(xf - Z))
-            J = J + ca.sum2(run) + pr.terminal_cost(fm.model, Z[:, -1])
         xvec = ca.vertcat(*[ca.vec(d) for d in dec])
         params = ca.vertcat(x0, ca.vec(U), ca.vec(th_fixed))
-        nlp = {"x": xvec, "p": params, "f": -J, "g": ca.vertcat(*g_eq, *g_rate)}
-        opts = dict(IPOPT_QUIET, **{"ipopt.max_iter": self.max_iter, "ipopt.tol": 1e-8, "expand": self.graph == "sx"})
+        f, gv, extra = -J, ca.vertcat(*g_eq, *g_rate), {}
+        if pg is not None:
+            f, gv, _, extra = pg.finish(xvec, params, f, gv, [])
+        nlp = {"x": xvec, "p": params, "f": f, "g": gv}
+        opts = dict(IPOPT_QUIET, **{"ipopt.max_iter": self.max_iter, "ipopt.tol": 1e-8, "expand": self.graph == "sx"},
+                    **extra)
         opts.update({f"ipopt.{k}": v for k, v in self.ipopt.items()})
         solver = ca.nlpsol("best_response", "ipopt", nlp, opts)
         inf = np.inf
@@ -187,6 +206,21 @@ class BestResponse:
             "lbx": np.concatenate(lbx), "ubx": np.concatenate(ubx), "ng": int(nlp["g"].size1()),
             "lbg": np.concatenate([np.zeros(n_eq), -step]), "ubg": np.concatenate([np.zeros(n_eq), step]),
         }
+
+    def _pieces(self, a: int) -> tuple[Piece, Piece]:
+        """Graph "pieces": model ``a``'s grid piece Φ(x, w, θ; U_stage, t0) -> (x_end, cost)
+        and its terminal cost φ(x), as :class:`offline.pieces.Piece` (built once)."""
+        if a not in self._piece_cache:
+            fm, pr = self.fms[a], self.problem
+            x, us = ca.SX.sym("x", fm.model.nx), ca.SX.sym("U", pr.nu * self.grid.n_stage)
+            w, th, t0 = ca.SX.sym("w", pr.nw), ca.SX.sym("theta", pr.ntheta), ca.SX.sym("t0")
+            xf, cost = fm.phi(x, us, w, th, t0)
+            tag = "".join(c if c.isalnum() else "_" for c in fm.model.name)
+            piece = Piece.build(f"br_phi_{tag}", ca.vertcat(x, w, th), ca.vertcat(us, t0), ca.vertcat(xf, cost))
+            terminal = Piece.build(f"br_terminal_{tag}", x, ca.SX.sym("none", 0),
+                                   ca.SX(pr.terminal_cost(fm.model, x)))
+            self._piece_cache[a] = (piece, terminal)
+        return self._piece_cache[a]
 
     # -- evaluation -------------------------------------------------------------------
     def controls(self, t_nodes: np.ndarray, u_nodes: np.ndarray) -> np.ndarray:

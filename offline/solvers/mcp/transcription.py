@@ -19,7 +19,8 @@ import numpy as np
 from offline.problem import RobustProblem, SpecError
 from offline.solvers.base import node0_extrapolation, square_control_modes, square_rows
 from offline.solvers.collocated import CollocatedSolver
-from offline.solvers.mcp.pieces import NodePieces, PieceGraph, comp_piece, extrapolation_matrix
+from offline.pieces import PieceGraph
+from offline.solvers.mcp.pieces import NodePieces, comp_piece, extrapolation_matrix
 
 #: Instructions of one evaluation of the models' dynamics from which ``graph="auto"``
 #: builds the MX NLP over per-node SX functions instead of the expanded SX one.
