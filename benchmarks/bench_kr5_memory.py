@@ -1,5 +1,5 @@
 """Memory and build time of the kr5 MCP game's NLPs, expanded SX against MX over per-node
-SX pieces (``MCP(graph=...)``), with 0, 1, 2, … θ(t) signal scenarios.
+SX pieces (``MCPSolver(..., graph=...)``; the default chooses by size), with 0, 1, 2, … θ(t) signal scenarios.
 
 Each graph runs in a fresh subprocess under an address-space cap (``--mem-gb``, as
 ``ulimit -v``), niced, one after the other. A thread samples the process's VmRSS every
@@ -58,12 +58,12 @@ def worker(graph: str, signals: list[int], solve: bool) -> dict:
     sampler = Sampler()
     sampler.start()
     problem = kr5.SYSTEM.problem("single", **KR5_PROBLEM)
-    spec = make_solver("mcp", certify=True, graph=graph, **KR5_OPTIONS)
+    spec = make_solver("mcp", certify=True, **KR5_OPTIONS)
     rows = []
     x0 = np.array([float(v) for v in KR5_X0.split(",")])
     for k in signals:
         t0 = time.perf_counter()
-        solver = MCPSolver(spec, problem, signals=k)
+        solver = MCPSolver(spec, problem, signals=k, graph=graph)
         row = {"signals": k, "graph": solver.graph, "build_s": time.perf_counter() - t0, "rss_gb": _rss_gb(),
                "peak_gb": sampler.peak, "nx": solver.x.size, "ng": int(solver.lbg.size)}
         if solve and k == 0:

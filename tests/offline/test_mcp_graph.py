@@ -14,7 +14,8 @@ from offline.systems import get_system
 @pytest.fixture(scope="module")
 def toy():
     pr = get_system("toy2d").problem(nodes=10)
-    return pr, {g: make_solver("mcp", certify=False, graph=g).build(pr) for g in ("sx", "mx")}
+    spec = make_solver("mcp", certify=False)
+    return pr, {g: MCPSolver(spec, pr, graph=g) for g in ("sx", "mx")}
 
 
 def test_mx_pieces_give_the_expanded_solution(toy):
@@ -53,8 +54,9 @@ def test_mx_constraints_jacobian_and_hessian_match_casadi_ad(toy):
 def test_mx_signal_scenario_matches_expanded():
     """A θ(t) signal scenario (Θ fixed through its bounds) gives the same game in both graphs."""
     pr = get_system("toy2d").problem(nodes=10, theta_pieces=1)
-    spec = {g: make_solver("mcp", certify=False, graph=g) for g in ("sx", "mx")}
-    solvers = {g: MCPSolver(sp, pr, signals=1) for g, sp in spec.items()}
+    spec = make_solver("mcp", certify=False)
+    solvers = {g: MCPSolver(spec, pr, signals=1, graph=g) for g in ("sx", "mx")}
+    assert solvers["mx"].siblings._build(2).graph == "mx"  # the rounds' siblings keep the graph
     sig = [np.full((pr.ntheta, solvers["sx"].col.n - 1), pr.bounds("theta")[1][0])]
     sols = {g: s.solve_once([1.0, 1.0], signals=sig) for g, s in solvers.items()}
     assert all(s.success for s in sols.values())
@@ -64,8 +66,7 @@ def test_mx_signal_scenario_matches_expanded():
 def test_auto_graph_by_size():
     assert auto_graph(get_system("toy2d").problem(nodes=5)) == "sx"
     assert auto_graph(get_system("kr5").problem(nodes=4)) == "mx"
-    assert "graph" not in make_solver("mcp").canonical()  # the default leaves the config hash alone
-    assert make_solver("mcp", graph="mx").canonical()["graph"] == "mx"
+    assert "graph" not in make_solver("mcp").canonical()  # not a setting: the config hash stays
 
 
 def test_best_response_pieces_match_the_mx_graph():

@@ -25,7 +25,8 @@ class SaddleCheck:
     def __init__(self, solver) -> None:
         self.solver = solver
         self.tol = solver.spec.saddle_tol
-        key = lambda role: build_key(solver.problem, solver.spec, role, signals=solver.signals)  # noqa: E731
+        key = lambda role: build_key(solver.problem, solver.spec, role, signals=solver.signals,  # noqa: E731
+                                     graph=solver.graph)
         self._curvature_fn = cached_function(key("mcp.saddle.curvature"), self._build_curvature)
         self._calm_fn = cached_function(key("mcp.saddle.calm"), self._build_calm)
 

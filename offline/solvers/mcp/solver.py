@@ -44,18 +44,19 @@ class MCPSolver(SquareGame):
     when the spec asks for them (``theta_rounds`` with ``certify``).
 
     ``signals`` and ``nominal`` are for the rounds' siblings: the number of θ(t) signal
-    scenarios, and the shared :class:`NominalStart`.
+    scenarios, and the shared :class:`NominalStart`; ``graph``: see :class:`SquareGame`.
     """
 
     name = "mcp"
     spec: MCP
 
     def __init__(self, spec: MCP, problem: RobustProblem, signals: int = 0,
-                 nominal: NominalStart | None = None) -> None:
+                 nominal: NominalStart | None = None, graph: str | None = None) -> None:
         self.nominal = nominal or NominalStart(spec, problem)
-        self.siblings = Siblings(self, lambda k: MCPSolver(spec, problem, signals=k, nominal=self.nominal))
+        self.siblings = Siblings(self, lambda k: MCPSolver(spec, problem, signals=k, nominal=self.nominal,
+                                                           graph=self.graph))
         self._saddle: SaddleCheck | None = None
-        super().__init__(spec, problem, signals=signals)
+        super().__init__(spec, problem, signals=signals, graph=graph)
 
     def _ipopt_extra(self) -> dict:
         # METIS ordering, MUMPS without its own scaling and IPOPT's adaptive barrier update:

@@ -60,22 +60,6 @@ class MCP(CollocatedSpec):
         "and reduced inner Hessian eigenvalues ≤ tol·max(1, max |eigenvalue|).",
     )
 
-    graph: Literal["auto", "sx", "mx"] = Field(
-        "auto",
-        description="Expression graph of the game's NLP: 'sx' expands it whole (fastest for small models), 'mx' "
-        "maps one SX function per node over the mesh in an MX graph (far less memory for robot arms, whose "
-        "expanded exact Hessian holds third derivatives of the dynamics at every node); 'auto': 'mx' when one "
-        "evaluation of the dynamics has ≥ 1000 SX instructions (offline.solvers.mcp.transcription.auto_graph).",
-    )
-
-    def canonical(self) -> dict:
-        # 'auto' resolves from the problem alone: left out, so a library's config hash stays that of
-        # the settings before this option existed
-        out = super().canonical()
-        if out.get("graph") == "auto":
-            del out["graph"]
-        return out
-
     def certificate(self) -> dict:
         # the certificate searches the class the game defends against
         return {**super().certificate(), "theta_class": self.theta_class}

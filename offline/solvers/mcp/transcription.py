@@ -79,11 +79,17 @@ class SquareGame(CollocatedSolver):
 
     ``signals``: θ(t) signal scenarios per model group (``theta_rounds``), each a Θ block
     whose values the caller fixes through the variable bounds (:meth:`signal_bounds`).
+    ``graph``: 'sx' (the NLP expanded whole) or 'mx' (per-node SX pieces,
+    :mod:`~offline.solvers.mcp.pieces`); None chooses by size (:func:`auto_graph`). Both
+    give the same NLP; the choice is not a setting of the spec, so it leaves a library's
+    config hash alone.
     """
 
-    def __init__(self, spec, problem: RobustProblem, signals: int = 0) -> None:
+    def __init__(self, spec, problem: RobustProblem, signals: int = 0, graph: str | None = None) -> None:
+        if graph not in (None, "sx", "mx"):
+            raise ValueError(f"graph: None (by size, auto_graph), 'sx' or 'mx', got {graph!r}")
         self.signals = signals
-        self.graph = spec.graph if spec.graph != "auto" else auto_graph(problem)
+        self.graph = graph or auto_graph(problem)
         self._pieces: dict[int, NodePieces] = {}
         self._graph_opts: dict = {}
         super().__init__(spec, problem)
