@@ -56,7 +56,7 @@ def test_mx_signal_scenario_matches_expanded():
     pr = get_system("toy2d").problem(nodes=10, theta_pieces=1)
     spec = make_solver("mcp", certify=False)
     solvers = {g: MCPSolver(spec, pr, signals=1, graph=g) for g in ("sx", "mx")}
-    assert solvers["mx"].siblings._build(2).graph == "mx"  # the rounds' siblings keep the graph
+    assert solvers["mx"].siblings.get(2).graph == "mx"  # the rounds' siblings keep the graph
     sig = [np.full((pr.ntheta, solvers["sx"].col.n - 1), pr.bounds("theta")[1][0])]
     sols = {g: s.solve_once([1.0, 1.0], signals=sig) for g, s in solvers.items()}
     assert all(s.success for s in sols.values())

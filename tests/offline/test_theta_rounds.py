@@ -112,11 +112,18 @@ def test_rounds_keep_one_sibling_solver_alive():
     import weakref
 
     solver = make_solver("mcp", certify=False).build(_toy_two_groups())
-    first = weakref.ref(solver.siblings.get(1))
+    sib = solver.siblings.get(1)
+    sol = sib.solve_once(np.array([1.0, 1.0]))  # builds its saddle check too
+    assert sol.success and "saddle_check" in sol.extras, sol.message
+    first = weakref.ref(sib)
+    del sib, sol
     assert solver.siblings.get(1) is first()  # reused while it is the last one built
-    second = solver.siblings.get(2)
-    gc.collect()
-    assert first() is None and solver.siblings.alive() == [second]
+    gc.disable()  # freed by reference counting alone: no solver refers to itself
+    try:
+        second = solver.siblings.get(2)
+        assert first() is None and solver.siblings.alive() == [second]
+    finally:
+        gc.enable()
     assert solver.siblings.get(0) is solver
 
 

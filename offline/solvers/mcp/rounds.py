@@ -10,6 +10,7 @@ mesh, so the collocation sees every step at an interval boundary.
 from __future__ import annotations
 
 import time
+import weakref
 from collections.abc import Callable
 
 import numpy as np
@@ -24,21 +25,27 @@ class Siblings:
     Only the last one built is kept: a round moves on to k + 1 and does not come back,
     and the next initial state of a chain starts where the last one ended (its signals
     are handed over). An expanded robot NLP is large, so the older one is freed before
-    the next is built.
+    the next is built. ``build(root, k)`` makes one; the root is held weakly, so no solver
+    refers to itself through its siblings and a replaced one is freed at once.
     """
 
-    def __init__(self, root, build: Callable[[int], object]) -> None:
-        self.root = root
+    def __init__(self, root, build: Callable[[object, int], object]) -> None:
+        self._root = weakref.ref(root)
         self._build = build
         self._last: tuple[int, object] | None = None
+
+    @property
+    def root(self):
+        """The solver whose siblings these are."""
+        return self._root()
 
     def get(self, k: int):
         """The solver with ``k`` signal scenarios (the root solver for its own count)."""
         if k == self.root.signals:
             return self.root
         if self._last is None or self._last[0] != k:
-            self._last = None
-            self._last = (k, self._build(k))
+            self._last = None  # freed before the next is built
+            self._last = (k, self._build(self.root, k))
         return self._last[1]
 
     def alive(self) -> list:

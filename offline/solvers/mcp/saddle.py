@@ -12,6 +12,8 @@ inner problem from the minima and saddles the outer minimisation is free to pick
 
 from __future__ import annotations
 
+import weakref
+
 import casadi as ca
 import numpy as np
 
@@ -23,7 +25,7 @@ class SaddleCheck:
     :class:`~offline.solvers.mcp.transcription.SquareGame`); CasADi functions built once."""
 
     def __init__(self, solver) -> None:
-        self.solver = solver
+        self.solver = weakref.proxy(solver)  # the solver holds this check
         self.tol = solver.spec.saddle_tol
         key = lambda role: build_key(solver.problem, solver.spec, role, signals=solver.signals,  # noqa: E731
                                      graph=solver.graph)

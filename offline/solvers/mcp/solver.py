@@ -53,10 +53,13 @@ class MCPSolver(SquareGame):
     def __init__(self, spec: MCP, problem: RobustProblem, signals: int = 0,
                  nominal: NominalStart | None = None, graph: str | None = None) -> None:
         self.nominal = nominal or NominalStart(spec, problem)
-        self.siblings = Siblings(self, lambda k: MCPSolver(spec, problem, signals=k, nominal=self.nominal,
-                                                           graph=self.graph))
+        self.siblings = Siblings(self, MCPSolver._sibling)
         self._saddle: SaddleCheck | None = None
         super().__init__(spec, problem, signals=signals, graph=graph)
+
+    def _sibling(self, k: int) -> "MCPSolver":
+        """The same game with ``k`` θ(t) signal scenarios (same graph, shared nominal start)."""
+        return MCPSolver(self.spec, self.problem, signals=k, nominal=self.nominal, graph=self.graph)
 
     def _ipopt_extra(self) -> dict:
         # METIS ordering, MUMPS without its own scaling and IPOPT's adaptive barrier update:
