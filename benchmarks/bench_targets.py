@@ -19,16 +19,19 @@ Cases (``--cases``, comma-separated):
   states, warm-started from the previous point as a library worker does;
 * ``biped3_rounds`` — MCP with θ(t) rounds (``theta_rounds=4, gap_tol=0.01``, 10 × 7
   mesh, 5 θ pieces) in a warm chain of initial states, as ``bench_robots.py --chain``;
-* ``kr5_rounds`` — one kr5 MCP solve with θ(t) rounds (5 × 4 mesh, γ = 10), new code only
-  under ``ulimit -v`` (``--kr5-mem-gb``) with its peak RSS; the old code's run
-  (461 s, 8–15 GB) is cited from docs/benchmarks.md, not repeated.
+* ``kr5_rounds`` — one kr5 MCP solve with θ(t) rounds (5 × 4 mesh, γ = 10) under
+  ``ulimit -v`` (``--kr5-mem-gb``) with its peak RSS (VmHWM, sampled, so a run the cap
+  stops has one too) and a time limit (``--kr5-timeout``). ``--kr5-old COMMIT`` runs the
+  same case on that commit's sources (``git archive`` into ``benchmarks/results/old-COMMIT``)
+  after the new code, under the same cap; without it the old code's run of 2026-12-16
+  (461 s, 8–15 GB) is cited from docs/benchmarks.md.
 
 The first point of a worker includes its one-off builds (compiled pieces, sibling NLPs)
 and is reported apart; medians are over the rest. Prints a table with each target and
 by how much it is missed, and writes JSON (``--json``)::
 
     .venv/bin/python benchmarks/bench_targets.py                         # all but kr5
-    .venv/bin/python benchmarks/bench_targets.py --cases kr5_rounds
+    .venv/bin/python benchmarks/bench_targets.py --cases kr5_rounds --kr5-mem-gb 4 --kr5-old 1ba378c
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ import resource
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -137,11 +141,11 @@ def worker(case: str, options: dict, points: int) -> dict:
 
 
 # -- the driver ----------------------------------------------------------------------------
-def old_tree(path: Path) -> Path:
-    """The sources of main at OLD_COMMIT, extracted once (git archive, no worktree)."""
+def old_tree(path: Path, commit: str = OLD_COMMIT) -> Path:
+    """The sources of ``commit`` (default: main at OLD_COMMIT), extracted once (git archive, no worktree)."""
     if not (path / "offline").is_dir():
         path.mkdir(parents=True, exist_ok=True)
-        archive = subprocess.run(["git", "-C", str(ROOT), "archive", OLD_COMMIT], capture_output=True, check=True)
+        archive = subprocess.run(["git", "-C", str(ROOT), "archive", commit], capture_output=True, check=True)
         subprocess.run(["tar", "-x", "-C", str(path)], input=archive.stdout, check=True)
     return path
 
@@ -170,18 +174,48 @@ def run_cli(tree: Path, cache: Path, solver: str, options: dict) -> dict:
             "solve_s": float(m[5]), "wall_s": wall, "cpu_s": cpu, "line": line}
 
 
-def run_worker(tree: Path, cache: Path, case: str, options: dict, points: int, mem_gb: float | None) -> dict:
+def _vm_hwm_gb(pid: int) -> float | None:
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1e6
+    except OSError:
+        return None
+    return None
+
+
+def run_worker(tree: Path, cache: Path, case: str, options: dict, points: int, mem_gb: float | None,
+               timeout: float | None = None) -> dict:
     env = {**os.environ, "RTLIB_CACHE_DIR": str(cache), "PYTHONPATH": f"{tree}{os.pathsep}{ROOT}",
            "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
     cmd = ["nice", "-n", "5", sys.executable, str(Path(__file__).resolve()), "--worker", case,
            "--options", json.dumps(options), "--points", str(points)]
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, env=env, cwd=tree, capture_output=True, text=True, preexec_fn=_limit(mem_gb))
+    proc = subprocess.Popen(cmd, env=env, cwd=tree, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_limit(mem_gb))
+    hwm = [0.0]  # nice execs python: the child's pid is the worker's
+
+    def sample() -> None:
+        while proc.poll() is None:
+            hwm[0] = max(hwm[0], _vm_hwm_gb(proc.pid) or 0.0)
+            time.sleep(0.5)
+
+    threading.Thread(target=sample, daemon=True).start()
+    try:
+        stdout, stderr = proc.communicate(timeout=timeout)
+        timed_out = False
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        stdout, stderr = proc.communicate()
+        timed_out = True
     wall = time.perf_counter() - t0
-    if proc.returncode != 0:
-        return {"failed": True, "returncode": proc.returncode, "stderr": proc.stderr[-3000:], "process_s": wall}
-    out = json.loads(proc.stdout.strip().splitlines()[-1])
-    out["process_s"] = wall
+    if timed_out or proc.returncode != 0:
+        err = f"stopped after the {timeout:g} s limit" if timed_out else None
+        return {"failed": True, "returncode": proc.returncode, "stderr": (stderr[-3000:] + ("\n" + err if err else "")),
+                "process_s": wall, "peak_rss_sampled_gb": hwm[0]}
+    out = json.loads(stdout.strip().splitlines()[-1])
+    out["process_s"], out["peak_rss_sampled_gb"] = wall, hwm[0]
     return out
 
 
@@ -198,7 +232,8 @@ def summarise(case: str, runs: list[dict]) -> dict:
     run = runs[0]
     if run.get("failed"):
         last = (run["stderr"].strip().splitlines() or [""])[-1]
-        return {"failed": True, "returncode": run["returncode"], "error": last, "process_s": run["process_s"]}
+        return {"failed": True, "returncode": run["returncode"], "error": last, "process_s": run["process_s"],
+                "peak_rss_gb": run.get("peak_rss_sampled_gb")}
     rows = run["rows"]
     rest = rows[1:] or rows
     return {"build_s": run["build_s"], "first_point_s": rows[0]["wall_s"],
@@ -224,6 +259,8 @@ def main(argv=None) -> None:
     ap.add_argument("--points", type=int, default=4, help="states per biped3 worker (the first includes builds)")
     ap.add_argument("--old-tree", type=Path, default=HERE / "results" / f"old-{OLD_COMMIT}")
     ap.add_argument("--kr5-mem-gb", type=float, default=8.0, help="address-space cap of the kr5 worker")
+    ap.add_argument("--kr5-timeout", type=float, default=1800.0, help="time limit of each kr5 worker, s")
+    ap.add_argument("--kr5-old", default="", help="commit whose sources run the kr5 case as 'old' (default: cited)")
     ap.add_argument("--json", type=Path, default=HERE / "results" / "bench_targets.json")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     ap.add_argument("--options", default="{}", help=argparse.SUPPRESS)
@@ -234,6 +271,7 @@ def main(argv=None) -> None:
 
     trees = {"old": old_tree(args.old_tree), "new": ROOT}
     out = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "old": f"main at {OLD_COMMIT}, its defaults",
+           "kr5_old": args.kr5_old or "cited",
            "new": "this checkout", "new_settings": NEW, "load_avg_start": os.getloadavg()[0], "cases": {}}
     with tempfile.TemporaryDirectory(prefix="rtlib-targets-") as tmp:
         caches = {k: Path(tmp) / k for k in trees}
@@ -248,7 +286,13 @@ def main(argv=None) -> None:
                         runs[v].append(run_cli(trees[v], caches[v], solver, NEW[case] if v == "new" else {}))
                         print(f"{case} {v}: {runs[v][-1]['line']}  (wall {runs[v][-1]['wall_s']:.2f} s)", flush=True)
             elif case == "kr5_rounds":
-                runs["new"].append(run_worker(trees["new"], caches["new"], case, NEW[case], 1, args.kr5_mem_gb))
+                kr5_trees = {"new": ROOT}
+                if args.kr5_old:
+                    kr5_trees["old"] = old_tree(HERE / "results" / f"old-{args.kr5_old}", args.kr5_old)
+                for v, tree in kr5_trees.items():  # the new code first: its result is the one that must come back
+                    runs[v].append(run_worker(tree, caches[v], case, NEW[case] if v == "new" else {}, 1,
+                                              args.kr5_mem_gb, args.kr5_timeout))
+                    print(f"{case} {v}: {json.dumps(summarise(case, runs[v]), default=float)}", flush=True)
             else:
                 for v in ("old", "new"):
                     runs[v].append(run_worker(trees[v], caches[v], case, NEW[case] if v == "new" else {},
@@ -256,15 +300,16 @@ def main(argv=None) -> None:
                     print(f"{case} {v}: {json.dumps(summarise(case, runs[v]), default=float)}", flush=True)
             summary = {v: summarise(case, rs) for v, rs in runs.items() if rs}
             if case == "kr5_rounds":
-                summary["old"] = KR5_OLD_CITED
-                s = summary["new"]
-                if not s.get("failed"):
-                    s["solve_s"] = s["first_point_s"]
+                summary.setdefault("old", KR5_OLD_CITED)
+                for s in summary.values():
+                    if not s.get("failed") and "first_point_s" in s:
+                        s["solve_s"] = s["first_point_s"]
             out["cases"][case] = {"summary": summary, "runs": runs, "load_avg": os.getloadavg()[0]}
             args.json.parent.mkdir(parents=True, exist_ok=True)
             args.json.write_text(json.dumps(out, indent=1, default=float))  # after every case: a cut run keeps it
 
-    print(f"\n{out['date']}; old = main at {OLD_COMMIT} (defaults), new = this checkout with NEW settings; "
+    kr5_old = f" (kr5_rounds: old = {args.kr5_old})" if args.kr5_old else ""
+    print(f"\n{out['date']}; old = main at {OLD_COMMIT} (defaults){kr5_old}, new = this checkout with NEW settings; "
           "one process at a time, shared machine")
     head = f"{'case':15s} {'measure':22s} {'old':>9s} {'new':>9s} {'old/new':>8s} {'target':>7s}  verdict"
     print(head + "\n" + "-" * len(head))
