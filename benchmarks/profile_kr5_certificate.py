@@ -3,6 +3,7 @@ kr5 benchmark state (``bench_targets.KR5_*``, 0 signals, no rounds), start by st
 IPOPT's timing statistics (function evaluations against the rest) and a cProfile of the
 whole certificate.
 
+``--mcp`` profiles the MCP solve before it instead (by cumulative time) and stops.
 ``--graph`` is the certificate's graph (``BestResponse(graph=...)``: 'auto' gives 'pieces'
 on kr5, 'mx' is the graph before it). Prints a table and writes JSON::
 
@@ -61,6 +62,8 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--graph", default="auto", help="the certificate's graph: auto, pieces, mx, sx")
     ap.add_argument("--top", type=int, default=15, help="cProfile rows (by own time)")
+    ap.add_argument("--mcp", action="store_true",
+                    help="profile the MCP solve instead (one solve_once of the built solver, by cumulative time) and stop")
     ap.add_argument("--json", type=Path, default=HERE / "results" / "profile_kr5_certificate.json")
     args = ap.parse_args(argv)
 
@@ -75,7 +78,22 @@ def main(argv=None) -> None:
     spec = make_solver("mcp", certify=False, **{**KR5_OPTIONS, "theta_rounds": 0})
     x0 = np.array([float(v) for v in KR5_X0.split(",")])
     t0 = time.perf_counter()
-    sol = spec.build(problem).solve(x0)
+    solver = spec.build(problem)
+    mcp_build_s = time.perf_counter() - t0
+    if args.mcp:
+        prof = cProfile.Profile()
+        t0, c0 = time.perf_counter(), time.process_time()
+        prof.enable()
+        sol = solver.solve(x0)
+        prof.disable()
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        print(f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, load {os.getloadavg()[0]:.1f}; MCP graph "
+              f"{solver.graph}: build {mcp_build_s:.1f} s, solve {wall:.1f} s wall, {cpu:.1f} s CPU, IPOPT "
+              f"{sol.solve_time_s:.1f} s, {sol.status}, cost {sol.cost:.8g}")
+        pstats.Stats(prof).sort_stats("cumulative").print_stats(args.top)
+        return
+    t0 = time.perf_counter()
+    sol = solver.solve(x0)
     mcp_s = time.perf_counter() - t0
     if not sol.success:
         raise SystemExit(f"the MCP solve failed: {sol.status} {sol.message}")
