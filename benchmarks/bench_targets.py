@@ -260,6 +260,7 @@ def main(argv=None) -> None:
     ap.add_argument("--old-tree", type=Path, default=HERE / "results" / f"old-{OLD_COMMIT}")
     ap.add_argument("--kr5-mem-gb", type=float, default=8.0, help="address-space cap of the kr5 worker")
     ap.add_argument("--kr5-timeout", type=float, default=1800.0, help="time limit of each kr5 worker, s")
+    ap.add_argument("--kr5-options", default=None, help="solver options of the new kr5 run (JSON; default NEW's)")
     ap.add_argument("--kr5-old", default="", help="commit whose sources run the kr5 case as 'old' (default: cited)")
     ap.add_argument("--json", type=Path, default=HERE / "results" / "bench_targets.json")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
@@ -290,7 +291,8 @@ def main(argv=None) -> None:
                 if args.kr5_old:
                     kr5_trees["old"] = old_tree(HERE / "results" / f"old-{args.kr5_old}", args.kr5_old)
                 for v, tree in kr5_trees.items():  # the new code first: its result is the one that must come back
-                    runs[v].append(run_worker(tree, caches[v], case, NEW[case] if v == "new" else {}, 1,
+                    new_opts = NEW[case] if args.kr5_options is None else json.loads(args.kr5_options)
+                    runs[v].append(run_worker(tree, caches[v], case, new_opts if v == "new" else {}, 1,
                                               args.kr5_mem_gb, args.kr5_timeout))
                     print(f"{case} {v}: {json.dumps(summarise(case, runs[v]), default=float)}", flush=True)
             else:

@@ -61,6 +61,7 @@ def _row(kind: str, c: dict, tail: str) -> None:
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--graph", default="auto", help="the certificate's graph: auto, pieces, mx, sx")
+    ap.add_argument("--jit", action="store_true", help="compile the certificate's piece functions (gcc -O0; in the build time)")
     ap.add_argument("--top", type=int, default=15, help="cProfile rows (by own time)")
     ap.add_argument("--mcp", action="store_true",
                     help="profile the MCP solve instead (one solve_once of the built solver, by cumulative time) and stop")
@@ -97,7 +98,7 @@ def main(argv=None) -> None:
     mcp_s = time.perf_counter() - t0
     if not sol.success:
         raise SystemExit(f"the MCP solve failed: {sol.status} {sol.message}")
-    settings = {**make_solver("mcp", certify=True, **KR5_OPTIONS).certificate(), "graph": args.graph}
+    settings = {**make_solver("mcp", certify=True, **KR5_OPTIONS).certificate(), "graph": args.graph, "jit": args.jit}
     t0 = time.perf_counter()
     br = BestResponse(problem, **settings)
     build_s = time.perf_counter() - t0
@@ -117,7 +118,7 @@ def main(argv=None) -> None:
         pieces[a] = {k: int(getattr(piece, k).n_instructions()) for k in ("fn", "jac", "hess")}
         pieces[a].update(nz=piece.nz, ny=piece.ny)
     out = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "load_avg_start": os.getloadavg()[0],
-           "graph": br.graph, "mcp_solve_s": mcp_s, "mcp_cost": sol.cost, "build_s": build_s,
+           "graph": br.graph, "jit": br.jit, "mcp_solve_s": mcp_s, "mcp_cost": sol.cost, "build_s": build_s,
            "certificate_s": cert_s, "certificate_cpu_s": cert_cpu, "worst_case": best.cost, "gap": relative_gap(best.cost, sol.cost),
            "start_kinds": best.start_kinds, "per_start": best.per_start, "starts": calls,
            "piece_instructions": pieces, "intervals": br.grid.intervals,
@@ -125,7 +126,7 @@ def main(argv=None) -> None:
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(out, indent=1, default=float))
 
-    print(f"{out['date']}, load {out['load_avg_start']:.1f}; graph {br.graph}; MCP solve {mcp_s:.1f} s "
+    print(f"{out['date']}, load {out['load_avg_start']:.1f}; graph {br.graph}{' compiled' if br.jit else ''}; MCP solve {mcp_s:.1f} s "
           f"(cost {sol.cost:.8g}); certificate build {build_s:.1f} s, solve {cert_s:.1f} s wall, {cert_cpu:.1f} s CPU, "
           f"worst case {best.cost:.8g}")
     # wall seconds; "other f": f, g, ∇f; "rest": IPOPT's own work (linear algebra, line search)

@@ -19,7 +19,8 @@ import casadi as ca
 import numpy as np
 
 from library_db.trajectory import interpolate
-from offline.finegrid import FineGrid, FineModel, auto_graph, fine_models, simulate_cost, stage_controls
+from offline.finegrid import (FineGrid, FineModel, auto_graph, fine_models, jit_available, jit_options,
+                              simulate_cost, stage_controls)
 from offline.models.uncertainty import ThetaClass
 from offline.pieces import Piece, PieceGraph
 from offline.problem import RobustProblem
@@ -29,6 +30,22 @@ from offline.solution import Solution, relative_gap
 COLD_STARTS = ("nominal", "theta_ub", "theta_lb", "random")
 
 IPOPT_QUIET = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.mumps_pivot_order": 6}
+
+
+#: Instructions of one evaluation of the models' dynamics from which ``graph="auto"`` with
+#: ``jit`` compiles the 'pieces' graph's own derivatives instead of the 'mx' graph.
+PIECES_JIT_FROM = 1000
+
+
+def certificate_graph(problem: RobustProblem, grid: FineGrid, graph: str, jit: bool) -> str:
+    """The graph :class:`BestResponse` builds for its ``graph`` and ``jit`` arguments."""
+    if graph != "auto":
+        return graph
+    chosen = auto_graph(problem, grid)
+    size = sum(int(m.f.expand().n_instructions()) for m in problem.models)
+    if chosen == "mx" and (not jit or size >= PIECES_JIT_FROM):
+        return "pieces"  # the same NLP as 'mx', with cheaper derivatives
+    return chosen
 
 
 @dataclass
@@ -72,10 +89,12 @@ class BestResponse:
         function over the grid (robots); 'pieces' maps it too, with IPOPT's Jacobian and
         Hessian assembled from the piece's own (:class:`offline.pieces.PieceGraph`); 'auto'
         chooses by size (:func:`offline.finegrid.auto_graph`), 'pieces' where that gives
-        'mx' without ``jit``.
+        'mx' without ``jit``, and with ``jit`` from ``PIECES_JIT_FROM`` instructions of the
+        dynamics on (there compiling CasADi's own derivatives of the mapped piece is slower).
     jit:
-        Compile the piece function and its derivatives to C (only with an 'mx' graph; gcc
-        -O0). ``None`` means False: compiling is a noticeable one-off cost per process.
+        Compile the piece function and its derivatives to C (with an 'mx' graph, or
+        'pieces' named explicitly; gcc -O0). ``None`` means False: compiling is a
+        noticeable one-off cost per process.
     theta_pieces:
         θ(t) is piecewise constant on this many equal pieces (must divide ``intervals``);
         ``None``: those of ``theta_class``, by default the problem's ``theta_pieces``, where 0
@@ -122,13 +141,14 @@ class BestResponse:
         self.theta_pieces = pieces or intervals
         if intervals % self.theta_pieces:
             raise ValueError(f"theta_pieces: must divide the certificate's {intervals} intervals, got {pieces}")
-        self.graph = auto_graph(problem, self.grid) if graph == "auto" else graph
-        if graph == "auto" and self.graph == "mx" and not jit:
-            self.graph = "pieces"  # the same NLP as 'mx', with cheaper derivatives
-        if jit and self.graph != "mx":
-            raise ValueError("jit: compiled piece functions need graph='mx' (an SX graph inlines every piece)")
+        self.graph = certificate_graph(problem, self.grid, graph, bool(jit))
+        if jit and self.graph not in ("mx", "pieces"):
+            raise ValueError("jit: compiled piece functions need graph='mx' or 'pieces' (an SX graph inlines every piece)")
         self.jit = bool(jit)
-        self.fms = fine_models(problem, self.grid, jit=self.jit)
+        if self.jit and not jit_available():
+            raise RuntimeError("jit: no C compiler (gcc/cc) on the PATH; use jit=False")
+        # 'pieces' compiles its own piece functions (_pieces); the simulations stay SX there
+        self.fms = fine_models(problem, self.grid, jit=self.jit and self.graph == "mx")
         self.random_starts = random_starts
         self.max_iter = max_iter
         self.ipopt = dict(ipopt or {})
@@ -215,8 +235,10 @@ class BestResponse:
             x, us = ca.SX.sym("x", fm.model.nx), ca.SX.sym("U", pr.nu * self.grid.n_stage)
             w, th, t0 = ca.SX.sym("w", pr.nw), ca.SX.sym("theta", pr.ntheta), ca.SX.sym("t0")
             xf, cost = fm.phi(x, us, w, th, t0)
-            tag = "".join(c if c.isalnum() else "_" for c in fm.model.name)
-            piece = Piece.build(f"br_phi_{tag}", ca.vertcat(x, w, th), ca.vertcat(us, t0), ca.vertcat(xf, cost))
+            name = f"{fm.model.name}_{self.grid.intervals}x{self.grid.substeps}"
+            tag = "".join(c if c.isalnum() else "_" for c in name)
+            opts = jit_options() if self.jit else None  # compiled files are named by function
+            piece = Piece.build(f"br_phi_{tag}", ca.vertcat(x, w, th), ca.vertcat(us, t0), ca.vertcat(xf, cost), opts)
             terminal = Piece.build(f"br_terminal_{tag}", x, ca.SX.sym("none", 0),
                                    ca.SX(pr.terminal_cost(fm.model, x)))
             self._piece_cache[a] = (piece, terminal)

@@ -31,11 +31,12 @@ class Piece:
     ny: int
 
     @classmethod
-    def build(cls, name: str, z: ca.SX, c: ca.SX, y: ca.SX) -> "Piece":
-        s = ca.SX.sym("s", y.size1())
-        return cls(fn=ca.Function(name, [z, c], [y]),
-                   jac=ca.Function(f"{name}_jac", [z, c], [ca.jacobian(y, z)]),
-                   hess=ca.Function(f"{name}_hess", [z, c, s], [ca.hessian(ca.dot(s, y), z)[0]]),
+    def build(cls, name: str, z: ca.SX, c: ca.SX, y: ca.SX, opts: dict | None = None) -> "Piece":
+        """``opts``: CasADi options of the three functions (e.g. compiling them to C)."""
+        s, o = ca.SX.sym("s", y.size1()), dict(opts or {})
+        return cls(fn=ca.Function(name, [z, c], [y], o),
+                   jac=ca.Function(f"{name}_jac", [z, c], [ca.jacobian(y, z)], o),
+                   hess=ca.Function(f"{name}_hess", [z, c, s], [ca.hessian(ca.dot(s, y), z)[0]], o),
                    nz=int(z.numel()), ny=int(y.numel()))
 
 

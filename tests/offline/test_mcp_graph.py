@@ -79,3 +79,34 @@ def test_best_response_pieces_match_the_mx_graph():
     res = {g: BestResponse(pr, graph=g, random_starts=1).solve(nom.x0, nom.t, nom.u) for g in ("mx", "pieces")}
     np.testing.assert_allclose(res["pieces"].per_start, res["mx"].per_start, rtol=1e-9)
     assert res["pieces"].per_start_iterations == res["mx"].per_start_iterations
+
+
+def test_best_response_pieces_compiled_match():
+    """graph='pieces' with jit compiles the piece's own derivatives: the same iterates."""
+    from offline.certify import BestResponse
+    from offline.finegrid import jit_available
+
+    if not jit_available():
+        pytest.skip("needs a C compiler for jit")
+    pr = get_system("toy2d").problem(nodes=12, theta_pieces=3)
+    nom = make_solver("nominal", certify=False).build(pr).solve([1.0, 1.0])
+    res = {j: BestResponse(pr, graph="pieces", jit=j, random_starts=1).solve(nom.x0, nom.t, nom.u) for j in (False, True)}
+    np.testing.assert_allclose(res[True].per_start, res[False].per_start, rtol=1e-9)
+    assert res[True].per_start_iterations == res[False].per_start_iterations
+    with pytest.raises(ValueError, match="jit: compiled piece functions need graph='mx' or 'pieces'"):
+        BestResponse(pr, graph="sx", jit=True)
+
+
+def test_certificate_graph_by_size_and_jit():
+    from offline.certify import certificate_graph
+    from offline.finegrid import FineGrid
+
+    def graph(system, jit):
+        pr = get_system(system).problem()
+        return certificate_graph(pr, FineGrid(pr.horizon, 150, 2), "auto", jit)
+
+    assert (graph("toy2d", False), graph("toy2d", True)) == ("sx", "sx")
+    assert (graph("biped3", False), graph("biped3", True)) == ("pieces", "mx")  # compiled mx stays for biped3
+    assert (graph("kr5", False), graph("kr5", True)) == ("pieces", "pieces")
+    pr = get_system("kr5").problem()
+    assert certificate_graph(pr, FineGrid(pr.horizon, 150, 2), "mx", True) == "mx"  # named: kept
