@@ -44,24 +44,28 @@ class MCPSolver(SquareGame):
     when the spec asks for them (``theta_rounds`` with ``certify``).
 
     ``signals`` and ``nominal`` are for the rounds' siblings: the number of θ(t) signal
-    scenarios, and the shared :class:`NominalStart`.
+    scenarios, and the shared :class:`NominalStart`; ``graph``: see :class:`SquareGame`.
     """
 
     name = "mcp"
     spec: MCP
 
     def __init__(self, spec: MCP, problem: RobustProblem, signals: int = 0,
-                 nominal: NominalStart | None = None) -> None:
+                 nominal: NominalStart | None = None, graph: str | None = None) -> None:
         self.nominal = nominal or NominalStart(spec, problem)
-        self.siblings = Siblings(self, lambda k: MCPSolver(spec, problem, signals=k, nominal=self.nominal))
+        self.siblings = Siblings(self, MCPSolver._sibling)
         self._saddle: SaddleCheck | None = None
-        super().__init__(spec, problem, signals=signals)
+        super().__init__(spec, problem, signals=signals, graph=graph)
+
+    def _sibling(self, k: int) -> "MCPSolver":
+        """The same game with ``k`` θ(t) signal scenarios (same graph, shared nominal start)."""
+        return MCPSolver(self.spec, self.problem, signals=k, nominal=self.nominal, graph=self.graph)
 
     def _ipopt_extra(self) -> dict:
         # METIS ordering, MUMPS without its own scaling and IPOPT's adaptive barrier update:
         # fewer iterations and less time on the game's KKT systems, same optima.
-        return {**super()._ipopt_extra(), "ipopt.mumps_pivot_order": 5, "ipopt.mumps_scaling": 0,
-                "ipopt.mu_strategy": "adaptive"}
+        return {**super()._ipopt_extra(), "expand": self.graph == "sx", **self._graph_opts,
+                "ipopt.mumps_pivot_order": 5, "ipopt.mumps_scaling": 0, "ipopt.mu_strategy": "adaptive"}
 
     # Solve -----------------------------------------------------------------------------
     def solve(self, x0, warm_start: Solution | None = None, sensitivity: bool = False) -> Solution:
