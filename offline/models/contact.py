@@ -91,6 +91,10 @@ class ContactModel:
     model_index: int = 0
     stance: StanceSupport | None = None
     ground_wrench: ca.Function | None = None
+    #: compliant ground of :meth:`compliant_lambda` (per point: N/m, N·s/m, m/s of the friction regularisation)
+    ground_stiffness: float = 2.0e6
+    ground_damping: float = 4.0e3
+    slip_velocity: float = 0.01
 
     @property
     def npoints(self) -> int:
@@ -309,3 +313,131 @@ def resimulate(problem, sol, rtol: float = 1e-10) -> tuple[np.ndarray, np.ndarra
     x = r.y.T
     return sol.t, x, float(np.max(np.abs(x - sol.x[a])))
 
+
+
+# ------------------------------------------------------------- shooting and compliant ground
+def _softplus(z, width: float):
+    """width·log(1 + exp(z/width)), overflow-free (a smooth max(z, 0))."""
+    y = z / width
+    return width * (ca.fmax(y, 0) + ca.log1p(ca.exp(-ca.fabs(y))))
+
+
+def compliant_lambda(contact: ContactModel) -> ca.Function:
+    """``lam(x) -> λ`` (decision units, 3·npoints): a compliant ground instead of the rigid
+    complementarity — per point a smooth spring–damper normal force
+    f_n = σ(−φ)·s(k·s(−φ) − σ(−φ)·c·φ̇) (s a smooth max(·, 0), σ a smooth step over 10 μm)
+    and regularised Coulomb friction
+    f_t = −μ f_n ṗ_t / √(|ṗ_t|² + v_ε²), with k, c, v_ε the model's ``ground_*`` and
+    ``slip_velocity``. Used where the forces must follow from the state (a plant, a best
+    response) rather than be chosen by an optimiser."""
+    n, nc = contact.nq, contact.npoints
+    x = ca.SX.sym("x", 2 * n)
+    q, dq = x[:n], x[n:]
+    phi = contact.phi(q)
+    dphi = ca.mtimes(ca.jacobian(phi, q), dq)
+    vt = contact.slip(q, dq)  # x of every point, then y
+    k, c, ve = contact.ground_stiffness, contact.ground_damping, contact.slip_velocity
+    pen = _softplus(-phi, 1e-5)
+    weight = 0.5 * (1 + ca.tanh(-phi / 1e-5))  # damping acts only in contact
+    fn = weight * _softplus(k * pen - c * dphi * weight, 1.0)
+    vx, vy = vt[:nc], vt[nc:]
+    speed = ca.sqrt(vx**2 + vy**2 + ve**2)
+    ftx, fty = -contact.mu * fn * vx / speed, -contact.mu * fn * vy / speed
+    lam = ca.vec(ca.horzcat(fn, ftx, fty).T) / contact.force_scale  # (λn, λtx, λty) per point
+    return ca.Function("compliant_lambda", [x], [lam], ["x"], ["lam"])
+
+
+def compliant_model(contact: ContactModel, model):
+    """The contact model's ``model`` with its contacts replaced by the compliant ground of
+    :func:`compliant_lambda`: ``f(x, u, w, θ, t) = contact.f(x, u, w, θ, t, lam(x))``.
+    The stance support (if any) is not part of it: a fixed base carries any wrench."""
+    import dataclasses
+
+    lam = compliant_lambda(contact)
+    f = model.f
+    x, u, w, th, t = (ca.SX.sym(nm, f.size1_in(i)) for i, nm in enumerate(("x", "u", "w", "theta", "t")))
+    fc = ca.Function("f_compliant", [x, u, w, th, t], [contact.f(x, u, w, th, t, lam(x))],
+                     ["x", "u", "w", "theta", "t"], ["xdot"])
+    changes = {"f": fc, "name": f"{model.name}:compliant"}
+    if hasattr(model, "numeric"):  # the rigid Pinocchio twin does not describe this plant
+        changes["numeric"] = None
+    return dataclasses.replace(model, **changes)
+
+
+def compliant_problem(problem, contact: ContactModel | None = None):
+    """A copy of ``problem`` whose contact model is the compliant plant
+    (:func:`compliant_model`) and which carries no ``extras["contact"]``: the problem a
+    best response or a certificate can integrate without contact forces as decisions."""
+    import dataclasses
+
+    contact = contact or problem.extras["contact"]
+    a = contact.model_index
+    models = tuple(compliant_model(contact, m) if i == a else m for i, m in enumerate(problem.models))
+    extras = {k: v for k, v in problem.extras.items() if k != "contact" and not k.startswith("_")}
+    extras["compliant_of"] = contact.name
+    return dataclasses.replace(problem, models=models, extras=extras)
+
+
+def piece_function(problem, contact: ContactModel, grid) -> ca.Function:
+    """Φ(x, U_stage, w, θ, t0, λ) -> (x_end, running cost) over one piece of a
+    :class:`~offline.finegrid.FineGrid`, the contact forces λ constant on the piece (RK4
+    as :func:`offline.finegrid.interval_function`, with ``contact.f``)."""
+    from offline.simulate import rk4_step
+
+    model = problem.models[contact.model_index]
+    nx, m, p, q = model.nx, problem.nu, problem.nw, problem.ntheta
+    x, us, w, th, t0 = (ca.MX.sym("x", nx), ca.MX.sym("U", m * grid.n_stage), ca.MX.sym("w", p),
+                        ca.MX.sym("theta", q), ca.MX.sym("t0"))
+    lam = ca.MX.sym("lam", contact.nlam)
+    xs, uu, ws, ths, ts, ls = (ca.SX.sym("x", nx), ca.SX.sym("u", m), ca.SX.sym("w", p), ca.SX.sym("th", q),
+                               ca.SX.sym("t"), ca.SX.sym("lam", contact.nlam))
+    rhs = ca.Function("rhs", [xs, uu, ws, ths, ts, ls],
+                      [contact.f(xs, uu, ws, ths, ts, ls), problem.stage_cost(model, xs, uu, ws)])
+    h = grid.dt / grid.substeps
+    xk, ck = x, 0
+    for j in range(grid.substeps):
+        def stage_rhs(xx, tt, stage, j=j):
+            col = 2 * j + stage
+            return tuple(rhs(xx, us[col * m:(col + 1) * m], w, th, tt, lam))
+
+        xk, dc = rk4_step(stage_rhs, xk, t0 + j * h, h)
+        ck = ck + dc
+    return ca.Function("phi_contact", [x, us, w, th, t0, lam], [xk, ck],
+                       ["x", "U", "w", "theta", "t0", "lam"], ["xf", "cost"]).expand()
+
+
+def shooting_rows(contact: ContactModel, XS, XE, LAM, US0, W, TH, T0, nu: int):
+    """Contact constraints of a shooting grid whose piece k starts at XS[:, k], ends at
+    XE[:, k] and carries forces LAM[:, k]: φ(XE) ≥ 0; at both ends of every piece
+    φ·λn ≤ ε and |λn ṗt| ≤ ε; the friction pyramid; with a stance support its rows at the
+    piece starts (acceleration from ``contact.f`` under the first stage control US0).
+    Returns ``(g, lbg, ubg)`` lists as :meth:`ContactModel.collocate`."""
+    nq, nc, M = contact.nq, contact.npoints, XS.shape[1]
+    eps = contact.relax
+    ln = LAM[0::3, :]
+    lt = ca.vertcat(LAM[1::3, :], LAM[2::3, :])
+    mu_ln = ca.vertcat(ln, ln) * contact.mu
+    phi_map, slip_map = contact.phi.map(M), contact.slip.map(M)
+    phi_s, phi_e = phi_map(XS[:nq, :]), phi_map(XE[:nq, :])
+    slip_s, slip_e = slip_map(XS[:nq, :], XS[nq:2 * nq, :]), slip_map(XE[:nq, :], XE[nq:2 * nq, :])
+    m = M * nc
+    g = [ca.vec(phi_e), ca.vec(phi_s * ln), ca.vec(phi_e * ln), ca.vec(mu_ln - lt), ca.vec(mu_ln + lt),
+         ca.vec(ca.vertcat(ln, ln) * slip_s), ca.vec(ca.vertcat(ln, ln) * slip_e)]
+    lbg = [np.zeros(m), np.full(2 * m, -np.inf), np.zeros(4 * m), np.full(4 * m, -eps)]
+    ubg = [np.full(m, np.inf), np.full(2 * m, eps), np.full(4 * m, np.inf), np.full(4 * m, eps)]
+    if contact.stance is not None:
+        F = contact.f.map(M)(XS, US0, W, TH, T0, LAM)
+        Wg = contact.ground_wrench.map(M)(XS[:nq, :], XS[nq:2 * nq, :], F[nq:2 * nq, :], LAM, TH)
+        rows = contact.stance.rows(Wg / contact.force_scale)
+        g.append(ca.vec(rows))
+        lbg.append(np.zeros(rows.numel()))
+        ubg.append(np.full(rows.numel(), np.inf))
+    return g, lbg, ubg
+
+
+def shooting_conditions(contact: ContactModel, xs: np.ndarray, lam: np.ndarray) -> dict[str, float]:
+    """:meth:`ContactModel.conditions` on a shooting grid: states xs (M + 1, nx) at the piece
+    boundaries, forces lam (M, 3·npoints) per piece, each piece checked at both its ends."""
+    a = contact.conditions(xs[:-1], lam)
+    b = contact.conditions(xs[1:], lam)
+    return {k: (min(a[k], b[k]) if k.startswith("min") else max(a[k], b[k])) for k in a}

@@ -29,6 +29,15 @@ every stage time of the fine grid (the certificate saturates it in between).
 By default the scenario grid is the fine grid and nothing is compiled; a coarser scenario
 grid, SX or MX graphs and compiled piece functions are options (the trade-offs are in
 docs/solvers.md).
+
+Contacts (``problem.extras["contact"]``, :mod:`offline.models.contact`): every scenario
+copy carries its own contact forces, constant per scenario piece, with the complementarity,
+friction, no-slip (and stance-support) rows of :func:`offline.models.contact.shooting_rows`
+(eq. 6.37–6.39), so the forces react to that scenario's push. The best response cannot
+take the forces as decisions (the adversary would choose them), so it runs on the compliant
+ground of :func:`offline.models.contact.compliant_problem`, where the forces follow from the
+state. τ then bounds the rigid-contact min-max and the best response is on another plant:
+their gap is no certificate, and such solves end ``not_certified`` even when it closes.
 """
 
 from __future__ import annotations
@@ -43,6 +52,8 @@ from pydantic import Field, field_validator
 from offline.buildcache import build_key, cached_nlpsol
 from offline.certify import Scenario, best_response_for
 from offline.finegrid import FineGrid, auto_graph, fine_models, simulate_cost, stage_controls
+from offline.models.contact import (compliant_lambda, compliant_problem, piece_function, shooting_conditions,
+                                    shooting_rows)
 from library_db.trajectory import interpolate
 from offline.problem import RobustProblem
 from offline.simulate import simulate
@@ -59,6 +70,7 @@ class Exchange(SolverSpec):
         "certify_jit": "exchange certifies on its own grid; set jit instead"}
 
     kind: Literal["exchange"] = "exchange"
+    supports_contact: ClassVar[bool] = True
     gap_tol: float = Field(1e-3, gt=0, lt=1, description="Stop when (best response − bound)/|best response| ≤ gap_tol.")
     max_rounds: int = Field(12, ge=1, le=100, description="Round cap; reaching it leaves the result not_certified.")
     intervals: int = Field(150, ge=150, le=5000, description="Pieces of the fine grid for scenarios and best responses.")
@@ -114,11 +126,14 @@ class ExchangeSolver:
         self.problem = problem
         t_build = time.perf_counter()
         fine = FineGrid(problem.horizon, spec.intervals, spec.substeps)
-        self.graph = spec.graph if spec.graph != "auto" else auto_graph(problem, fine)
+        self.contact = problem.extras.get("contact")
+        # with contacts, the best response and the re-simulation run on a compliant ground
+        self.plant = problem if self.contact is None else compliant_problem(problem, self.contact)
+        self.graph = spec.graph if spec.graph != "auto" else auto_graph(self.plant, fine)
         if spec.jit and self.graph == "sx":
             raise ValueError("jit: compiled piece functions need graph='mx' (an SX graph inlines every piece)")
         self.jit = bool(spec.jit)
-        self.br = best_response_for(problem, **{**spec.certificate(), "intervals": spec.intervals,
+        self.br = best_response_for(self.plant, **{**spec.certificate(), "intervals": spec.intervals,
                                                 "graph": self.graph, "jit": self.jit})
         self.grid = self.br.grid
         # Scenario grid of the epigraph NLP: the fine grid itself, or coarse pieces that are
@@ -129,7 +144,10 @@ class ExchangeSolver:
             self.sgrid, self.sfms = self.grid, self.br.fms
         else:
             self.sgrid = FineGrid(problem.horizon, mc, sc_sub)
-            self.sfms = fine_models(problem, self.sgrid, jit=self.jit)
+            self.sfms = fine_models(self.plant, self.sgrid, jit=self.jit)
+        # the epigraph's piece function of the contact model: forces λ as an input
+        self.cphi = None if self.contact is None else piece_function(problem, self.contact, self.sgrid)
+        self.clam = None if self.contact is None else compliant_lambda(self.contact)
         self.ratio = spec.intervals // mc
         lgl = problem.transcription
         self.t = lgl.times(problem.horizon)
@@ -182,7 +200,20 @@ class ExchangeSolver:
                 Z = X.add(f"Z{s}_{a}", fm.model.nx, M, fm.model.x_lb, fm.model.x_ub)
                 C = X.add(f"C{s}_{a}", 1, M)
                 xa0 = ca.mtimes(ca.DM(fm.model.lift), x0)
-                xf, run = fm.phi.map(M)(ca.horzcat(xa0, Z[:, :-1]), ust, W, TH, T0)
+                XS = ca.horzcat(xa0, Z[:, :-1])
+                if self.contact is not None and a == self.contact.model_index:
+                    # this scenario's own contact forces, constant per piece, and their conditions
+                    c = self.contact
+                    lam_lo = np.tile(np.array([0.0, -np.inf, -np.inf]), c.npoints)
+                    LAM = X.add(f"L{s}", c.nlam, M, lam_lo, np.inf)
+                    xf, run = self.cphi.map(M)(XS, ust, W, TH, T0, LAM)
+                    cg, clb, cub = shooting_rows(c, XS, Z, LAM, ust[:m, :], W, TH, T0, m)
+                    g += cg
+                    lbg += clb
+                    ubg += cub
+                    nrow += sum(int(r.numel()) for r in cg)
+                else:
+                    xf, run = fm.phi.map(M)(XS, ust, W, TH, T0)
                 shoot = ca.vertcat(ca.vec(xf - Z), ca.vec(ca.horzcat(self._sym(1, 1), C[:, :-1]) + run - C))
                 g.append(shoot)
                 lbg.append(np.zeros(shoot.size1()))
@@ -199,8 +230,9 @@ class ExchangeSolver:
                 nrow += 1
             rows.append(mine)
         nlp = {"x": X.vec(), "p": P.vec(), "f": tau, "g": ca.vertcat(*g)}
+        ckey = None if self.contact is None else repr(self.contact)
         solver = cached_nlpsol(f"exchange{k}", "ipopt", nlp, ipopt_options(self.spec, {"ipopt.hessian_approximation": self.spec.hessian}),
-                               build_key(pr, self.spec, "exchange", k=k, graph=self.graph) if not self.jit else None)
+                               build_key(pr, self.spec, "exchange", k=k, graph=self.graph, contact=ckey) if not self.jit else None)
         built = {"solver": solver, "X": X, "P": P, "nlp": nlp, "lbg": np.concatenate(lbg), "ubg": np.concatenate(ubg), "rows": rows}
         self._outer[k] = built
         self._timing["build_s"] += time.perf_counter() - t_build
@@ -249,11 +281,14 @@ class ExchangeSolver:
         for s, sc in enumerate(scenarios):
             if f"Z{s}_0" in vals:
                 continue
-            _, states = simulate_cost(self.problem, self.sfms, self.sgrid, x0, ust, sc.w, sc.theta)
+            _, states = simulate_cost(self.plant, self.sfms, self.sgrid, x0, ust, sc.w, sc.theta)
             for a, xs in enumerate(states):
                 vals[f"Z{s}_{a}"] = xs[1:].T
                 _, run = self.sfms[a].mapped(xs[:-1].T, ust, sc.w.T, sc.theta.T, self.sgrid.starts[None, :])
                 vals[f"C{s}_{a}"] = np.cumsum(run.full(), axis=1)
+                if self.contact is not None and a == self.contact.model_index:
+                    # forces of the compliant plant along its own trajectory: a consistent start
+                    vals[f"L{s}"] = self.clam.map(xs.shape[0] - 1)(xs[:-1].T).full()
         return np.clip(built["X"].pack(vals), built["X"].lb, built["X"].ub)
 
     def _epigraph(self, built, args) -> tuple[dict, dict]:
@@ -319,7 +354,12 @@ class ExchangeSolver:
                 best = self._best_response(x0, U, found[-n_extra:] if n_extra else [], full=True)
                 gap = relative_gap(best.cost, tau)
             if gap <= self.spec.gap_tol:
-                status, message = "certified", f"certified in {rounds} rounds (gap {gap:.2e})"
+                if self.contact is not None:
+                    status, message = "not_certified", (
+                        f"contact: gap {gap:.2e} to the compliant-ground best response in {rounds} rounds; not a "
+                        "certificate (τ bounds the rigid-contact min-max, the best response is on compliant ground)")
+                else:
+                    status, message = "certified", f"certified in {rounds} rounds (gap {gap:.2e})"
                 break
             found.append(best.scenario)
             scenarios.append(self._project(best.scenario))
@@ -337,9 +377,27 @@ class ExchangeSolver:
                            "scenarios": len(scenarios), "integration_mismatch": self._mismatch(x0, U, best.scenario),
                            "timing": dict(self._timing), "graph": self.graph, "jit": self.jit,
                            "scenario_grid": [self.sgrid.intervals, self.sgrid.substeps]})
+        if self.contact is not None:
+            sol.extras["contact"] = self._contact_report(prev, scenarios, x0)
         if sensitivity:
             sol.sensitivity = self._sensitivity(built, args, res, x0)
         return sol
+
+    def _contact_report(self, v: dict, scenarios: list[Scenario], x0) -> dict:
+        """Per epigraph scenario: its contact forces (M × 3·npoints, decision units) and the
+        worst contact conditions (:func:`offline.models.contact.shooting_conditions`); the
+        plant the best response and the defect used."""
+        c, a = self.contact, self.contact.model_index
+        xa0 = self.problem.models[a].lift @ x0
+        out = {"best_response_plant": self.plant.models[a].name, "forces": [], "conditions": []}
+        for s in range(len(scenarios)):
+            if f"L{s}" not in v:  # a scenario found after the last epigraph solve
+                break
+            xs = np.vstack([xa0[None, :], v[f"Z{s}_{a}"].T])
+            lam = v[f"L{s}"].T
+            out["forces"].append(lam)
+            out["conditions"].append(shooting_conditions(c, xs, lam))
+        return out
 
     def _mismatch(self, x0, U, fine: Scenario) -> float:
         """|J_scenario-grid − J_fine| for the projected worst scenario under the final u:
@@ -348,7 +406,7 @@ class ExchangeSolver:
             return 0.0
         sc = self._project(fine)
         j_coarse = self.problem.combine(
-            simulate_cost(self.problem, self.sfms, self.sgrid, x0, self._stage_controls(U), sc.w, sc.theta)[0])
+            simulate_cost(self.plant, self.sfms, self.sgrid, x0, self._stage_controls(U), sc.w, sc.theta)[0])
         j_fine = self.br.evaluate(x0, self.br.controls(self.t, U.T), self._refine(sc))[0]
         return float(abs(j_coarse - j_fine))
 
@@ -387,7 +445,7 @@ class ExchangeSolver:
         sig_th = lambda tt: sc.theta[g_.piece_of(tt)]  # noqa: E731
         out_t = np.union1d(self.t, bounds_t)
         xs, defect = [], 0.0
-        for a, m in enumerate(pr.models):
+        for a, m in enumerate(self.plant.models):
             y = simulate(m, m.lift @ x0, pr.horizon, sig_u, sig_w, sig_th, out_t, breaks=bounds_t,
                          steps=8 * g_.intervals * g_.substeps)
             xs.append(y[np.searchsorted(out_t, self.t)])

@@ -157,7 +157,7 @@ def test_root_wrench_is_pinocchio_base_force_and_static_support_is_the_weight():
     assert c_all[1] > contact.stance.y_max
 
 
-@pytest.mark.parametrize("name", ["exchange", "mcp"])
+@pytest.mark.parametrize("name", ["mcp"])  # exchange models contacts (tests/offline/test_exchange_contact.py)
 def test_solvers_without_contacts_refuse_contact_problems(name):
     pr = atlas15.SYSTEM.problem("contact", nodes=4, horizon=0.05)
     with pytest.raises(SpecError, match="does not model contacts"):

@@ -1,0 +1,132 @@
+"""The exchange solver on a contact problem: a unit point mass resting on the ground, pushed
+sideways by the adversary and held by friction (offline.models.contact's shooting rows and
+compliant ground)."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from offline.models.contact import (ContactModel, ContactPoint, compliant_lambda, compliant_problem,
+                                    shooting_conditions)
+from offline.problem import Model, ProblemSpec, RobustProblem
+from offline.solvers import make_solver
+
+G = 9.81
+
+
+def box_problem(horizon: float = 0.3, push: float = 2.0) -> RobustProblem:
+    """q = (x, y, z) of a 1 kg (+θ) mass, u = force (bounded: |u_z| ≤ 5 N cannot lift it),
+    w = a push along x; one contact point at the mass. The cost's target lies 0.1 m along x,
+    out of reach (a loaded contact may not slide), so the costs are O(10⁻²) and the small
+    settling of the compliant ground is a small part of them."""
+    x, u, w, th, t = ca.SX.sym("x", 6), ca.SX.sym("u", 3), ca.SX.sym("w", 1), ca.SX.sym("th", 1), ca.SX.sym("t")
+    lam = ca.SX.sym("lam", 3)
+    scale = 10.0
+    mass = 1.0 + th[0]
+    force = u + ca.vertcat(w[0], 0, 0) + scale * ca.vertcat(lam[1], lam[2], lam[0]) - ca.vertcat(0, 0, G * mass)
+    xdot_c = ca.vertcat(x[3:], force / mass)
+    fc = ca.Function("f_contact", [x, u, w, th, t, lam], [xdot_c], ["x", "u", "w", "theta", "t", "lam"], ["xdot"])
+    f = ca.Function("f", [x, u, w, th, t], [fc(x, u, w, th, t, ca.DM.zeros(3))], ["x", "u", "w", "theta", "t"],
+                    ["xdot"])
+    q, dq = ca.SX.sym("q", 3), ca.SX.sym("dq", 3)
+    phi = ca.Function("phi", [q], [q[2]])
+    slip = ca.Function("slip", [q, dq], [dq[:2]])
+    contact = ContactModel(name="box", points=(ContactPoint("c", "box", (0.0, 0.0, 0.0)),), mu=0.7, relax=1e-4,
+                           force_scale=scale, nq=3, f=fc, phi=phi, slip=slip,
+                           numeric=lambda *a: np.asarray(fc(*a)).ravel(),
+                           ground_stiffness=2e4, ground_damping=200.0, slip_velocity=0.01)
+    xh = ca.SX.sym("x", 6)
+    target = ca.DM([0.1, 0, 0, 0, 0, 0])
+    model = Model(name="box", f=f, h=ca.Function("h", [xh], [xh - target]), state_names=("x", "y", "z", "vx", "vy", "vz"),
+                  x_lb=np.full(6, -10.0), x_ub=np.full(6, 10.0), P=np.zeros((6, 6)), lift=np.eye(6))
+    spec = ProblemSpec(system="box_contact", horizon=horizon, nodes=5, gamma=2.0, Q=[10.0, 10, 10, 1, 1, 1],
+                       R=[0.1] * 3, u_lb=[-1.0, -1.0, -5.0], u_ub=[1.0, 1.0, 5.0], w_lb=[-push], w_ub=[push],
+                       theta_lb=[-0.2], theta_ub=[0.2], theta_nominal=[0.0])
+    return RobustProblem(spec=spec, models=(model,), control_names=("ux", "uy", "uz"), disturbance_names=("push",),
+                         theta_names=("dm",), domain_low=np.full(6, -1.0), domain_high=np.full(6, 1.0),
+                         extras={"contact": contact})
+
+
+def test_compliant_ground_carries_the_weight_and_resists_sliding():
+    pr = box_problem()
+    lam = compliant_lambda(pr.extras["contact"])
+    k = pr.extras["contact"].ground_stiffness
+    rest = np.array([0, 0, -G / k, 0, 0, 0.0])  # the static penetration of the spring
+    ln = np.asarray(lam(rest)).ravel() * 10.0
+    assert ln[0] == pytest.approx(G, rel=1e-3) and abs(ln[1]) < 1e-12
+    sliding = rest + np.array([0, 0, 0, 0.5, 0, 0])
+    f = np.asarray(lam(sliding)).ravel() * 10.0
+    assert f[1] < 0 and abs(f[1]) <= 0.7 * f[0] * (1 + 1e-9)  # opposes the motion, inside the cone
+    assert np.asarray(lam(np.array([0, 0, 0.01, 0, 0, 0]))).ravel()[0] < 1e-9  # no force off the ground
+    cp = compliant_problem(pr)
+    assert "contact" not in cp.extras and cp.models[0].name == "box:compliant"
+
+
+@pytest.fixture(scope="module")
+def solved():
+    pr = box_problem()
+    built = make_solver("exchange", max_rounds=4, gap_tol=1e-2, scenario_intervals=10, certify_starts=0,
+                        certify_cold_starts="nominal,theta_ub", certify_extra_starts=0).build(pr)
+    return pr, built.solve(np.zeros(6))
+
+
+@pytest.mark.slow
+def test_exchange_solves_a_contact_problem_and_does_not_call_it_certified(solved):
+    pr, sol = solved
+    assert sol.status == "not_certified", sol.message
+    assert sol.message.startswith("contact: gap")  # converged, and says why it is no certificate
+    rep = sol.extras["contact"]
+    assert rep["best_response_plant"] == "box:compliant"
+    eps = pr.extras["contact"].relax
+    for c in rep["conditions"]:  # every scenario's own forces meet the contact conditions
+        assert c["min_gap"] >= -1e-7
+        assert c["min_normal"] >= 0.0
+        assert c["max_gap_force"] <= eps * (1 + 1e-3)
+        assert c["max_friction_excess"] <= 1e-8
+        assert c["max_slip_force"] <= eps * (1 + 1e-3)
+    # the ground carries the weight in every scenario (mean normal force ≈ m g within θ's range)
+    for lam in rep["forces"]:
+        mean_n = 10.0 * lam[:, 0].mean()
+        assert 0.8 * (G - 5.0) <= mean_n <= 1.2 * (G + 5.0)
+    # the adversary's pushes are answered by friction: the mass barely moves
+    assert np.max(np.abs(sol.x[0][:, 0])) < 0.01
+    # the worst case on the compliant plant is close to the rigid bound
+    assert sol.gap <= 1e-2
+    # the re-simulation (compliant plant, independent RK4) agrees with the best response's states
+    assert sol.defect < 1e-4
+
+
+def test_shooting_conditions_check_both_ends_of_a_piece():
+    pr = box_problem()
+    c = pr.extras["contact"]
+    xs = np.zeros((3, 6))
+    xs[2, 2] = 0.01  # lifts off at the end of the second piece
+    lam = np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    got = shooting_conditions(c, xs, lam)
+    assert got["max_gap_force"] == pytest.approx(0.01)  # the loaded second piece ends off the ground
+
+
+def test_contact_piece_function_is_the_fine_grid_piece_plus_the_forces():
+    """With λ = 0 the contact piece is the fine grid's RK4 piece of the free model; with λ
+    it is the piece of the model with that constant force added."""
+    from offline.finegrid import FineGrid, interval_function
+    from offline.models.contact import piece_function
+
+    pr = box_problem()
+    grid = FineGrid(pr.horizon, 150, 2)
+    c = pr.extras["contact"]
+    phi_c = piece_function(pr, c, grid)
+    phi = interval_function(pr, pr.models[0], grid)
+    rng = np.random.default_rng(1)
+    x, us = rng.normal(size=6), rng.normal(size=3 * grid.n_stage)
+    got = [np.asarray(v).ravel() for v in phi_c(x, us, 0.5, 0.1, 0.0, np.zeros(3))]
+    want = [np.asarray(v).ravel() for v in phi(x, us, 0.5, 0.1, 0.0)]
+    assert np.allclose(got[0], want[0], atol=1e-14) and np.allclose(got[1], want[1], atol=1e-14)
+    # a constant λ is a constant world force scale·(λtx, λty, λn): the same as adding it to u
+    lam = np.array([2.0, 0.3, -0.1])
+    moved = phi_c(x, us, 0.5, 0.1, 0.0, lam)[0]
+    shift = np.tile(10.0 * np.array([0.3, -0.1, 2.0]), grid.n_stage)
+    ref = phi(x, us + shift, 0.5, 0.1, 0.0)[0]
+    assert np.allclose(np.asarray(moved).ravel(), np.asarray(ref).ravel(), atol=1e-12)
