@@ -1,0 +1,86 @@
+"""atlas15 robust solve with contacts: the exchange solver (scenario copies with their own
+contact forces, best response on the compliant ground) per push bound.
+
+Start: the stand after a forward impulse ``--push`` (N·s) on the torso. Per push bound
+w̄ (N, forward; sideways ±w̄/4) one problem and one exchange build; with ``--warm`` each
+bound after the first starts from the previous bound's solution (its u and worst
+scenario). Reports build, epigraph and best-response times, rounds, gap, status, the
+worst contact conditions over the epigraph's scenarios and the peak resident memory.
+
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_atlas15_robust.py --bounds 50 100 --warm
+
+Writes benchmarks/results/atlas15_robust.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import time
+from pathlib import Path
+
+import numpy as np
+
+from clients.sim.atlas_strategies import impulse_state
+from offline.solvers import make_solver
+from offline.systems import atlas15
+
+
+def worst(conds: list[dict]) -> dict:
+    keys = conds[0].keys()
+    return {k: (min(c[k] for c in conds) if k.startswith("min") else max(c[k] for c in conds)) for k in keys}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--bounds", nargs="+", type=float, default=[50.0, 100.0])
+    ap.add_argument("--horizon", type=float, default=0.05)
+    ap.add_argument("--nodes", type=int, default=4)
+    ap.add_argument("--intervals", type=int, default=2)
+    ap.add_argument("--push", type=float, default=10.0)
+    ap.add_argument("--fine", type=int, default=150)
+    ap.add_argument("--substeps", type=int, default=1)
+    ap.add_argument("--scenario-intervals", type=int, default=10)
+    ap.add_argument("--max-rounds", type=int, default=4)
+    ap.add_argument("--gap-tol", type=float, default=1e-2)
+    ap.add_argument("--warm", action="store_true")
+    args = ap.parse_args()
+    x0 = impulse_state(args.push)
+    rows, prev = [], None
+    print(f"{'w̄ N':>6} {'build s':>8} {'solve s':>8} {'epi s':>7} {'br s':>7} {'rounds':>6} {'gap':>9} {'status':>14} "
+          f"{'min gap m':>10} {'max φλ':>9} {'RSS GB':>6}")
+    for wb in args.bounds:
+        pr = atlas15.SYSTEM.problem("contact", horizon=args.horizon, nodes=args.nodes, intervals=args.intervals,
+                                    w_lb=[-wb, -wb / 4], w_ub=[wb, wb / 4])
+        t0 = time.perf_counter()
+        built = make_solver("exchange", intervals=args.fine, substeps=args.substeps,
+                            scenario_intervals=args.scenario_intervals, max_rounds=args.max_rounds,
+                            gap_tol=args.gap_tol, graph="mx", certify_starts=0,
+                            certify_cold_starts="nominal,theta_ub", certify_extra_starts=1).build(pr)
+        build_s = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        sol = built.solve(x0, warm_start=prev if args.warm else None)
+        solve_s = time.perf_counter() - t1
+        tm = sol.extras.get("timing", {})
+        c = worst(sol.extras["contact"]["conditions"]) if sol.success else {}
+        r = {"w_bound_N": wb, "build_s": build_s, "solve_s": solve_s, "status": sol.status, "message": sol.message,
+             "cost": sol.cost, "worst_case_cost": sol.worst_case_cost, "gap": sol.gap, "defect": sol.defect,
+             "rounds": sol.extras.get("rounds"), "timing": tm, "conditions": c,
+             "warm": bool(args.warm and prev is not None),
+             "peak_rss_GB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6}
+        rows.append(r)
+        print(f"{wb:6g} {build_s:8.1f} {solve_s:8.1f} {tm.get('epigraph_s', np.nan):7.1f} "
+              f"{tm.get('best_response_s', np.nan):7.1f} {r['rounds'] or 0:6d} {sol.gap:9.2e} {sol.status:>14} "
+              f"{c.get('min_gap', np.nan):10.1e} {c.get('max_gap_force', np.nan):9.2e} {r['peak_rss_GB']:6.2f}",
+              flush=True)
+        if sol.success:
+            prev = sol
+    out = Path(__file__).resolve().parent / "results" / "atlas15_robust.json"
+    out.parent.mkdir(exist_ok=True)
+    out.write_text(json.dumps({"args": vars(args), "rows": rows}, indent=1, default=float))
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,44 @@
+"""``rtlib atlas-strategies``: the atlas15 push-recovery strategy sweep, pictures and table."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def _impulses(text: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise typer.BadParameter(f"expected comma-separated numbers like 10,25,40, got {text!r}",
+                                 param_hint="--impulses") from None
+    if not vals or any(v < 0 for v in vals):
+        raise typer.BadParameter(f"impulses must be ≥ 0 N·s, got {text!r}", param_hint="--impulses")
+    return vals
+
+
+def atlas_strategies(
+    out: Annotated[Path, typer.Option(help="Output directory (pictures, solutions, summary.json); reruns resume.")],
+    impulses: Annotated[str, typer.Option(help="Push sizes, N·s, forward on the torso at t = 0.")] = "10,25,40,55,70",
+    horizon: Annotated[float, typer.Option(min=0.05, max=2.0, help="Horizon, s.")] = 0.5,
+    nodes: Annotated[int, typer.Option(min=3, max=20, help="LGL nodes per mesh interval.")] = 6,
+    intervals: Annotated[int, typer.Option(min=1, max=50, help="Mesh intervals.")] = 5,
+    max_iter: Annotated[int, typer.Option(min=10, help="IPOPT iteration cap per solve.")] = 400,
+    cold_check: Annotated[bool, typer.Option(help="Also solve each push cold (measures the warm start).")] = False,
+) -> None:
+    """Sweep the push size on the nominal contact solver (push = an initial impulse; the
+    robust sweep with w bounded is the documented next step) and write per push a keyframe
+    PNG and a GIF, a CoM/torso plot and a table beside the thesis's numbers."""
+    from tqdm import tqdm
+
+    from clients.sim.atlas_strategies import SweepSettings, sweep, table
+
+    settings = SweepSettings(impulses=_impulses(impulses), horizon=horizon, nodes=nodes, intervals=intervals,
+                             max_iter=max_iter, cold_check=cold_check)
+    typer.echo("building the atlas15 contact NLP (one to a few minutes) …")
+    rows = sweep(out, settings, progress=lambda xs: tqdm(xs, desc="pushes", unit="push"))
+    text = table(rows)
+    (out / "table.md").write_text(text + "\n")
+    typer.echo(text)
