@@ -4,7 +4,8 @@ contact forces, best response on the compliant ground) per push bound.
 Start: the stand after a forward impulse ``--push`` (N·s) on the torso. Per push bound
 w̄ (N, forward; sideways ±w̄/4) one problem and one exchange build; with ``--warm`` each
 bound after the first starts from the previous bound's solution (its u and worst
-scenario). Reports build, epigraph and best-response times, rounds, gap, status, the
+scenario). Reports build, epigraph and best-response times (wall; and the process's CPU time,
+which on a shared machine is the better measure of the work), rounds, gap, status, the
 worst contact conditions over the epigraph's scenarios and the peak resident memory.
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_atlas15_robust.py --bounds 50 100 --warm
@@ -45,6 +46,9 @@ def main() -> None:
     ap.add_argument("--max-rounds", type=int, default=4)
     ap.add_argument("--gap-tol", type=float, default=1e-2)
     ap.add_argument("--warm", action="store_true")
+    ap.add_argument("--hessian", choices=["exact", "limited-memory"], default="limited-memory",
+                    help="of the epigraph NLP and of the best response (exact second derivatives of the "
+                         "150-piece atlas grid need more than 9 GB to build)")
     args = ap.parse_args()
     x0 = impulse_state(args.push)
     rows, prev = [], None
@@ -53,18 +57,19 @@ def main() -> None:
     for wb in args.bounds:
         pr = atlas15.SYSTEM.problem("contact", horizon=args.horizon, nodes=args.nodes, intervals=args.intervals,
                                     w_lb=[-wb, -wb / 4], w_ub=[wb, wb / 4])
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         built = make_solver("exchange", intervals=args.fine, substeps=args.substeps,
                             scenario_intervals=args.scenario_intervals, max_rounds=args.max_rounds,
                             gap_tol=args.gap_tol, graph="mx", certify_starts=0,
-                            certify_cold_starts="nominal,theta_ub", certify_extra_starts=1).build(pr)
-        build_s = time.perf_counter() - t0
-        t1 = time.perf_counter()
+                            certify_cold_starts="nominal,theta_ub", certify_extra_starts=1, hessian=args.hessian,
+                            certify_ipopt={"hessian_approximation": args.hessian}).build(pr)
+        build_s, build_cpu = time.perf_counter() - t0, time.process_time() - c0
+        t1, c1 = time.perf_counter(), time.process_time()
         sol = built.solve(x0, warm_start=prev if args.warm else None)
-        solve_s = time.perf_counter() - t1
+        solve_s, solve_cpu = time.perf_counter() - t1, time.process_time() - c1
         tm = sol.extras.get("timing", {})
         c = worst(sol.extras["contact"]["conditions"]) if sol.success else {}
-        r = {"w_bound_N": wb, "build_s": build_s, "solve_s": solve_s, "status": sol.status, "message": sol.message,
+        r = {"w_bound_N": wb, "build_s": build_s, "solve_s": solve_s, "build_cpu_s": build_cpu, "solve_cpu_s": solve_cpu, "status": sol.status, "message": sol.message,
              "cost": sol.cost, "worst_case_cost": sol.worst_case_cost, "gap": sol.gap, "defect": sol.defect,
              "rounds": sol.extras.get("rounds"), "timing": tm, "conditions": c,
              "warm": bool(args.warm and prev is not None),

@@ -10,7 +10,8 @@ Problem: the strategy sweep's (``contact`` variant, stance support on; ``--horiz
 * ``c2f``: coarse-to-fine, ``--coarse-nodes`` per interval first (its own build);
 * ``lbfgs``: IPOPT's limited-memory Hessian instead of the exact one (its own build).
 
-Per case: build s, IPOPT s, iterations, and IPOPT's split into function evaluations
+Per case: build and solve times (wall, and the process's CPU time, the better measure on
+a shared machine), iterations, and IPOPT's split into function evaluations
 (objective, constraints, their derivatives, the Hessian of the Lagrangian) and the rest
 (linear algebra and IPOPT itself), the NLP's size and the peak resident memory.
 
@@ -57,17 +58,18 @@ def case(name: str, pr, args, plain: tuple, warm=None) -> dict:
     if name == "lbfgs":
         opts["ipopt"] = {"hessian_approximation": "limited-memory"}
     if name in ("cold", "warm"):
-        built, build_s = plain
+        built, build_s, build_cpu = plain
     else:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         built = make_solver("nominal", **opts).build(pr)
-        build_s = time.perf_counter() - t0
+        build_s, build_cpu = time.perf_counter() - t0, time.process_time() - c0
     x0 = impulse_state(args.push)
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     sol = built.solve(x0, warm_start=warm if name == "warm" else None)
-    wall = time.perf_counter() - t1
+    wall, cpu = time.perf_counter() - t1, time.process_time() - c1
     inner = built.fine if name == "c2f" else built
-    row = {"case": name, "build_s": build_s, "ipopt_s": sol.solve_time_s, "wall_s": wall,
+    row = {"case": name, "build_s": build_s, "build_cpu_s": build_cpu, "ipopt_s": sol.solve_time_s, "wall_s": wall,
+           "cpu_s": cpu,
            "iterations": sol.iterations, "status": sol.status, "cost": sol.cost,
            "profile": profile(inner.solver, sol.solve_time_s), "size": {"variables": int(inner.x.size), "constraints": len(inner.lbg)},
            "peak_rss_GB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6}
@@ -89,18 +91,18 @@ def main() -> None:
     args = ap.parse_args()
     pr = atlas15.SYSTEM.problem("contact", horizon=args.horizon, nodes=args.nodes, intervals=args.intervals)
     rows, warm = [], None
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     built = make_solver("nominal", certify=False, max_iter=args.max_iter).build(pr)
-    plain = (built, time.perf_counter() - t0)
+    plain = (built, time.perf_counter() - t0, time.process_time() - c0)
     if "warm" in args.cases:
         warm = built.solve(impulse_state(args.from_push))
-    print(f"{'case':>6} {'build s':>8} {'ipopt s':>8} {'it':>4} {'status':>8} {'fun s':>7} {'hess s':>7} {'rest s':>7} "
+    print(f"{'case':>6} {'build s':>8} {'cpu s':>6} {'ipopt s':>8} {'cpu s':>6} {'it':>4} {'status':>8} {'fun s':>7} {'hess s':>7} {'rest s':>7} "
           f"{'vars':>6} {'cons':>6} {'RSS GB':>6}")
     for name in args.cases:
         r, _ = case(name, pr, args, plain, warm)
         rows.append(r)
         p = r["profile"]
-        print(f"{name:>6} {r['build_s']:8.1f} {r['ipopt_s']:8.1f} {r['iterations']:4d} {r['status']:>8} "
+        print(f"{name:>6} {r['build_s']:8.1f} {r['build_cpu_s']:6.1f} {r['ipopt_s']:8.1f} {r['cpu_s']:6.1f} {r['iterations']:4d} {r['status']:>8} "
               f"{p['functions']:7.1f} {p['nlp_hess_l']:7.1f} {p['rest']:7.1f} {r['size']['variables']:6d} "
               f"{r['size']['constraints']:6d} {r['peak_rss_GB']:6.2f}", flush=True)
     out = Path(__file__).resolve().parent / "results" / "atlas15_speed.json"

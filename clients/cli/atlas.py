@@ -27,6 +27,7 @@ def atlas_strategies(
     intervals: Annotated[int, typer.Option(min=1, max=50, help="Mesh intervals.")] = 5,
     max_iter: Annotated[int, typer.Option(min=10, help="IPOPT iteration cap per solve.")] = 400,
     cold_check: Annotated[bool, typer.Option(help="Also solve each push cold (measures the warm start).")] = False,
+    torque_weight: Annotated[float, typer.Option(min=0.0, help="R on every joint torque; 0: atlas15's default.")] = 0.0,
 ) -> None:
     """Sweep the push size on the nominal contact solver (push = an initial impulse; the
     robust sweep with w bounded is the documented next step) and write per push a keyframe
@@ -36,7 +37,7 @@ def atlas_strategies(
     from clients.sim.atlas_strategies import SweepSettings, sweep, table
 
     settings = SweepSettings(impulses=_impulses(impulses), horizon=horizon, nodes=nodes, intervals=intervals,
-                             max_iter=max_iter, cold_check=cold_check)
+                             max_iter=max_iter, cold_check=cold_check, torque_weight=torque_weight)
     typer.echo("building the atlas15 contact NLP (one to a few minutes) …")
     rows = sweep(out, settings, progress=lambda xs: tqdm(xs, desc="pushes", unit="push"))
     text = table(rows)

@@ -10,7 +10,7 @@ of the chain with the swing foot held by the ground,
 push size is one nominal solve of the ``contact`` variant (w = 0, θ nominal) from that
 state, warm-started from the neighbouring smaller push. Per solve: the forward CoM shift,
 the torso pitch and the swing foot's step length and lift, and a strategy label (step,
-hip or ankle, in that order of precedence, by :data:`LABEL_THRESHOLDS`).
+falling, hip or ankle, in that order of precedence, by :data:`LABEL_THRESHOLDS`).
 """
 
 from __future__ import annotations
@@ -24,8 +24,9 @@ import numpy as np
 
 from offline.solution import Solution
 
-#: step: swing-foot travel (m); hip: torso pitch excursion (rad)
-LABEL_THRESHOLDS = {"step": 0.03, "hip": 0.15}
+#: step: swing-foot travel (m); falling: final forward CoM velocity as a fraction of the
+#: initial one (the push is not absorbed within the horizon); hip: torso pitch excursion (rad)
+LABEL_THRESHOLDS = {"step": 0.03, "falling": 0.5, "hip": 0.15}
 #: thesis §6.4, Fig. 6.15 (CoM forward shift, m; torso pitch, rad)
 THESIS = {"ankle": {"com_shift_m": 0.05, "torso_pitch_rad": 0.0},
           "hip": {"com_shift_m": 0.08, "torso_pitch_rad": 0.4},
@@ -40,6 +41,7 @@ class SweepSettings:
     intervals: int = 5
     max_iter: int = 400
     cold_check: bool = False  # also solve each push cold, to measure what the warm start saves
+    torque_weight: float = 0.0  # R on every joint torque; 0: the system's default
 
 
 def impulse_state(P: float, direction: tuple[float, float] = (1.0, 0.0)) -> np.ndarray:
@@ -107,8 +109,12 @@ def metrics(sol: Solution, kin: Kinematics, samples: int = 101) -> dict:
     sole = np.array([f["l_sole"] for f in fr])  # (T, 3, 4)
     dp = pitch - pitch[0]
     foot_x = sole[:, 0, :].mean(axis=1)
+    com = kin.a.com_function()
+    v0, v1 = (float(np.asarray(com(xk, th)[1]).ravel()[0]) for xk, th in ((sol.x[0][0], sol.theta[0]),
+                                                                          (sol.x[0][-1], sol.theta[-1])))
     out = {
         "com_shift_m": float(np.max(cx - cx[0])), "com_final_m": float(cx[-1] - cx[0]),
+        "com_velocity_start_mps": v0, "com_velocity_end_mps": v1,
         "torso_pitch_rad": float(dp[np.argmax(np.abs(dp))]),
         "step_length_m": float(foot_x[-1] - foot_x[0]),
         "foot_lift_m": float(np.max(sole[:, 2, :].min(axis=1))),
@@ -121,6 +127,9 @@ def metrics(sol: Solution, kin: Kinematics, samples: int = 101) -> dict:
 def label(m: dict) -> str:
     if abs(m["step_length_m"]) >= LABEL_THRESHOLDS["step"]:
         return "step"
+    v0, v1 = m.get("com_velocity_start_mps", 0.0), m.get("com_velocity_end_mps", 0.0)
+    if v0 > 0.05 and v1 >= LABEL_THRESHOLDS["falling"] * v0:
+        return "falling"
     if abs(m["torso_pitch_rad"]) >= LABEL_THRESHOLDS["hip"]:
         return "hip"
     return "ankle"
@@ -244,13 +253,15 @@ def sweep(out: Path, settings: SweepSettings, progress=None) -> list[dict]:
     out.mkdir(parents=True, exist_ok=True)
     (out / "solutions").mkdir(exist_ok=True)
     t0 = time.perf_counter()
+    extra = {"R": [settings.torque_weight] * atlas15.N} if settings.torque_weight else {}
     pr = atlas15.SYSTEM.problem("contact", horizon=settings.horizon, nodes=settings.nodes,
-                                intervals=settings.intervals)
-    built = make_solver("nominal", certify=False, max_iter=settings.max_iter).build(pr)
+                                intervals=settings.intervals, **extra)
+    impulses = sorted(settings.impulses)
+    todo = [P for P in impulses if not (out / "solutions" / f"P{P:g}.npz").exists()]
+    built = make_solver("nominal", certify=False, max_iter=settings.max_iter).build(pr) if todo else None
     build_s = time.perf_counter() - t0
     kin = Kinematics()
     rows, prev = [], None
-    impulses = sorted(settings.impulses)
     it = progress(impulses) if progress else impulses
     for P in it:
         f = out / "solutions" / f"P{P:g}.npz"
@@ -261,6 +272,11 @@ def sweep(out: Path, settings: SweepSettings, progress=None) -> list[dict]:
         if f.exists():
             sol = _load(f, pr.bounds("u"))
             row["resumed"] = True
+            old = out / "summary.json"  # keep the timings of the run that solved it
+            if old.exists():
+                for r in json.loads(old.read_text()).get("rows", []):
+                    if r["impulse_Ns"] == P:
+                        row.update({k: r[k] for k in ("warm_start", "cold") if k in r})
         else:
             sol = built.solve(x0, warm_start=prev)
             row["warm_start"] = None if prev is None else "neighbouring push"
@@ -291,14 +307,15 @@ def sweep(out: Path, settings: SweepSettings, progress=None) -> list[dict]:
 
 def table(rows: list[dict]) -> str:
     """The per-push table beside the thesis's numbers (markdown)."""
-    lines = ["| push N·s | CoM vel m/s | status | IPOPT s | it | CoM shift m | torso pitch rad | step m | lift m | "
-             "strategy | thesis CoM shift / pitch |", "|" + "---|" * 11]
+    lines = ["| push N·s | CoM vel m/s start → end | status | IPOPT s | it | CoM shift m | torso pitch rad | step m | "
+             "lift m | strategy | thesis CoM shift / pitch |", "|" + "---|" * 11]
     for r in rows:
         m = r.get("metrics", {})
         th = THESIS.get(m.get("strategy", ""), {})
         lines.append(
-            f"| {r['impulse_Ns']:g} | {r['com_velocity_mps']:.3f} | {r['status']} | {r['ipopt_s']:.1f} | "
+            f"| {r['impulse_Ns']:g} | {r['com_velocity_mps']:.3f} → {m.get('com_velocity_end_mps', np.nan):.3f} | "
+            f"{r['status']} | {r['ipopt_s']:.1f} | "
             f"{r['iterations']} | {m.get('com_shift_m', np.nan):.3f} | {m.get('torso_pitch_rad', np.nan):.3f} | "
             f"{m.get('step_length_m', np.nan):.3f} | {m.get('foot_lift_m', np.nan):.3f} | {m.get('strategy', '—')} | "
-            f"{th.get('com_shift_m', np.nan):.2f} / {th.get('torso_pitch_rad', np.nan):.1f} |")
+            + (f"{th['com_shift_m']:.2f} / {th['torso_pitch_rad']:.1f} |" if th else "— |"))
     return "\n".join(lines)

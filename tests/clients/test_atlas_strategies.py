@@ -1,0 +1,159 @@
+"""The atlas15 strategy sweep without a solve: the push impulse's initial state, the strategy
+labels, the stick-figure kinematics, the metrics of known motions and the command on a
+solution already on disk (the command then builds no NLP)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from clients.sim import atlas_strategies as A
+from offline.systems import atlas15
+
+
+def test_impulse_keeps_the_swing_foot_still_and_moves_the_com_forward():
+    contact = atlas15.swing_contact({"stance_support": 0.0})
+    x10, x20 = A.impulse_state(10.0), A.impulse_state(20.0)
+    n = atlas15.N
+    assert np.allclose(x10[:n], atlas15.stand_state()[:n])
+    J = np.asarray(contact.numeric.jac(x10[:n]))
+    assert np.max(np.abs(J @ x10[n:])) < 1e-9  # the ground's impulse holds the corners
+    v10 = np.asarray(atlas15.com_function()(x10, 0.0)[1]).ravel()
+    v20 = np.asarray(atlas15.com_function()(x20, 0.0)[1]).ravel()
+    assert v10[0] > 0 and np.allclose(v20, 2 * v10, rtol=1e-9)  # linear in the impulse
+    # the held foot takes part of the impulse: the CoM gains less than P / (moving mass)
+    model = atlas15.dynamics().model
+    mass = sum(model.inertias[i].mass for i in range(1, model.njoints))
+    assert v10[0] < 10.0 / mass * 1.5
+
+
+def test_labels_follow_the_thresholds():
+    base = {"step_length_m": 0.0, "torso_pitch_rad": 0.0}
+    assert A.label(base) == "ankle"
+    assert A.label({**base, "torso_pitch_rad": -0.3}) == "hip"
+    assert A.label({**base, "torso_pitch_rad": 0.3, "step_length_m": 0.1}) == "step"
+    # a push not absorbed within the horizon: the CoM still moves forward as fast as it started
+    moving = {**base, "torso_pitch_rad": 0.3, "com_velocity_start_mps": 0.3, "com_velocity_end_mps": 0.4}
+    assert A.label(moving) == "falling"
+    assert A.label({**moving, "com_velocity_end_mps": 0.05}) == "hip"
+
+
+def test_kinematics_of_the_stand_pose():
+    kin = A.Kinematics()
+    f = kin.frame(atlas15.stand_state()[: atlas15.N])
+    assert f["pitch"] == pytest.approx(0.0, abs=1e-12)  # upright torso
+    assert np.allclose(f["l_sole"][2], 0.0, atol=1e-12)  # the swing sole on the ground
+    m, d = atlas15.dynamics().model, atlas15.dynamics().model.createData()
+    assert np.allclose(f["com"], pin.centerOfMass(m, d, atlas15.stand_state()[: atlas15.N]))
+
+
+# ------------------------------------------------------------ metrics on known motions
+T = 0.2
+
+
+def _motion(dq: np.ndarray, smooth: bool = True, n: int = 9, T: float = T):
+    """A Solution moving q from the stand by dq: s(t) = (1 − cos πt/T)/2 (at rest at both
+    ends) or t/T (constant velocity)."""
+    from offline.solution import Solution
+
+    t = np.linspace(0.0, T, n)
+    s, ds = ((1 - np.cos(np.pi * t / T)) / 2, np.pi / (2 * T) * np.sin(np.pi * t / T)) if smooth else (t / T, 0 * t + 1 / T)
+    q0 = atlas15.stand_state()[: atlas15.N]
+    X = np.hstack([q0 + s[:, None] * dq, ds[:, None] * dq])
+    k = len(t)
+    return Solution(solver="nominal", x0=X[0], t=t, x=[X], u=np.zeros((k, atlas15.N)), w=np.zeros((k, 2)),
+                    theta=np.zeros((k, 1)), cost=0.0, extras={"raw": {"LAM": np.ones((12, k)), "GAP": np.zeros((4, k))}})
+
+
+def _dq(**angles) -> np.ndarray:
+    d = np.zeros(atlas15.N)
+    for j, a in angles.items():
+        d[atlas15.JOINTS.index(j)] = a
+    return d
+
+
+def _pin_points(q: np.ndarray):
+    """CoM and the left sole corners from Pinocchio (independent of Kinematics)."""
+    m = atlas15.dynamics().model
+    d = m.createData()
+    com = pin.centerOfMass(m, d, q)
+    ankle = d.oMi[m.getJointId("l_leg_akx")]
+    corners = np.array([ankle.act(np.array(p.point)) for p in atlas15.sole_points("l")])  # (4, 3)
+    return com, corners
+
+
+@pytest.fixture(scope="module")
+def kin():
+    return A.Kinematics()
+
+
+def test_a_torso_lean_is_a_hip_strategy_without_foot_travel(kin):
+    dq = _dq(back_bky=0.3)
+    m = A.metrics(_motion(dq), kin)
+    q0 = atlas15.stand_state()[: atlas15.N]
+    c0, _ = _pin_points(q0)
+    c1, _ = _pin_points(q0 + dq)
+    assert m["torso_pitch_rad"] == pytest.approx(0.3, abs=2e-3)  # forward lean is positive
+    assert m["com_shift_m"] == pytest.approx(c1[0] - c0[0], abs=1e-3) and m["com_shift_m"] > 0.03
+    assert abs(m["step_length_m"]) < 1e-9 and abs(m["foot_lift_m"]) < 1e-9
+    assert abs(m["com_velocity_start_mps"]) < 1e-9 and abs(m["com_velocity_end_mps"]) < 1e-9
+    assert m["strategy"] == "hip"
+
+
+def test_a_swing_leg_swing_is_a_step(kin):
+    dq = _dq(l_leg_hpy=-0.3, l_leg_kny=0.3)
+    m = A.metrics(_motion(dq), kin)
+    q0 = atlas15.stand_state()[: atlas15.N]
+    _, p0 = _pin_points(q0)
+    _, p1 = _pin_points(q0 + dq)
+    assert m["step_length_m"] == pytest.approx((p1[:, 0] - p0[:, 0]).mean(), abs=1e-3)
+    assert m["step_length_m"] > A.LABEL_THRESHOLDS["step"]
+    lift = max(_pin_points(q0 + s * dq)[1][:, 2].min() for s in np.linspace(0, 1, 101))
+    assert m["foot_lift_m"] == pytest.approx(lift, abs=1e-3) and lift > 0.01
+    assert abs(m["torso_pitch_rad"]) < 0.05
+    assert m["strategy"] == "step"
+
+
+def test_a_lean_that_does_not_stop_is_falling(kin):
+    dq = _dq(back_bky=0.3)
+    m = A.metrics(_motion(dq, smooth=False), kin)
+    model = atlas15.dynamics().model
+    q0 = atlas15.stand_state()[: atlas15.N]
+    d = model.createData()
+    v = pin.jacobianCenterOfMass(model, d, q0) @ (dq / T)
+    assert m["com_velocity_start_mps"] == pytest.approx(v[0], rel=1e-6) and v[0] > 0.05
+    assert m["com_velocity_end_mps"] > A.LABEL_THRESHOLDS["falling"] * v[0]
+    assert m["strategy"] == "falling"  # before hip, though the torso pitch passes its threshold
+
+
+# ------------------------------------------------------------ the command on a solved push
+def test_the_command_writes_pictures_and_the_table_for_a_solved_push(tmp_path):
+    from typer.testing import CliRunner
+
+    from clients.cli.app import app
+
+    out = tmp_path / "run"
+    (out / "solutions").mkdir(parents=True)
+    short = 0.05  # a GIF of few frames
+    A._save(out / "solutions" / "P0.npz", _motion(_dq(back_bky=0.3), n=5, T=short))  # resumed: no NLP is built
+    res = CliRunner().invoke(app, ["atlas-strategies", "--out", str(out), "--impulses", "0", "--horizon", str(short),
+                                   "--nodes", "4", "--intervals", "2"])
+    assert res.exit_code == 0, res.output
+    for name in ("P0_hip.png", "P0_hip.gif", "com_and_torso.png", "table.md", "summary.json"):
+        assert (out / name).stat().st_size > 0, name
+    row = json.loads((out / "summary.json").read_text())["rows"][0]
+    assert row["resumed"] and row["metrics"]["strategy"] == "hip"
+    line = [r for r in (out / "table.md").read_text().splitlines() if r.startswith("| 0 |")]
+    assert len(line) == 1 and "| hip |" in line[0] and "0.08 / 0.4" in line[0]  # beside the thesis's figures
+
+
+def test_the_command_names_a_bad_impulse_list():
+    from typer.testing import CliRunner
+
+    from clients.cli.app import app
+
+    res = CliRunner().invoke(app, ["atlas-strategies", "--out", "unused", "--impulses", "10,x"])
+    assert res.exit_code == 2 and "--impulses" in res.output
