@@ -43,6 +43,9 @@ def main() -> None:
     ap.add_argument("--fine", type=int, default=150)
     ap.add_argument("--substeps", type=int, default=1)
     ap.add_argument("--scenario-intervals", type=int, default=10)
+    ap.add_argument("--scenario-substeps", type=int, default=0,
+                    help="RK4 steps per scenario piece (0: --substeps); the compliant ground's spring needs "
+                         "steps of about 1 ms")
     ap.add_argument("--max-rounds", type=int, default=4)
     ap.add_argument("--gap-tol", type=float, default=1e-2)
     ap.add_argument("--warm", action="store_true")
@@ -59,7 +62,8 @@ def main() -> None:
                                     w_lb=[-wb, -wb / 4], w_ub=[wb, wb / 4])
         t0, c0 = time.perf_counter(), time.process_time()
         built = make_solver("exchange", intervals=args.fine, substeps=args.substeps,
-                            scenario_intervals=args.scenario_intervals, max_rounds=args.max_rounds,
+                            scenario_intervals=args.scenario_intervals,
+                            scenario_substeps=args.scenario_substeps, max_rounds=args.max_rounds,
                             gap_tol=args.gap_tol, graph="mx", certify_starts=0,
                             certify_cold_starts="nominal,theta_ub", certify_extra_starts=1, hessian=args.hessian,
                             certify_ipopt={"hessian_approximation": args.hessian}).build(pr)
