@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import typer
 
-from clients.cli import grow, inspect, precompute, serve, sim, solve
+from clients.cli import grow, inspect, margins, precompute, serve, sim, solve
 from clients.threads import default_blas_threads
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
@@ -33,6 +33,7 @@ app.command("export")(inspect.export)
 app.command("serve")(serve.serve)
 app.command("simulate")(sim.simulate)
 app.command("demo")(sim.demo)
+app.command("margins")(margins.margins)
 
 if __name__ == "__main__":
     app()

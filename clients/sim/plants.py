@@ -10,6 +10,11 @@ eq. 5.47, §6.2), the disturbance w(t, x) and the true parameter θ(t). It integ
 one control period at a time with classical RK4 on sub-steps ≤ ``max_step``,
 splitting the period at every discontinuity (delayed command switches, jumps of a
 piecewise-constant signal) so the fixed-step integrator keeps its 4th order.
+
+A push is an impulse p (N·s, world frame) on a link's centre of mass at time t_p: the
+joint velocities jump by Δq̇ = M(q)⁻¹ J(q)ᵀ p (impulse-momentum with the joint
+constraints absorbing the rest; J is the linear Jacobian of the pushed point), the
+positions do not move, and the integration restarts from the jumped state.
 """
 
 from __future__ import annotations
@@ -49,6 +54,10 @@ class Plant(ABC):
     @abstractmethod
     def h(self, x: np.ndarray) -> np.ndarray:
         """Performance output z (the ‖h(x)‖²_Q part of the cost)."""
+
+    def impulse(self, x: np.ndarray, theta: np.ndarray, link: str, p: np.ndarray) -> np.ndarray:
+        """State right after an impulse ``p`` (N·s, world x, y, z) on ``link``'s centre of mass."""
+        raise ValueError(f"pushes: the {self.name} plant does not model pushes (robot plants do)")
 
 
 class Toy2dPlant(Plant):
@@ -125,6 +134,7 @@ class TrueSystem:
     Q: np.ndarray
     R: np.ndarray
     max_step: float = 1e-3
+    pushes: list[tuple[float, str, np.ndarray]] = field(default_factory=list)  # (t_p, link, impulse)
     _history: list[tuple[float, np.ndarray]] = field(default_factory=list, repr=False)
 
     def __post_init__(self):
@@ -196,9 +206,15 @@ class TrueSystem:
             cuts.update(tk + d for tk, _ in self._history if t < tk + d < t + dt)
         cuts.update(self.disturbance.breakpoints(t, t + dt))
         cuts.update(self.theta.breakpoints(t, t + dt))
+        kicks = sorted((k for k in self.pushes if t - 1e-12 <= k[0] < t + dt - 1e-12), key=lambda k: k[0])
+        cuts.update(max(tp, t) for tp, _, _ in kicks)
         cuts = sorted(cuts)
         y = np.concatenate([xfull, np.zeros(3)])
         for a, b in zip(cuts[:-1], cuts[1:]):
+            while kicks and max(kicks[0][0], t) <= a + 1e-12:  # a push acts at the start of its segment
+                _, link, p = kicks.pop(0)
+                x = y[: self.plant.nx]
+                y[: self.plant.nx] = self.plant.impulse(x, self.theta.value(a, x), link, p)
             if b - a < 1e-13:
                 continue
             u_in = self._delayed(0.5 * (a + b))

@@ -45,6 +45,31 @@ class PinPlant(Plant):
     def h(self, x):
         return np.asarray(self._h(x), float).ravel()
 
+    def impulse(self, x, theta, link, p):
+        """x with q̇ += M(q)⁻¹ J(q)ᵀ p: J the world-frame linear Jacobian of ``link``'s centre of
+        mass, M the (θ-dependent) mass matrix, both in the model's coordinates q (q_joint = T q)."""
+        import pinocchio as pin
+
+        rhs = self._f
+        dyn = rhs.desc.dynamics
+        if link not in dyn.body_names:
+            raise ValueError(f"pushes.link: {self.name} has no link {link!r}; known: {', '.join(dyn.body_names)}")
+        model, data, factor = rhs.model_for(np.asarray(theta, float).ravel()[: rhs.desc.ntheta])
+        n = dyn.nv
+        x = np.asarray(x, float).copy()
+        qj = rhs.T @ x[:n]
+        jid = dyn.body_index(link) + 1
+        pin.computeJointJacobians(model, data, qj)
+        J6 = pin.getJointJacobian(model, data, jid, pin.ReferenceFrame.LOCAL)
+        r = np.asarray(model.inertias[jid].lever, float)
+        skew = np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
+        J = data.oMi[jid].rotation @ (J6[:3] - skew @ J6[3:])  # v_com = v + ω × r, in world axes
+        M = pin.crba(model, data, qj)
+        M = np.triu(M) + np.triu(M, 1).T  # crba fills the upper triangle
+        dv = np.linalg.solve(factor * M, J.T @ np.asarray(p, float).reshape(3))
+        x[n : 2 * n] += rhs.Tinv @ dv
+        return x
+
 
 def Biped3Plant(**options) -> PinPlant:  # noqa: N802 - factory named like the class it returns
     return PinPlant("biped3", **options)

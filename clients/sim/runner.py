@@ -54,7 +54,8 @@ def build_true_system(scenario: Scenario, ctx: Context | None = None) -> TrueSys
         th = ConstantSignal(value=list(pr.theta_nominal)).build(plant.ntheta)
     else:
         th = scenario.theta.build(plant.ntheta, solution=solution, field="theta", bounds=pr.bounds("theta"))
-    return TrueSystem(plant, act, w, th, pr.Q, pr.R, max_step=scenario.max_step)
+    return TrueSystem(plant, act, w, th, pr.Q, pr.R, max_step=scenario.max_step,
+                      pushes=[(p.t, p.link, np.asarray(p.impulse, float)) for p in scenario.pushes])
 
 
 def worst_case_key(scenario: Scenario, ctx: Context) -> tuple[str, dict]:

@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_serializer, model_validator
 
 from clients.sim.signals import NoSignal, SignalSpec
 
@@ -35,6 +35,15 @@ class ActuatorSpec(_Spec):
     delay_s: float = Field(0.0, ge=0, description="Pure input delay in seconds.")
     lowpass_hz: float | None = Field(None, gt=0, description="Cutoff of a 2nd-order input low-pass filter; None = no filter.")
     lowpass_zeta: float = Field(1.0, gt=0, description="Damping ratio of the input filter.")
+
+
+class PushSpec(_Spec):
+    """An impulse on a link's centre of mass: the joint velocities jump by M(q)⁻¹ J(q)ᵀ p
+    at time ``t`` (:class:`clients.sim.plants.TrueSystem`)."""
+
+    t: float = Field(ge=0, description="Time of the push [s].")
+    impulse: list[float] = Field(min_length=3, max_length=3, description="Impulse p in world axes (x, y, z) [N·s].")
+    link: str = Field("torso", description="The pushed link (its centre of mass).")
 
 
 class SuccessSpec(_Spec):
@@ -103,6 +112,7 @@ class Scenario(_Spec):
     theta: SignalSpec = Field(default_factory=NoSignal, description="True θ(t); 'none' = nominal θ.")
     actuator: ActuatorSpec = Field(default_factory=ActuatorSpec)
     plant_options: dict[str, float] = Field(default_factory=dict, description="True-plant parameters (gravity, mass scale…).")
+    pushes: list[PushSpec] = Field(default_factory=list, description="Impulses on the true plant (robot plants only).")
     success: SuccessSpec
     controllers: ControllerSettings = Field(default_factory=ControllerSettings)
     default_controllers: list[ControllerName] = Field(
@@ -117,6 +127,14 @@ class Scenario(_Spec):
         if self.max_step > self.control_period + 1e-12:
             raise ValueError(f"max_step: {self.max_step} is longer than control_period {self.control_period}")
         return self
+
+    @model_serializer(mode="wrap")
+    def _without_empty_pushes(self, handler):
+        # scenarios without pushes serialise as before, so stored files and records keep their text
+        data = handler(self)
+        if not data.get("pushes"):
+            data.pop("pushes", None)
+        return data
 
     @property
     def key(self) -> str:
