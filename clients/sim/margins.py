@@ -528,7 +528,8 @@ def plot_survival(rows: list[dict], path: Path, survive_fraction: float = 0.9) -
         ax.set_ylim(-0.05, 1.05)
         ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=6)
+        if ax.get_lines()[:-1]:  # the 90 % line is not a controller
+            ax.legend(fontsize=6)
     for ax in grid.ravel()[len(axes):]:
         ax.set_visible(False)
     fig.suptitle("biped3: fraction of randomised runs that did not fall", fontsize=9)
