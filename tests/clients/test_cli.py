@@ -10,7 +10,7 @@ import typer
 from clients.cli.app import app
 
 ROOT = Path(__file__).resolve().parents[2]
-COMMANDS = ["solve", "precompute", "grow", "inspect", "export", "serve", "simulate", "demo"]
+COMMANDS = ["solve", "precompute", "grow", "inspect", "export", "serve", "simulate", "demo", "margins"]
 
 
 def test_the_console_script_is_the_app_with_every_command():
