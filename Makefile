@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench clean venv
+.PHONY: demo test bench clean venv library-biped3
 
 venv: $(STAMP)
 
@@ -33,3 +33,33 @@ bench: $(STAMP)
 
 clean:
 	rm -rf $(VENV) demo .pytest_cache
+
+# --- libraries -----------------------------------------------------------------------
+# A certified robust biped3 library (MCP with θ(t) rounds: the online robust RHC problem and
+# solver of the scenarios biped3-s1…s4), grown by `rtlib grow` from closed-loop rollouts of
+# S1–S4 (each scenario itself, then perturbed: initial-state offsets, sine, pushes, mass
+# offsets). Resumable: re-running the target goes on where it stopped (docs/grow.md).
+# A smaller one: make library-biped3 B3_NAME=biped3-robust-small B3_ROLLOUTS=8 B3_POINTS=40 B3_ROUNDS=3 B3_QUALITY=2
+B3_DB       ?= build/biped3.sqlite
+B3_NAME     ?= biped3-robust
+B3_ROUNDS   ?= 5
+B3_ROLLOUTS ?= 24
+B3_POINTS   ?= 150
+B3_QUALITY  ?= 4
+B3_WORKERS  ?= 2
+B3_WORST    := build/worst_case
+# The stored S3/S4 worst-case signal, under the key today's problem spec hashes to (the
+# spec gained theta_pieces = 0 since it was solved; the problem is the same).
+$(B3_WORST)/biped3-ccb92935216b9668.json: docs/results/worst_case/biped3-a9343be5750030da.json
+	@mkdir -p $(B3_WORST)
+	cp $< $@
+
+library-biped3: $(STAMP) $(B3_WORST)/biped3-ccb92935216b9668.json
+	@mkdir -p $(dir $(B3_DB))
+	nice -n 5 $(VENV)/bin/rtlib grow --scenario biped3-s1,biped3-s2,biped3-s3,biped3-s4 --robust --around-scenario \
+	    --db $(B3_DB) --name $(B3_NAME) --solver-options '{"certify_jit": true}' \
+	    --low=-0.4,-0.6,-0.5,-4,-4,-4 --high=0.4,0.6,0.5,4,4,4 --state-scale 0.1,0.1,0.1,0.5,0.5,0.5 \
+	    --seed-controller nominal-rhc --rounds $(B3_ROUNDS) --rollouts $(B3_ROLLOUTS) --duration 3 \
+	    --x0-spread 0.1 --push 20 --push-growth 1.5 --sine-amplitude 30 --mass-offset 5 \
+	    --min-distance 0.25 --max-points $(B3_POINTS) --pick farthest --quality-sample $(B3_QUALITY) \
+	    --workers $(B3_WORKERS) --worst-case-dir $(B3_WORST)

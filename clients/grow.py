@@ -15,9 +15,11 @@ this module owns only the rollouts, which need :mod:`clients.sim`.
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -31,7 +33,8 @@ class FamilySettings(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    scenario: str = Field(description="Base scenario from the catalog (plant, timing, controllers' problem).")
+    scenario: str = Field(description="Base scenario(s) from the catalog, comma separated (plant, timing, "
+                          "controllers' problem); rollout i runs the (i mod n)-th. Their library problems must agree.")
     rollouts: int = Field(8, ge=1, le=10000, description="Rollouts per round.")
     duration: float | None = Field(None, gt=0, description="Seconds per rollout (default: the scenario's).")
     x0_spread: float = Field(1.0, ge=0, description="Initial states uniform in centre ± spread·half-width of the "
@@ -48,6 +51,18 @@ class FamilySettings(BaseModel):
     seed_controller: Literal["lqr", "nominal-rhc"] = Field("lqr", description="Controller of round 0.")
     method: Literal["nearest", "idw", "tangent"] | None = Field(None, description="Blend of the library RHC "
                                                                  "(index default if None).")
+    robust: bool = Field(False, description="The library's problem is the scenarios' online robust RHC problem "
+                         "(controllers.robust_problem on top of their problem) instead of their controllers' one.")
+    around_scenario: bool = Field(False, description="Perturb each scenario instead of replacing it: its own "
+                                  "w(t) and θ(t) act, the sine and push add to w and the mass offset to θ, the "
+                                  "initial state is its x0 ± spread·half-width, and the first rollout of each "
+                                  "scenario is the scenario itself.")
+
+    def scenario_names(self) -> list[str]:
+        names = [n.strip() for n in self.scenario.split(",") if n.strip()]
+        if not names:
+            raise ValueError(f"scenario: expected one or more scenario names, got {self.scenario!r}")
+        return names
 
 
 class PushSine(Signal):
@@ -69,6 +84,25 @@ class PushSine(Signal):
         return [b for b in (self.t0, self.t1) if self.push and t0 < b < t1]
 
 
+class SumSignal(Signal):
+    """The sum of two signals of the same dimension (a scenario's own w(t) plus a family's push)."""
+
+    def __init__(self, a: Signal, b: Signal):
+        if a.dim != b.dim:
+            raise ValueError(f"signals: dimensions differ ({a.dim} and {b.dim})")
+        self.a, self.b, self.dim = a, b, a.dim
+
+    def value(self, t, x):
+        return np.asarray(self.a.value(t, x), float) + np.asarray(self.b.value(t, x), float)
+
+    def breakpoints(self, t0, t1):
+        return sorted(set(self.a.breakpoints(t0, t1)) | set(self.b.breakpoints(t0, t1)))
+
+    def reset(self):
+        self.a.reset()
+        self.b.reset()
+
+
 @dataclass
 class Draw:
     """One member of the family: its initial state, disturbance and true θ."""
@@ -81,10 +115,12 @@ class Draw:
 def draw(family: FamilySettings, problem, low, high, base_x0, duration: float, round_no: int, i: int,
          seed: int) -> Draw:
     """Rollout ``i`` of round ``round_no``: the same draw in every round (so that rounds
-    compare) except for the push, whose size grows by ``push_growth`` per round."""
+    compare) except for the push, whose size grows by ``push_growth`` per round. The
+    initial state is centred on the domain's centre, or on ``base_x0`` with ``around_scenario``."""
     rng = np.random.default_rng([seed, i])
     mid, half = (low + high) / 2, (high - low) / 2
-    x0 = np.asarray(base_x0, float) if family.x0_spread == 0 else mid + half * family.x0_spread * rng.uniform(-1, 1, mid.size)
+    centre = np.asarray(base_x0, float) if family.around_scenario else mid
+    x0 = np.asarray(base_x0, float) if family.x0_spread == 0 else centre + half * family.x0_spread * rng.uniform(-1, 1, mid.size)
     nw = problem.nw
     amp = rng.uniform(0, family.sine_amplitude, nw) if family.sine_amplitude else np.zeros(nw)
     phase = rng.uniform(0, 2 * np.pi, nw)
@@ -126,22 +162,35 @@ class RoundResult:
 
 def run_rollouts(family: FamilySettings, scenario, ctx, problem, low, high, round_no: int, seed: int,
                  index=None, progress: bool = True) -> RoundResult:
-    """The round's rollouts: the seed controller (``index`` None) or the library RHC."""
+    """The round's rollouts: the seed controller (``index`` None) or the library RHC.
+    ``scenario`` is one scenario or a list; rollout i runs the (i mod n)-th."""
     from tqdm import tqdm
 
     from clients.sim.controllers import LibraryRHC
     from clients.sim.runner import build_controller, build_true_system, simulate
     from clients.sim.signals import ConstantSignal
 
-    duration = family.duration or scenario.duration
+    scenarios = list(scenario) if isinstance(scenario, (list, tuple)) else [scenario]
     out = RoundResult()
-    every = max(1, int(round(scenario.replan_period / scenario.control_period)))
     for i in tqdm(range(family.rollouts), desc=f"round {round_no} rollouts", unit="run", disable=not progress,
                   file=sys.stderr, dynamic_ncols=True):
-        d = draw(family, problem, low, high, scenario.x0, duration, round_no, i, seed)
-        sc = scenario.with_(x0=d.x0.tolist(), duration=duration, theta=ConstantSignal(value=d.theta.tolist()).model_dump())
-        system = build_true_system(sc, ctx)
-        system.disturbance = d.w
+        base = scenarios[i % len(scenarios)]
+        duration = family.duration or base.duration
+        every = max(1, int(round(base.replan_period / base.control_period)))
+        d = draw(family, problem, low, high, base.x0, duration, round_no, i, seed)
+        if family.around_scenario:
+            exact = i < len(scenarios)  # the scenario itself, unperturbed
+            sc = base.with_(duration=duration) if exact else base.with_(x0=d.x0.tolist(), duration=duration)
+            system = build_true_system(sc, ctx)
+            if not exact:
+                system.disturbance = SumSignal(system.disturbance, d.w)
+                offset = d.theta - np.atleast_1d(np.asarray(problem.theta_nominal, float))
+                if np.any(offset):
+                    system.theta = SumSignal(system.theta, ConstantSignal(value=offset.tolist()).build(offset.size))
+        else:
+            sc = base.with_(x0=d.x0.tolist(), duration=duration, theta=ConstantSignal(value=d.theta.tolist()).model_dump())
+            system = build_true_system(sc, ctx)
+            system.disturbance = d.w
         if index is None:
             ctrl = build_controller(family.seed_controller, sc, ctx)
         else:
@@ -156,6 +205,30 @@ def run_rollouts(family: FamilySettings, scenario, ctx, problem, low, high, roun
     return out
 
 
+def library_problem(family: FamilySettings, scenarios, ctx, overrides: dict | None):
+    """The library's problem: the scenarios' controllers' (or, ``robust``, online robust RHC's)
+    problem with ``overrides`` on top; :class:`SpecError` naming the fields where the
+    scenarios' problems differ."""
+    from clients.sim.library import problem_differences
+    from offline.problem import SpecError
+    from offline.systems import get_system
+
+    def of(sc):
+        if not overrides:
+            return ctx.problem(sc, robust=family.robust)
+        rob = sc.controllers.robust_problem if family.robust else {}
+        return get_system(sc.system).problem("single", **{**sc.problem, **rob, **overrides})
+
+    problems = [of(sc) for sc in scenarios]
+    first = problems[0]
+    for sc, pr in zip(scenarios[1:], problems[1:]):
+        diff = problem_differences({"problem": json.loads(first.spec.canonical_json())}, pr.spec)
+        if diff:
+            raise SpecError(f"scenario: {sc.name}'s library problem differs from {scenarios[0].name}'s; differing "
+                            "fields (library = the first):\n  " + "\n  ".join(diff))
+    return first
+
+
 def _quality(check, result: RoundResult, sample: int, rng, nearest) -> list[dict]:
     inside = [q for q in result.queries if q[1]]
     if not inside or not sample:
@@ -165,20 +238,22 @@ def _quality(check, result: RoundResult, sample: int, rng, nearest) -> list[dict
 
 
 def grow(family: FamilySettings, settings, problem_spec_overrides: dict | None, solver_spec, *,
-         progress: bool = True, echo=print) -> list[dict]:
-    """Run the rounds (resuming finished ones from the grow directory); returns their summaries."""
+         progress: bool = True, echo=print, worst_case_dir: str | Path | None = None) -> list[dict]:
+    """Run the rounds (resuming finished ones from the grow directory); returns their summaries.
+
+    ``worst_case_dir`` holds the scenarios' stored open-loop worst-case signals
+    (:func:`clients.sim.runner.worst_case_solution`); None solves them in memory.
+    """
     from clients.sim.catalog import get_scenario
     from clients.sim.context import Context
-    from library_db import get_trajectory, init_db, load_library, make_engine
+    from library_db import SERVED_STATUSES, get_trajectory, init_db, load_library, make_engine
     from offline.precompute import grow as og
     from offline.precompute.neighbours import solution_from_record
     from server.index import LibraryIndex
 
-    scenario = get_scenario(family.scenario)
-    if problem_spec_overrides:
-        scenario = scenario.with_(problem={**scenario.problem, **problem_spec_overrides})
-    ctx = Context()
-    problem = ctx.problem(scenario)
+    scenarios = [get_scenario(n) for n in family.scenario_names()]
+    ctx = Context(worst_case_dir=None if worst_case_dir is None else Path(worst_case_dir))
+    problem = library_problem(family, scenarios, ctx, problem_spec_overrides)
     spec = problem.spec
     low = problem.domain_low if settings.low is None else np.asarray(settings.low, float)
     high = problem.domain_high if settings.high is None else np.asarray(settings.high, float)
@@ -201,7 +276,7 @@ def grow(family: FamilySettings, settings, problem_spec_overrides: dict | None, 
         engine = init_db(make_engine(settings.db))
         try:
             try:
-                lib = load_library(engine, settings.name)
+                lib = load_library(engine, settings.name, statuses=SERVED_STATUSES)
             except LookupError:
                 lib = None
         finally:
@@ -210,7 +285,7 @@ def grow(family: FamilySettings, settings, problem_spec_overrides: dict | None, 
         index = None
         if r > 0 and lib is not None and lib.ids.size:
             index = LibraryIndex.from_library(lib)
-        result = run_rollouts(family, scenario, ctx, problem, low, high, r, settings.seed, index, progress)
+        result = run_rollouts(family, scenarios, ctx, problem, low, high, r, settings.seed, index, progress)
         visited = np.asarray(result.visited, float).reshape(-1, low.size)
         quality: list[dict] = []
         if index is not None:
@@ -234,7 +309,8 @@ def grow(family: FamilySettings, settings, problem_spec_overrides: dict | None, 
             candidates, poor, in_frac = visited, np.zeros((0, low.size)), float("nan")
         boxed = og.in_box(candidates, low, high)
         if pts is None:
-            new = og.novel_points(candidates[boxed], stored, scale, settings.min_distance, settings.max_points)
+            new = og.novel_points(candidates[boxed], stored, scale, settings.min_distance, settings.max_points,
+                                  order=settings.pick)
             if len(poor):  # a poor plan's state is added even close to a stored one
                 near = og.novel_points(poor, np.vstack([stored, new]), scale, settings.min_distance / 10)
                 new = np.vstack([new, near])
@@ -277,4 +353,4 @@ def _line(s: dict) -> str:
             f"rollouts failed the success test; {s['outside_box']} visited states outside the domain box; {qual}; {s['time_s']:.1f} s")
 
 
-__all__ = ["FamilySettings", "PushSine", "draw", "RecordingIndexClient", "run_rollouts", "grow"]
+__all__ = ["FamilySettings", "PushSine", "SumSignal", "draw", "library_problem", "RecordingIndexClient", "run_rollouts", "grow"]

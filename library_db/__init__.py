@@ -32,6 +32,7 @@ _EXPORTS = {
     "interpolation_matrix_mesh": "library_db.trajectory",
     "mesh_times": "library_db.trajectory",
     "OK_STATUSES": "library_db.models",
+    "SERVED_STATUSES": "library_db.models",
     "LibraryData": "library_db.read",
     "LibrarySummary": "library_db.read",
     "NotFound": "library_db.read",

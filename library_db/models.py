@@ -42,6 +42,9 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 #: Solution statuses that count as a usable trajectory (``Solution.success``).
 OK_STATUSES = ("optimal", "certified", "not_certified")
 TRAJECTORY_STATUSES = (*OK_STATUSES, "failed")
+#: What a server serves unless asked for more: a not_certified trajectory (its certificate's
+#: worst case exceeds the claimed cost by more than the solver's gap tolerance) is left out.
+SERVED_STATUSES = ("optimal", "certified")
 JOB_STATES = ("pending", "running", "done", "failed")
 
 
@@ -172,4 +175,4 @@ class Job(Base):
     library: Mapped[Library] = relationship(back_populates="jobs")
 
 
-__all__ = ["Base", "Library", "Trajectory", "Job", "OK_STATUSES", "TRAJECTORY_STATUSES", "JOB_STATES", "utcnow"]
+__all__ = ["Base", "Library", "Trajectory", "Job", "OK_STATUSES", "SERVED_STATUSES", "TRAJECTORY_STATUSES", "JOB_STATES", "utcnow"]

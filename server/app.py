@@ -159,7 +159,8 @@ def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
         if revision != head_revision():  # a database of an older schema is upgraded, as every writer does
             await asyncio.to_thread(init_db, eng)
             log.info("upgraded the library schema of %s from %s to %s", settings.db, revision, head_revision())
-        registry = Registry(eng, options=settings.index_options(), names=settings.libraries)
+        registry = Registry(eng, options=settings.index_options(), names=settings.libraries,
+                            serve_uncertified=settings.serve_uncertified)
         await asyncio.to_thread(_refresh, registry, metrics)
         app.state.registry = registry
         app.state.engine = eng

@@ -53,9 +53,15 @@ class Registry:
         How each library is indexed.
     names:
         Serve only these libraries (default: every library in the database).
+    serve_uncertified:
+        Also index ``not_certified`` trajectories (default: only ``SERVED_STATUSES``).
     """
 
-    def __init__(self, engine, *, options: IndexOptions | None = None, names: list[str] | None = None) -> None:
+    def __init__(self, engine, *, options: IndexOptions | None = None, names: list[str] | None = None,
+                 serve_uncertified: bool = False) -> None:
+        from library_db.models import OK_STATUSES, SERVED_STATUSES
+
+        self.statuses = OK_STATUSES if serve_uncertified else SERVED_STATUSES
         self.engine = engine
         self.options = options or IndexOptions()
         self.names = None if names is None else set(names)
@@ -84,7 +90,7 @@ class Registry:
                     continue
                 started = time.perf_counter()
                 try:
-                    data = load_library(self.engine, name)
+                    data = load_library(self.engine, name, statuses=self.statuses)
                     info = LibraryInfo.from_library(data)
                     index = LibraryIndex.from_library(data, self.options) if data.n_trajectories else None
                 except Exception as exc:  # a bad row must not take the server down; keep the old index

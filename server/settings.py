@@ -36,6 +36,8 @@ class Settings(BaseSettings):
     tangent_k: int = Field(2, ge=1, description="Neighbours blended by tangent when a request gives no k.")
     idw_power: float = Field(2.0, gt=0, description="Exponent of the inverse-distance weights.")
     coverage_factor: float = Field(1.0, gt=0, description="Multiplier of the coverage radius behind in_domain.")
+    serve_uncertified: bool = Field(False, description="Also serve trajectories whose certificate did not close "
+                                    "(status not_certified); by default they are stored but not served.")
     plan_samples: int | None = Field(None, ge=2, description="Uniform plan samples; None: the LGL node times.")
     log_level: Literal["critical", "error", "warning", "info", "debug"] = Field("info", description="uvicorn log level.")
     api_token: SecretStr | None = Field(

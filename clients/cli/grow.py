@@ -26,11 +26,26 @@ def _object(text: str, field: str) -> dict:
     return value
 
 
+def library_solver(family, solver: str | None, options: dict):
+    """The library's solver spec: ``solver`` with ``options``; without ``solver``, nominal, or
+    with ``family.robust`` the first scenario's online robust solver and options
+    (``controllers.solver_options`` then ``robust_options``) with ``options`` on top."""
+    from clients.sim.catalog import get_scenario
+    from offline.solvers import make_solver
+
+    if solver is None and family.robust:
+        cs = get_scenario(family.scenario_names()[0]).controllers
+        return make_solver(cs.robust_solver, **{**cs.solver_options, **cs.robust_options, **options})
+    return make_solver(solver or "nominal", **options)
+
+
 def grow(
-    scenario: Annotated[str, typer.Option(help="Base scenario of the family, e.g. toy2d-nodist or biped3-s2.")],
+    scenario: Annotated[str, typer.Option(help="Base scenario(s) of the family, comma separated, e.g. toy2d-nodist "
+                                               "or biped3-s1,biped3-s2.")],
     db: Annotated[str, typer.Option(help="SQLite file or SQLAlchemy URL.")],
     name: Annotated[str, typer.Option(help="Library name.")],
-    solver: Annotated[str, typer.Option(help="Library solver: nominal, mcp or exchange.")] = "nominal",
+    solver: Annotated[Optional[str], typer.Option(help="Library solver: nominal, mcp or exchange (default: nominal; "
+                                                       "with --robust the scenario's online robust solver).")] = None,
     solver_options: Annotated[str, typer.Option("--solver-options", help='Solver options as JSON, e.g. \'{"certify": true}\'.')] = "{}",
     problem: Annotated[str, typer.Option(help="ProblemSpec overrides on top of the scenario's controller problem (JSON).")] = "{}",
     rounds: Annotated[int, typer.Option(help="Round budget.")] = 4,
@@ -43,6 +58,14 @@ def grow(
     mass_offset: Annotated[float, typer.Option(help="True θ offset range ± (0: nominal).")] = 0.0,
     seed_controller: Annotated[str, typer.Option(help="Round-0 controller: lqr or nominal-rhc.")] = "lqr",
     method: Annotated[Optional[str], typer.Option(help="Library RHC blend: nearest, idw or tangent.")] = None,
+    robust: Annotated[bool, typer.Option("--robust/--no-robust", help="Solve the scenario's online robust RHC "
+                                         "problem (and, without --solver, its robust solver and options).")] = False,
+    around_scenario: Annotated[bool, typer.Option("--around-scenario/--no-around-scenario", help="Perturb the "
+                                                  "scenarios (their own w, θ and x0 stay; the first rollout of each "
+                                                  "is the scenario itself) instead of replacing their signals.")] = False,
+    pick: Annotated[str, typer.Option(help="Which candidates a round keeps under --max-points: first or farthest.")] = "first",
+    worst_case_dir: Annotated[Optional[str], typer.Option(help="Stored worst-case signals of the scenarios "
+                                                          "(e.g. docs/results/worst_case); default: solved in memory.")] = None,
     min_distance: Annotated[float, typer.Option(help="Smallest scaled distance of a new point to a stored one.")] = 0.25,
     max_points: Annotated[int, typer.Option(help="New points per round at most.")] = 64,
     quality_sample: Annotated[int, typer.Option(help="Served plans checked per round against a fresh solve.")] = 4,
@@ -62,18 +85,19 @@ def grow(
     from library_db.write import ConfigMismatch
     from offline.precompute.grow import GrowSettings
     from offline.problem import SpecError
-    from offline.solvers import make_solver
 
     try:
         family = FamilySettings(scenario=scenario, rollouts=rollouts, duration=duration, x0_spread=x0_spread, push=push,
                                 push_growth=push_growth, sine_amplitude=sine_amplitude, mass_offset=mass_offset,
-                                seed_controller=seed_controller, method=method)
+                                seed_controller=seed_controller, method=method, robust=robust,
+                                around_scenario=around_scenario)
         settings = GrowSettings(name=name, db=db, directory=directory, rounds=rounds, low=parse_floats(low, "low"),
                                 high=parse_floats(high, "high"), state_scale=parse_floats(state_scale, "state_scale"),
                                 min_distance=min_distance, max_points=max_points, quality_sample=quality_sample,
-                                quality_ratio=quality_ratio, workers=workers, seed=seed)
-        spec = make_solver(solver, **_object(solver_options, "solver_options"))
-        run_grow(family, settings, _object(problem, "problem"), spec, progress=progress, echo=typer.echo)
-    except (SpecError, ConfigMismatch, KeyError, ValidationError) as exc:
+                                quality_ratio=quality_ratio, workers=workers, seed=seed, pick=pick)
+        spec = library_solver(family, solver, _object(solver_options, "solver_options"))
+        run_grow(family, settings, _object(problem, "problem"), spec, progress=progress, echo=typer.echo,
+                 worst_case_dir=worst_case_dir)
+    except (SpecError, ConfigMismatch, KeyError, ValueError, ValidationError) as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(code=2) from None

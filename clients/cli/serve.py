@@ -32,6 +32,7 @@ def serve(
         ),
     ] = None,
     insecure: Annotated[bool, typer.Option("--insecure", help="Serve a non-loopback host without an API token.")] = False,
+    serve_uncertified: Annotated[bool, typer.Option("--serve-uncertified", help="Also serve not_certified trajectories.")] = False,
     workers: Annotated[int, typer.Option(min=1, help="uvicorn worker processes; each loads its own index.")] = 1,
     http: Annotated[str, typer.Option(help="uvicorn HTTP parser: auto (httptools when installed), httptools or h11.")] = "auto",
     loop: Annotated[str, typer.Option(help="uvicorn event loop: auto (uvloop when installed), uvloop or asyncio.")] = "auto",
@@ -58,6 +59,7 @@ def serve(
         "log_level": log_level,
         "api_token": token,
         "insecure": insecure or None,
+        "serve_uncertified": serve_uncertified or None,
     }
     if "://" not in db and not Path(db).expanduser().exists():
         raise typer.BadParameter(f"db: no database file at {db!r} (build a library first with `rtlib precompute`)", param_hint="--db")

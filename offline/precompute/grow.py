@@ -16,8 +16,10 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
+
 from pydantic import BaseModel, ConfigDict, Field
 
 from library_db.scale import state_scale
@@ -46,6 +48,8 @@ class GrowSettings(BaseModel):
     min_distance: float = Field(0.25, gt=0, description="A candidate closer than this (scaled units) to a stored "
                                 "or already chosen point is not added.")
     max_points: int = Field(64, ge=1, description="At most this many new points per round.")
+    pick: Literal["first", "farthest"] = Field("first", description="Which candidates a round keeps under "
+                                               "max_points: the first visited, or farthest-point sampling.")
     quality_sample: int = Field(4, ge=0, description="Served plans checked per round against a fresh solve.")
     quality_ratio: float = Field(1.05, gt=1, description="A served plan is poor when its certified worst case "
                                  "exceeds this times a fresh solve's.")
@@ -71,12 +75,33 @@ def scale_of(settings: GrowSettings, low: np.ndarray, high: np.ndarray) -> np.nd
         raise SpecError(str(exc)) from None
 
 
-def novel_points(candidates, stored, scale, min_distance: float, limit: int | None = None) -> np.ndarray:
-    """Candidates (in order) farther than ``min_distance`` in ``x / scale`` units from every
-    stored point and every candidate kept before them; at most ``limit``."""
+def novel_points(candidates, stored, scale, min_distance: float, limit: int | None = None,
+                 order: str = "first") -> np.ndarray:
+    """Candidates farther than ``min_distance`` in ``x / scale`` units from every stored point
+    and every candidate kept before them; at most ``limit``.
+
+    ``order="first"`` keeps them in the candidates' order; ``"farthest"`` keeps, each time,
+    the candidate farthest from everything stored or kept (greedy farthest-point sampling),
+    so a ``limit`` spreads the points over the candidates instead of taking the first ones.
+    """
+    if order not in ("first", "farthest"):
+        raise SpecError(f"pick: must be one of first, farthest; got {order!r}")
     cand = np.asarray(candidates, float).reshape(-1, len(scale))
-    kept: list[np.ndarray] = []
     ref = np.asarray(stored, float).reshape(-1, len(scale)) / scale
+    if order == "farthest":
+        z = cand / scale
+        gap = np.full(len(z), np.inf)
+        for r in ref:
+            gap = np.minimum(gap, np.linalg.norm(z - r, axis=1))
+        picked: list[int] = []
+        while len(z) and (limit is None or len(picked) < limit):
+            j = int(np.argmax(gap))
+            if not gap[j] > min_distance:
+                break
+            picked.append(j)
+            gap = np.minimum(gap, np.linalg.norm(z - z[j], axis=1))
+        return cand[picked].reshape(-1, len(scale))
+    kept: list[np.ndarray] = []
     for x in cand:
         z = x / scale
         if ref.size and np.min(np.linalg.norm(ref - z, axis=1)) <= min_distance:
