@@ -12,7 +12,7 @@ def simulate(
     scenario: Annotated[str, typer.Option(help="Scenario name or name@vN (e.g. toy2d-sine-w).")],
     controller: Annotated[
         list[str], typer.Option(help="Controller (repeatable): lqr, nominal-rhc, robust-rhc, robust-rhc-cold, "
-                                     "mm-theta-rhc, mm-filter-rhc, library-rhc, library-rhc-step, warm-rhc, "
+                                     "mm-theta-rhc, mm-filter-rhc, library-rhc, library-rhc-step, library-rhc-solve, warm-rhc, "
                                      "value-function (toy2d, biped3).")
     ],
     out: Annotated[Path, typer.Option(help="Output directory for JSON records, PNG plots and worst-case solves.")] = Path("sim-out"),

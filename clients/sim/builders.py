@@ -11,6 +11,9 @@ controller settings and the context's problems:
 * ``mm-theta-rhc`` / ``mm-filter-rhc`` — online robust RHC on a multi-model variant;
 * ``mm-filter-nominal-rhc`` — the two-model design solved by the nominal solver;
 * ``library-rhc`` / ``library-rhc-step`` — the library server, replanning or per step;
+  out of domain they play the served plan and count it; ``library-rhc-solve`` solves
+  online instead, warm started from the nearest stored trajectory
+  (:func:`clients.sim.library.library_rhc_solve`);
 * ``value-function`` — the HJI value-function feedback (thesis Ch. 3, Fig. 6.2) for the
   systems in :data:`VALUE_FUNCTION_SETTINGS`.
 """
@@ -67,6 +70,14 @@ def _library_rhc(name: str, per_step: bool):
                           control_period=scenario.control_period)
 
     return build
+
+
+def _library_rhc_solve(scenario, ctx):
+    from clients.sim.library import library_rhc_solve
+
+    _needs_server("library-rhc-solve", ctx)
+    _warn_if_other_problem(scenario, ctx)
+    return library_rhc_solve(scenario, ctx)
 
 
 def _nominal_options(scenario) -> dict:
@@ -135,6 +146,7 @@ def register_shared_controllers(registry) -> None:
         ("mm-filter-nominal-rhc", mm_filter_nominal_rhc),
         ("library-rhc", _library_rhc("library-rhc", per_step=False)),
         ("library-rhc-step", _library_rhc("library-rhc-step", per_step=True)),
+        ("library-rhc-solve", _library_rhc_solve),
         ("warm-rhc", _robust_rhc("warm-rhc", "library")),
         ("value-function", value_function),
     ):

@@ -1,4 +1,5 @@
-"""Build a trajectory library with the real precompute (offline.precompute)."""
+"""Build a trajectory library with the real precompute (offline.precompute); check a library's
+problem against a scenario's; library RHC with a choice out of domain (``library-rhc-solve``)."""
 
 from __future__ import annotations
 
@@ -74,3 +75,89 @@ def check_library_problem(library_config: dict, problem_spec, *, strict: bool) -
         raise ValueError("library: its problem differs from the scenario's controller problem; differing fields:\n  "
                          + "\n  ".join(diff))
     return diff
+
+
+#: What library RHC does at a replan whose query is out of domain.
+OUT_OF_DOMAIN = ("serve", "solve")
+
+
+def library_rhc_class():
+    """:class:`LibraryRHC` with a choice out of domain (a function: the controllers import the harness)."""
+    import time
+
+    import numpy as np
+
+    from clients.sim.controllers import LibraryRHC
+
+    class LibraryOrSolveRHC(LibraryRHC):
+        """Library RHC whose out-of-domain replans are the user's choice.
+
+        ``out_of_domain="serve"``: the server's plan is played and the replan counted in
+        ``stats.out_of_domain`` (what :class:`LibraryRHC` does). ``"solve"``: an online solve
+        of ``problem`` by ``solver`` from the current state, warm started from the nearest
+        stored trajectory (its controls, states, w and θ), is played instead; if that solve
+        fails, the served plan is played and the failure counted. The online solves' times
+        are part of ``stats.solve_times`` (they are not real time) and counted in
+        ``stats.statuses`` as ``online_<status>``.
+        """
+
+        def __init__(self, client, library: str, problem, solver, replan_period: float = 0.1,
+                     out_of_domain: str = "solve", k=None, method=None, name: str = "library-rhc-solve",
+                     control_period: float = 0.01):
+            if out_of_domain not in OUT_OF_DOMAIN:
+                raise ValueError(f"out_of_domain: must be one of {', '.join(OUT_OF_DOMAIN)}; got {out_of_domain!r}")
+            super().__init__(client, library, problem.nu, replan_period, k=k, method=method, name=name,
+                             control_period=control_period)
+            self.problem = problem
+            self.out_of_domain_mode = out_of_domain
+            self.built = solver.build(problem) if out_of_domain == "solve" else None
+
+        def _nearest_guess(self, x, q):
+            from offline.solution import Solution
+
+            pr = self.problem
+            traj = self.client.trajectory(self.library, q.neighbors[0].id) if q.neighbors else None
+            if traj is None:
+                return None
+            t = np.asarray(traj.t, float)
+            return Solution(solver="library", x0=np.asarray(x, float), t=t, x=[np.asarray(traj.x, float)],
+                            u=np.asarray(traj.u, float), w=np.asarray(traj.w, float).reshape(len(t), pr.nw),
+                            theta=np.asarray(traj.theta, float).reshape(len(t), pr.ntheta),
+                            cost=traj.cost if traj.cost is not None else 0.0)
+
+        def control(self, t, x):
+            if not self._due(t):
+                return self._play(t, self.nu)
+            t0 = time.perf_counter()
+            q = self.client.query(self.library, x, k=self.k, method=self.method)
+            self.stats.replans += 1
+            tn, un, _ = q.plan.arrays()
+            if not q.in_domain:
+                self.stats.out_of_domain += 1
+                if self.built is not None:
+                    sol = self.built.solve(np.asarray(x, float), warm_start=self._nearest_guess(x, q))
+                    self._count(f"online_{sol.status}")
+                    self.stats.iterations.append(sol.iterations)
+                    if sol.success:
+                        tn, un = sol.t, sol.u
+                    else:
+                        self.stats.failures += 1
+            self.stats.solve_times.append(time.perf_counter() - t0)
+            self._set_plan(t, tn, un)
+            return self._play(t, self.nu)
+
+    return LibraryOrSolveRHC
+
+
+def library_rhc_solve(scenario, ctx):
+    """Controller factory ``library-rhc-solve``: library RHC, and out of domain the scenario's
+    online robust solver on its robust problem, warm started from the nearest stored trajectory."""
+    from offline.solvers import make_solver
+
+    if ctx.client is None or ctx.library is None:
+        raise ValueError("controller: 'library-rhc-solve' needs a library server (--server URL --library NAME)")
+    cs = scenario.controllers
+    solver = make_solver(cs.robust_solver, **{**cs.solver_options, **cs.robust_options})
+    return library_rhc_class()(ctx.client, ctx.library, ctx.problem(scenario, robust=True), solver,
+                               scenario.replan_period, out_of_domain="solve", k=cs.library_k, method=cs.library_method,
+                               control_period=scenario.control_period)
