@@ -48,16 +48,18 @@ def _needs_server(name: str, ctx) -> None:
 
 def _warn_if_other_problem(scenario, ctx) -> None:
     """Warn, naming the fields, when the served library was solved for another problem
-    than the scenario's controllers solve (see :func:`clients.sim.library.problem_differences`)."""
+    than the scenario's controllers solve, neither their problem nor their online robust
+    RHC's (see :func:`clients.sim.library.problem_differences`)."""
     import warnings
 
     from clients.sim.library import problem_differences
 
     info = ctx.client.library(ctx.library)
-    diff = problem_differences(info.config, ctx.problem(scenario, scenario.library_variant).spec)
-    if diff:
+    diffs = [problem_differences(info.config, ctx.problem(scenario, scenario.library_variant, robust=r).spec)
+             for r in (False, True)]
+    if all(diffs):
         warnings.warn(f"library {ctx.library!r} was solved for another problem than the controllers of "
-                      f"{scenario.key}; differing fields: " + "; ".join(diff), UserWarning, stacklevel=3)
+                      f"{scenario.key}; differing fields: " + "; ".join(diffs[0]), UserWarning, stacklevel=3)
 
 
 def _library_rhc(name: str, per_step: bool):

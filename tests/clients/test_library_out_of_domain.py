@@ -104,3 +104,23 @@ def test_the_controller_is_registered():
 
     reg = default_registry()
     assert "library-rhc-solve" in reg.controllers
+
+
+def test_a_library_of_the_robust_rhc_problem_is_not_warned_about():
+    import json
+    import warnings
+
+    from clients.sim.builders import _warn_if_other_problem
+    from clients.sim.catalog import get_scenario
+    from clients.sim.context import Context
+
+    sc = get_scenario("biped3-s2")
+    ctx = Context(library="lib")
+    robust = json.loads(ctx.problem(sc, robust=True).spec.canonical_json())
+    for problem, warned in ((robust, False), ({**robust, "horizon": 0.7}, True)):
+        ctx.client = SimpleNamespace(library=lambda name, p=problem: SimpleNamespace(config={"problem": p}))
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            _warn_if_other_problem(sc, ctx)
+        assert bool(caught) == warned
+        assert not warned or "horizon: library 0.7" in str(caught[0].message)
