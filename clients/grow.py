@@ -180,8 +180,9 @@ def run_rollouts(family: FamilySettings, scenario, ctx, problem, low, high, roun
         d = draw(family, problem, low, high, base.x0, duration, round_no, i, seed)
         if family.around_scenario:
             exact = i < len(scenarios)  # the scenario itself, unperturbed
+            # the scenario's own signals, an open-loop worst case included, are those from its own x0
+            system = build_true_system(base.with_(duration=duration), ctx)
             sc = base.with_(duration=duration) if exact else base.with_(x0=d.x0.tolist(), duration=duration)
-            system = build_true_system(sc, ctx)
             if not exact:
                 system.disturbance = SumSignal(system.disturbance, d.w)
                 offset = d.theta - np.atleast_1d(np.asarray(problem.theta_nominal, float))

@@ -84,3 +84,56 @@ def test_grow_toy2d_end_to_end_and_resume(tmp_path):
     eng.dispose()
     with pytest.raises(SpecError, match="family.rollouts: stored 2, requested 3"):
         grow(fam.model_copy(update={"rollouts": 3}), settings, {}, solver, progress=False, echo=lines.append)
+
+
+def test_farthest_pick_spreads_a_capped_round():
+    rng = np.random.default_rng(5)
+    stored, cand, scale = rng.uniform(-1, 1, (4, 2)), rng.uniform(-1, 1, (80, 2)), np.array([1.0, 0.5])
+    kept = novel_points(cand, stored, scale, 0.2, order="farthest")
+    z = lambda a: np.asarray(a) / scale  # noqa: E731
+    ref = np.vstack([stored, kept])
+    for i, x in enumerate(kept):  # the same guarantees as in order
+        others = np.delete(ref, len(stored) + i, axis=0)
+        assert np.min(np.linalg.norm(z(others) - z(x), axis=1)) > 0.2
+    for x in cand:
+        assert np.min(np.linalg.norm(z(ref) - z(x), axis=1)) <= 0.2 + 1e-12 or any(np.array_equal(x, k) for k in kept)
+    (first,) = novel_points(cand, stored, scale, 0.2, limit=1, order="farthest")
+    gaps = [np.min(np.linalg.norm(z(stored) - z(c), axis=1)) for c in cand]
+    np.testing.assert_array_equal(first, cand[int(np.argmax(gaps))])  # the candidate farthest from the library
+    with pytest.raises(SpecError, match="pick: must be one of first, farthest"):
+        novel_points(cand, stored, scale, 0.2, order="random")
+
+
+def test_sum_signal_and_draws_around_a_scenario():
+    from clients.grow import SumSignal
+
+    a = PushSine([1.0], 0.0, [np.pi / 2], 0, 2.0, 0.5, 0.1)  # the constant 1 plus a pulse
+    b = PushSine([0.0], 1.0, [0.0], 0, -3.0, 0.2, 0.1)
+    s = SumSignal(a, b)
+    assert s.value(0.25, None)[0] == pytest.approx(-2.0) and s.value(0.55, None)[0] == pytest.approx(3.0)
+    assert s.breakpoints(0, 1) == pytest.approx([0.2, 0.3, 0.5, 0.6])
+    pr = get_system("toy2d").problem("single")
+    fam = FamilySettings(scenario="toy2d-nodist", x0_spread=0.1, around_scenario=True)
+    half = (pr.domain_high - pr.domain_low) / 2
+    d = draw(fam, pr, pr.domain_low, pr.domain_high, [3.0, -2.0], 2.0, 1, 4, 0)
+    assert np.all(np.abs(d.x0 - [3.0, -2.0]) <= 0.1 * half)  # centred on the scenario's x0
+
+
+def test_rollouts_over_several_scenarios_start_with_the_scenarios_themselves():
+    from clients.grow import library_problem, run_rollouts
+    from clients.sim.catalog import get_scenario
+    from clients.sim.context import Context
+
+    fam = FamilySettings(scenario="toy2d-nodist, toy2d-sine-w", rollouts=4, duration=0.3, x0_spread=0.2,
+                         sine_amplitude=0.5, around_scenario=True)
+    scs = [get_scenario(n) for n in fam.scenario_names()]
+    ctx = Context()
+    pr = library_problem(fam, scs, ctx, None)
+    res = run_rollouts(fam, scs, ctx, pr, pr.domain_low, pr.domain_high, 0, 0, progress=False)
+    starts = np.asarray(res.visited)[:: len(res.visited) // 4]
+    np.testing.assert_allclose(starts[0], scs[0].x0)
+    np.testing.assert_allclose(starts[1], scs[1].x0)
+    assert not np.allclose(starts[2], scs[0].x0)  # then perturbed
+    other = scs[1].with_(problem={"nodes": 9})
+    with pytest.raises(SpecError, match="(?s)differs from toy2d-nodist's.*nodes: library 30, scenario 9"):
+        library_problem(fam, [scs[0], other], ctx, None)
