@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench clean venv library-biped3
+.PHONY: demo test bench clean venv library-biped3 library-biped3-mm
 
 venv: $(STAMP)
 
@@ -63,3 +63,9 @@ library-biped3: $(STAMP) $(B3_WORST)/biped3-ccb92935216b9668.json
 	    --x0-spread 0.1 --push 20 --push-growth 1.5 --sine-amplitude 30 --mass-offset 5 \
 	    --min-distance 0.25 --max-points $(B3_POINTS) --pick farthest --quality-sample $(B3_QUALITY) \
 	    --workers $(B3_WORKERS) --worst-case-dir $(B3_WORST)
+
+# The two-model (mm_filter) robust library over a Sobol set of its 18-D domain; a documented
+# attempt: the two-model MCP does not converge on most states (failures are stored as failed).
+library-biped3-mm: $(STAMP)
+	@mkdir -p build
+	nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-biped3-mm.toml
