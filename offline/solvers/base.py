@@ -192,8 +192,9 @@ class KKTSensitivity:
     At a solution with multipliers (λ_g, λ_x), constraints with lbg = ubg or a multiplier
     above ``active_tol`` are held active and variables on an active bound are held fixed;
     then [H Aᵀ; A 0] [dx; dλ] = −[∂²L/∂x∂p; ∂g_A/∂p] (Fiacco's theorem). The system is formed
-    explicitly so that the active set is the one chosen here; tests check it against
-    finite differences of re-solves.
+    explicitly so that the active set is the one chosen here, and solved by a sparse LU
+    (a dense least-squares solve when it is singular); tests check it against finite
+    differences of re-solves.
     """
 
     def __init__(self, nlp: dict, active_tol: float = 1e-7) -> None:
@@ -208,17 +209,28 @@ class KKTSensitivity:
         self.active_tol = active_tol
 
     def __call__(self, x, p, lam_g, lam_x, lbg, ubg) -> np.ndarray:
-        H, A, Bp, Gp = (np.asarray(ca.DM(m)) for m in self.fn(x, p, lam_g))
-        act_g = (np.asarray(lbg) == np.asarray(ubg)) | (np.abs(lam_g) > self.active_tol)
-        free = np.abs(lam_x) <= self.active_tol
-        Hf = H[np.ix_(free, free)]
-        Af = A[np.ix_(act_g, free)]
-        na = Af.shape[0]
-        kkt = np.block([[Hf, Af.T], [Af, np.zeros((na, na))]])
-        rhs = -np.vstack([Bp[free], Gp[act_g]])
-        sol = np.linalg.lstsq(kkt, rhs, rcond=None)[0]
+        import scipy.sparse as sp
+        from scipy.sparse.linalg import splu
+
+        H, A, Bp, Gp = (sp.csc_matrix(ca.DM(m).sparse()) for m in self.fn(x, p, lam_g))
+        act_g = np.flatnonzero((np.asarray(lbg) == np.asarray(ubg)) | (np.abs(lam_g) > self.active_tol))
+        free = np.flatnonzero(np.abs(lam_x) <= self.active_tol)
+        Hf = H[free][:, free]
+        Af = A[act_g][:, free]
+        kkt = sp.bmat([[Hf, Af.T], [Af, None]], format="csc")
+        rhs = -sp.vstack([Bp[free], Gp[act_g]]).toarray()
+        # a sparse LU of the KKT matrix; a singular one (degenerate active set) falls back to
+        # the least-squares solution of the dense system
+        sol = None
+        try:
+            sol = splu(kkt).solve(rhs)
+        except RuntimeError:
+            pass
+        if sol is None or not np.all(np.isfinite(sol)) or \
+                np.linalg.norm(kkt @ sol - rhs) > 1e-8 * (1.0 + np.linalg.norm(rhs)):
+            sol = np.linalg.lstsq(kkt.toarray(), rhs, rcond=None)[0]
         out = np.zeros((len(x), Bp.shape[1]))
-        out[free] = sol[: int(free.sum())]
+        out[free] = sol[: free.size]
         return out
 
 
