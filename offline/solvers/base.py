@@ -219,15 +219,22 @@ class KKTSensitivity:
         Af = A[act_g][:, free]
         kkt = sp.bmat([[Hf, Af.T], [Af, None]], format="csc")
         rhs = -sp.vstack([Bp[free], Gp[act_g]]).toarray()
-        # a sparse LU of the KKT matrix; a singular one (degenerate active set) falls back to
-        # the least-squares solution of the dense system
+        # a sparse LU of the KKT matrix; a singular one (more active constraints than free
+        # variables) with a tiny −δ·I on the multipliers' block, kept only if it solves the
+        # unregularised system; else the least-squares solution of the dense system
+        na, tol = act_g.size, 1e-8 * (1.0 + np.linalg.norm(rhs))
+        delta = 1e-12 * max(1.0, float(abs(kkt).max()) if kkt.nnz else 1.0)
         sol = None
-        try:
-            sol = splu(kkt).solve(rhs)
-        except RuntimeError:
-            pass
-        if sol is None or not np.all(np.isfinite(sol)) or \
-                np.linalg.norm(kkt @ sol - rhs) > 1e-8 * (1.0 + np.linalg.norm(rhs)):
+        for shift in (0.0, delta):
+            k = kkt if not shift else kkt - sp.block_diag([sp.csc_matrix((free.size, free.size)), shift * sp.identity(na)], format="csc")
+            try:
+                cand = splu(k).solve(rhs)
+            except RuntimeError:
+                continue
+            if np.all(np.isfinite(cand)) and np.linalg.norm(kkt @ cand - rhs) <= tol:
+                sol = cand
+                break
+        if sol is None:
             sol = np.linalg.lstsq(kkt.toarray(), rhs, rcond=None)[0]
         out = np.zeros((len(x), Bp.shape[1]))
         out[free] = sol[: free.size]

@@ -1,0 +1,47 @@
+"""KKTSensitivity on small NLPs whose solutions and sensitivities are known in closed form."""
+
+import casadi as ca
+import numpy as np
+
+from offline.solvers.base import KKTSensitivity
+
+
+def _solve(nlp, p, lbg, ubg, lbx=-np.inf, ubx=np.inf):
+    s = ca.nlpsol("s", "ipopt", nlp, {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-12})
+    r = s(x0=np.zeros(nlp["x"].size1()), p=p, lbg=lbg, ubg=ubg, lbx=lbx, ubx=ubx)
+    return {k: np.asarray(v).ravel() for k, v in r.items()}
+
+
+def test_a_regular_kkt_system():
+    # min (x0 − p)² + (x1 − 2p)² + x0·x1/10  s.t. x0 + x1 = 3p: against central differences
+    x, p = ca.SX.sym("x", 2), ca.SX.sym("p")
+    nlp = {"x": x, "p": p, "f": (x[0] - p) ** 2 + (x[1] - 2 * p) ** 2 + x[0] * x[1] * 0.1, "g": x[0] + x[1] - 3 * p}
+    r = _solve(nlp, 1.0, 0.0, 0.0)
+    sens = KKTSensitivity(nlp)(r["x"], [1.0], r["lam_g"], r["lam_x"], [0.0], [0.0])
+    h = 1e-5
+    fd = (_solve(nlp, 1.0 + h, 0.0, 0.0)["x"] - _solve(nlp, 1.0 - h, 0.0, 0.0)["x"]) / (2 * h)
+    assert np.allclose(sens[:, 0], fd, atol=1e-6)
+
+
+def test_redundant_active_constraints_make_a_singular_kkt_system_solved_sparse(monkeypatch):
+    # x0 = p twice (two copies of one equality): the KKT matrix is singular; dx/dp = (1, 1/2)
+    x, p = ca.SX.sym("x", 2), ca.SX.sym("p")
+    g = ca.vertcat(x[0] - p, 2 * x[0] - 2 * p)
+    nlp = {"x": x, "p": p, "f": (x[1] - x[0] / 2) ** 2, "g": g}
+    r = _solve(nlp, 1.0, np.zeros(2), np.zeros(2))
+
+    def no_dense(*a, **k):
+        raise AssertionError("the dense least-squares fallback was used")
+
+    monkeypatch.setattr(np.linalg, "lstsq", no_dense)
+    sens = KKTSensitivity(nlp)(r["x"], [1.0], r["lam_g"], r["lam_x"], np.zeros(2), np.zeros(2))
+    assert np.allclose(sens[:, 0], [1.0, 0.5], atol=1e-8)
+
+
+def test_a_variable_on_its_bound_is_held_fixed():
+    # min (x0 − p)² + (x1 − p)²  with x1 ≤ 0 active at p = 1: dx/dp = (1, 0)
+    x, p = ca.SX.sym("x", 2), ca.SX.sym("p")
+    nlp = {"x": x, "p": p, "f": (x[0] - p) ** 2 + (x[1] - p) ** 2, "g": ca.SX(0, 1)}
+    r = _solve(nlp, 1.0, np.zeros(0), np.zeros(0), lbx=[-10, -10], ubx=[10, 0])
+    sens = KKTSensitivity(nlp)(r["x"], [1.0], r["lam_g"], r["lam_x"], np.zeros(0), np.zeros(0))
+    assert np.allclose(sens[:, 0], [1.0, 0.0], atol=1e-8)
