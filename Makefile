@@ -47,6 +47,7 @@ B3_ROLLOUTS ?= 24
 B3_POINTS   ?= 150
 B3_QUALITY  ?= 4
 B3_WORKERS  ?= 2
+B3_FLAGS    ?=
 B3_WORST    := build/worst_case
 # The stored S3/S4 worst-case signal, under the key today's problem spec hashes to (the
 # spec gained theta_pieces = 0 since it was solved; the problem is the same).
@@ -62,7 +63,7 @@ library-biped3: $(STAMP) $(B3_WORST)/biped3-ccb92935216b9668.json
 	    --seed-controller nominal-rhc --rounds $(B3_ROUNDS) --rollouts $(B3_ROLLOUTS) --duration 3 \
 	    --x0-spread 0.1 --push 20 --push-growth 1.5 --sine-amplitude 30 --mass-offset 5 \
 	    --min-distance 0.25 --max-points $(B3_POINTS) --pick farthest --quality-sample $(B3_QUALITY) \
-	    --workers $(B3_WORKERS) --worst-case-dir $(B3_WORST)
+	    --workers $(B3_WORKERS) --worst-case-dir $(B3_WORST) $(B3_FLAGS)
 
 # The two-model (mm_filter) robust library over a Sobol set of its 18-D domain; a documented
 # attempt: the two-model MCP does not converge on most states (failures are stored as failed).

@@ -259,7 +259,8 @@ def grow(family: FamilySettings, settings, problem_spec_overrides: dict | None, 
     low = problem.domain_low if settings.low is None else np.asarray(settings.low, float)
     high = problem.domain_high if settings.high is None else np.asarray(settings.high, float)
     scale = og.scale_of(settings, low, high)
-    og.check_run(settings, {"grow": settings.model_dump(exclude={"rounds", "workers"}), "family": family.model_dump(),
+    pinned = settings.model_dump(exclude={"rounds", "workers"} | ({"sensitivity"} if settings.sensitivity else set()))
+    og.check_run(settings, {"grow": pinned, "family": family.model_dump(),
                             "solver": solver_spec.canonical(), "problem": dict(problem_spec_overrides or {})})
     check = None
     summaries: list[dict] = []

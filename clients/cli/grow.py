@@ -77,6 +77,8 @@ def grow(
     seed: Annotated[int, typer.Option(help="Seed of the scenario family.")] = 0,
     directory: Annotated[Optional[str], typer.Option(help="Where rounds are kept (default: next to the SQLite file).")] = None,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show progress bars.")] = True,
+    sensitivity: Annotated[bool, typer.Option("--sensitivity/--no-sensitivity", help="Store the points' KKT "
+                                              "sensitivities (needed by tangent; without: idw and nearest).")] = True,
 ) -> None:
     """Grow a library where closed-loop rollouts go: seed, then rounds of library RHC (resumable)."""
     from pydantic import ValidationError
@@ -94,7 +96,8 @@ def grow(
         settings = GrowSettings(name=name, db=db, directory=directory, rounds=rounds, low=parse_floats(low, "low"),
                                 high=parse_floats(high, "high"), state_scale=parse_floats(state_scale, "state_scale"),
                                 min_distance=min_distance, max_points=max_points, quality_sample=quality_sample,
-                                quality_ratio=quality_ratio, workers=workers, seed=seed, pick=pick)
+                                quality_ratio=quality_ratio, workers=workers, seed=seed, pick=pick,
+                                sensitivity=sensitivity)
         spec = library_solver(family, solver, _object(solver_options, "solver_options"))
         run_grow(family, settings, _object(problem, "problem"), spec, progress=progress, echo=typer.echo,
                  worst_case_dir=worst_case_dir)

@@ -57,6 +57,8 @@ class GrowSettings(BaseModel):
                             "this and finds no poor plan.")
     workers: int = Field(1, ge=1, le=1024, description="Precompute worker processes.")
     seed: int = Field(0, description="Seed of the rollouts' random scenario family.")
+    sensitivity: bool = Field(True, description="Store each point's KKT sensitivity d u*/d x0 (what 'tangent' "
+                              "serves with); without it the library serves idw and nearest.")
 
     def grow_dir(self) -> Path:
         if self.directory:
@@ -130,7 +132,7 @@ def solve_points(problem_spec: ProblemSpec, solver_spec, settings: GrowSettings,
     pre = PrecomputeSettings(name=settings.name, db=settings.db, grid=f"points:{path}" if len(points) else None,
                              low=None if low is None else list(map(float, low)),
                              high=None if high is None else list(map(float, high)),
-                             workers=settings.workers, sensitivity=True, seed=settings.seed,
+                             workers=settings.workers, sensitivity=settings.sensitivity, seed=settings.seed,
                              state_scale=settings.state_scale)
     return run_precompute(problem_spec, solver_spec, pre, progress=progress)
 

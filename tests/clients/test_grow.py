@@ -137,3 +137,16 @@ def test_rollouts_over_several_scenarios_start_with_the_scenarios_themselves():
     other = scs[1].with_(problem={"nodes": 9})
     with pytest.raises(SpecError, match="(?s)differs from toy2d-nodist's.*nodes: library 30, scenario 9"):
         library_problem(fam, [scs[0], other], ctx, None)
+
+
+@pytest.mark.parametrize("sens", [True, False])
+def test_the_sensitivity_setting_reaches_the_precompute(tmp_path, monkeypatch, sens):
+    from offline.precompute import grow as og
+
+    seen = {}
+    monkeypatch.setattr(og, "run_precompute", lambda spec, solver, pre, progress: seen.setdefault("pre", pre))
+    settings = GrowSettings(name="g", db=str(tmp_path / "g.sqlite"), sensitivity=sens)
+    pts = np.zeros((1, 2))
+    og.write_round(settings, 0, pts)
+    og.solve_points(get_system("toy2d").problem("single").spec, make_solver("nominal"), settings, pts, 0)
+    assert seen["pre"].sensitivity is sens
