@@ -177,8 +177,8 @@ def main(argv=None) -> int:
         with log.open("a") as f:
             f.write(json.dumps(row, default=float) + "\n")
         done[i] = row
-        best = row["served"].get(f"tangent@{full}", {}).get("ratio", float("nan"))
-        print(f"state {i + 1}/{len(xs)}: fresh {sol.status} {fresh:.4g}, tangent ratio {best:.4f} ({row['time_s']:.0f} s)", flush=True)
+        best = row["served"].get(f"{methods[0]}@{full}", {}).get("ratio", float("nan"))
+        print(f"state {i + 1}/{len(xs)}: fresh {sol.status} {fresh:.4g}, {methods[0]} ratio {best:.4f} ({row['time_s']:.0f} s)", flush=True)
 
     rows = [done[i] for i in sorted(done)]
     table = []
