@@ -40,6 +40,8 @@ clean:
 # S1–S4 (each scenario itself, then perturbed: initial-state offsets, sine, pushes, mass
 # offsets). Resumable: re-running the target goes on where it stopped (docs/grow.md).
 # A smaller one: make library-biped3 B3_NAME=biped3-robust-small B3_ROLLOUTS=8 B3_POINTS=40 B3_ROUNDS=3 B3_QUALITY=2
+# Without KKT sensitivities (idw/nearest only; what was built on 2026-12-22, docs/grow.md):
+#   make library-biped3 B3_NAME=biped3-robust-nosens B3_ROLLOUTS=8 B3_POINTS=24 B3_ROUNDS=3 B3_QUALITY=2 B3_FLAGS=--no-sensitivity
 B3_DB       ?= build/biped3.sqlite
 B3_NAME     ?= biped3-robust
 B3_ROUNDS   ?= 5
