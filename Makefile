@@ -40,8 +40,9 @@ clean:
 # S1–S4 (each scenario itself, then perturbed: initial-state offsets, sine, pushes, mass
 # offsets). Resumable: re-running the target goes on where it stopped (docs/grow.md).
 # A smaller one: make library-biped3 B3_NAME=biped3-robust-small B3_ROLLOUTS=8 B3_POINTS=40 B3_ROUNDS=3 B3_QUALITY=2
-# Without KKT sensitivities (idw/nearest only; what was built on 2026-12-22, docs/grow.md):
-#   make library-biped3 B3_NAME=biped3-robust-nosens B3_ROLLOUTS=8 B3_POINTS=24 B3_ROUNDS=3 B3_QUALITY=2 B3_FLAGS=--no-sensitivity
+# Stored without KKT sensitivities by default (served by idw and nearest): the dense fallback
+# of the sensitivity solve on the MCP game takes longer than the solve itself (docs/grow.md).
+# With them (tangent interpolation): B3_FLAGS=--sensitivity
 B3_DB       ?= build/biped3.sqlite
 B3_NAME     ?= biped3-robust
 B3_ROUNDS   ?= 5
@@ -49,11 +50,11 @@ B3_ROLLOUTS ?= 24
 B3_POINTS   ?= 150
 B3_QUALITY  ?= 4
 B3_WORKERS  ?= 2
-B3_FLAGS    ?=
+B3_FLAGS    ?= --no-sensitivity
 B3_WORST    := build/worst_case
-# The stored S3/S4 worst-case signal, under the key today's problem spec hashes to (the
-# spec gained theta_pieces = 0 since it was solved; the problem is the same).
-$(B3_WORST)/biped3-ccb92935216b9668.json: docs/results/worst_case/biped3-a9343be5750030da.json
+# The report's stored S3/S4 worst-case signal (an exchange solve of minutes otherwise), copied
+# where rtlib grow may add its own.
+$(B3_WORST)/biped3-ccb92935216b9668.json: docs/results/worst_case/biped3-ccb92935216b9668.json
 	@mkdir -p $(B3_WORST)
 	cp $< $@
 
