@@ -28,6 +28,8 @@ from clients.sim.controllers import plan_values
 from clients.sim.runner import build_controller, simulate
 
 OUT = Path(__file__).with_name("results") / "diagnose_biped3_robust"
+#: the stored open-loop worst-case w of S3/S4 (an exchange solve of minutes otherwise)
+WORST_CASE_DIR = Path(__file__).resolve().parents[1] / "docs" / "results" / "worst_case"
 
 #: arm → (controller name, robust_options update, robust_problem update, controller attributes)
 ARMS = {
@@ -43,12 +45,27 @@ ARMS = {
     "robust-rate": ("robust-rhc", {"theta_class": {"kind": "rate", "pieces": 5, "rate": [10 * np.pi]}}, {}, {}),
     "robust-fallback": ("robust-rhc", {}, {}, {"fallback": "nominal"}),
     "robust-const-fallback": ("robust-rhc", {"theta_class": {"kind": "constant"}}, {}, {"fallback": "nominal"}),
+    # feedback min–max (offline.models.feedback): u = v + K(x − x̄), K the LQR gain
+    "fb-nominal": ("feedback-nominal-rhc", {}, {}, {}),
+    "fb-v4": ("feedback-rhc", {}, {}, {}),
+    "fb-const": ("feedback-rhc", {"theta_class": {"kind": "constant"}}, {}, {}),
+    "fb-rate": ("feedback-rhc", {"theta_class": {"kind": "rate", "pieces": 5, "rate": [10 * np.pi]}}, {}, {}),
+    "fb-const-fallback": ("feedback-rhc", {"theta_class": {"kind": "constant"}}, {}, {"fallback": "nominal"}),
 }
+
+#: feedback arms with another gain: arm → (base arm, r_scale of lqr_gain)
+FEEDBACK_GAINS = {
+    "fb-const-soft": ("fb-const", 100.0),
+}
+
+
+def _arm(arm: str) -> tuple:
+    return ARMS[FEEDBACK_GAINS[arm][0]] if arm in FEEDBACK_GAINS else ARMS[arm]
 
 
 def _scenario(name: str, arm: str, duration: float):
     sc = get_scenario(name)
-    _, ropt, rprob, _ = ARMS[arm]
+    _, ropt, rprob, _ = _arm(arm)
     cs = sc.controllers.model_copy(update={
         "robust_options": {**sc.controllers.robust_options, **ropt},
         "robust_problem": {**sc.controllers.robust_problem, **rprob},
@@ -69,12 +86,16 @@ class _Logger:
         ctrl.built.solve = self
 
     def __call__(self, x, warm_start=None, sensitivity=False):
+        from offline.models.feedback import FeedbackProblem
+
         t_now = self.ctrl._t_next if np.isfinite(self.ctrl._t_next) else 0.0
         carried = len(warm_start.extras.get("theta_signals", [])) if warm_start is not None else 0
         c0 = time.perf_counter()
         sol = self._solve(x, warm_start=warm_start, sensitivity=sensitivity)
         wall = time.perf_counter() - c0
-        nom = self.nominal.solve(x)
+        pr = self.ctrl.problem
+        fb = isinstance(pr, FeedbackProblem)
+        nom = self.nominal.solve(np.asarray(x)[: pr.n_plant] if fb else x)
         rec = {
             "t": float(t_now), "x": np.asarray(x, float).tolist(), "status": sol.status, "message": sol.message[:300],
             "cost": float(sol.cost), "worst_case": float(sol.worst_case_cost), "gap": float(sol.gap),
@@ -85,6 +106,11 @@ class _Logger:
             "u_nominal_first": plan_values(nom.t, nom.u, self.grid).tolist(),
             "nominal_cost": float(nom.cost),
         }
+        if sol.success and fb:
+            # the played control of the plan's reported (worst) scenario: v + K(x − x̄)
+            z = plan_values(sol.t, sol.x[0], self.grid)
+            rec["u_first_feedforward"] = rec["u_first"]
+            rec["u_first"] = [pr.played(zz, np.asarray(vv)).tolist() for zz, vv in zip(z, rec["u_first"])]
         if sol.success:
             from library_db.trajectory import interpolate
 
@@ -111,9 +137,21 @@ def run_arm(scenario_name: str, arm: str, duration: float, partial: Path | None 
     from offline.solvers import make_solver
 
     sc = _scenario(scenario_name, arm, duration)
-    ctx = Context()
-    name, _, _, attrs = ARMS[arm]
-    if name == "nominal-mesh":
+    from clients.sim.builders import register_feedback_controllers
+    from clients.sim.systems import default_registry
+
+    registry = default_registry()
+    register_feedback_controllers(registry)
+    ctx = Context(worst_case_dir=WORST_CASE_DIR, registry=registry)
+    name, _, _, attrs = _arm(arm)
+    if arm in FEEDBACK_GAINS:
+        from clients.sim.builders import _robust_solver
+        from clients.sim.controllers import FeedbackRHC
+        from offline.models.feedback import with_feedback
+
+        ctrl = FeedbackRHC(name, with_feedback(ctx.problem(sc, robust=True), r_scale=FEEDBACK_GAINS[arm][1]),
+                           _robust_solver(sc), sc.replan_period, control_period=sc.control_period)
+    elif name == "nominal-mesh":
         from clients.sim.controllers import OnlineRHC
 
         ctrl = OnlineRHC(name, ctx.problem(sc, robust=True), make_solver("nominal", max_iter=300, certify=False), sc.replan_period,
@@ -194,7 +232,7 @@ def summary(d: dict) -> str:
         st[r["status"]] = st.get(r["status"], 0) + 1
     jumps = [np.max(np.abs(np.asarray(r["u_first"])[0] - np.asarray(r["u_prev_same_window"])[0]))
              for r in reps if r.get("u_prev_same_window") and r["u_first"]]
-    return (f"{d['arm']:<22} cost={d['metrics']['cost']:.4g} max|u|={u.max():.0f} max|dq|={x[:, 3:].max():.2f} "
+    return (f"{d['arm']:<22} ok={d['metrics'].get('success')} cost={d['metrics']['cost']:.4g} max|u|={u.max():.0f} max|dq|={x[:, 3:].max():.2f} "
             f"max|q|={x[:, :3].max():.3f} statuses={st} mean jump at replan={np.mean(jumps) if jumps else float('nan'):.0f} "
             f"wall={d['wall_s']:.0f}s")
 
@@ -268,7 +306,7 @@ def plot_replans(logs: list[Path], out: Path) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="biped3-s2")
-    ap.add_argument("--arm", action="append", choices=sorted(ARMS), default=[])
+    ap.add_argument("--arm", action="append", choices=sorted({*ARMS, *FEEDBACK_GAINS}), default=[])
     ap.add_argument("--duration", type=float, default=0.5)
     ap.add_argument("--force", action="store_true", help="Re-run arms already stored.")
     ap.add_argument("--plot", type=Path, default=None, help="Draw the stored arms of --scenario into this PNG.")

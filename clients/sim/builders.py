@@ -13,11 +13,19 @@ controller settings and the context's problems:
 * ``library-rhc`` / ``library-rhc-step`` — the library server, replanning or per step;
 * ``value-function`` — the HJI value-function feedback (thesis Ch. 3, Fig. 6.2) for the
   systems in :data:`VALUE_FUNCTION_SETTINGS`.
+
+Not in the shared set (scenario files do not name them yet), registered by
+:func:`register_feedback_controllers`:
+
+* ``feedback-rhc`` / ``feedback-nominal-rhc`` — RHC on the feedback min–max problem
+  (:func:`offline.models.feedback.with_feedback`, K the LQR gain of the controllers'
+  problem): the robust solver on the robust problem, or the nominal solver on the
+  nominal one; both play the plan's feedforward plus K(x − x̄).
 """
 
 from __future__ import annotations
 
-from clients.sim.controllers import LQR, LibraryRHC, OnlineRHC, ValueFunctionFeedback
+from clients.sim.controllers import LQR, FeedbackRHC, LibraryRHC, OnlineRHC, ValueFunctionFeedback
 
 #: the Galerkin settings of the value-function controller by system: a degree-4 polynomial
 #: Ṽ for toy2d (2 states) and a quadratic one for biped3 (6 states, Smolyak quadrature)
@@ -108,6 +116,22 @@ def _multi_model_rhc(name: str, variant: str):
     return build
 
 
+def feedback_rhc(scenario, ctx) -> FeedbackRHC:
+    from offline.models.feedback import with_feedback
+
+    return FeedbackRHC("feedback-rhc", with_feedback(ctx.problem(scenario, robust=True)), _robust_solver(scenario),
+                       scenario.replan_period, control_period=scenario.control_period)
+
+
+def feedback_nominal_rhc(scenario, ctx) -> FeedbackRHC:
+    from offline.models.feedback import with_feedback
+    from offline.solvers import make_solver
+
+    return FeedbackRHC("feedback-nominal-rhc", with_feedback(ctx.problem(scenario)),
+                       make_solver("nominal", **_nominal_options(scenario)), scenario.replan_period,
+                       control_period=scenario.control_period)
+
+
 def mm_filter_nominal_rhc(scenario, ctx) -> OnlineRHC:
     """The two-model design (nominal + input-filtered model, variant ``mm_filter``) solved
     online by the nominal solver: w = 0, θ nominal, no adversary.
@@ -139,3 +163,9 @@ def register_shared_controllers(registry) -> None:
         ("value-function", value_function),
     ):
         registry.add_controller(name, factory)
+
+
+def register_feedback_controllers(registry) -> None:
+    """Register ``feedback-rhc`` and ``feedback-nominal-rhc`` into ``registry``."""
+    registry.add_controller("feedback-rhc", feedback_rhc)
+    registry.add_controller("feedback-nominal-rhc", feedback_nominal_rhc)

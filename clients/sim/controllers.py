@@ -12,6 +12,8 @@ thesis's "apply the obtained control inputs for a fixed duration").
   ``warm`` mode chooses the initial guess of each solve: ``none`` (cold),
   ``previous`` (the last plan) or ``library`` (the library's plan for the current
   state — the "memory of motion" warm start).
+* :class:`FeedbackRHC` — :class:`OnlineRHC` on a feedback min–max problem: plays the
+  plan's feedforward plus a fixed gain on the deviation from the plan's nominal states.
 * :class:`LibraryRHC` — asks the library server over HTTP; either replans like
   the others (plan from the query) or takes the server's ``u`` at every step.
 * :class:`ValueFunctionFeedback` — the HJI value function's feedback u*(x) of thesis
@@ -275,6 +277,10 @@ class OnlineRHC(_Planner):
         cost = traj.cost if traj is not None and traj.cost is not None else 0.0
         return Solution(solver="library", x0=np.asarray(x, float), t=t, x=[xs], u=u, w=w, theta=th, cost=cost)
 
+    def _adopt(self, t: float, sol) -> None:
+        """Play ``sol`` from t on."""
+        self._set_plan(t, sol.t, sol.u)
+
     def control(self, t, x):
         if self._due(t):
             if self.warm == "library":
@@ -294,12 +300,12 @@ class OnlineRHC(_Planner):
                 self.stats.solve_times[-1] += nominal.solve_time_s
                 if nominal.success:
                     # the robust solution stays the warm start of the next replan (its θ(t) signals)
-                    self._set_plan(t, nominal.t, nominal.u)
+                    self._adopt(t, nominal)
                     if sol.success:
                         self._last = sol
                     return self._play(t, self.problem.nu)
             if sol.success:
-                self._set_plan(t, sol.t, sol.u)
+                self._adopt(t, sol)
                 self._last = sol
             else:
                 # Keep playing the old plan (if any) rather than stopping, and try again
@@ -307,6 +313,49 @@ class OnlineRHC(_Planner):
                 self.stats.failures += 1
                 self._attempted(t)
         return self._play(t, self.problem.nu)
+
+
+class FeedbackRHC(OnlineRHC):
+    """RHC on a feedback min–max problem (:func:`offline.models.feedback.with_feedback`):
+    each replan solves from the lifted state (x, x) and yields a feedforward v(t) and the
+    plan's nominal states x̄(t); between replans the controller plays
+    u = v(s) + K(x − x̄(s)) at the measured x (s: time since the replan), clipped to the
+    control bounds as the actuator would. Takes :class:`OnlineRHC`'s parameters, with
+    ``problem`` a :class:`~offline.models.feedback.FeedbackProblem`.
+    """
+
+    def __init__(self, name: str, problem, solver, replan_period: float = 0.1, **kwargs):
+        from offline.models.feedback import FeedbackProblem
+
+        if not isinstance(problem, FeedbackProblem):
+            raise ValueError("problem: FeedbackRHC needs a FeedbackProblem (offline.models.feedback.with_feedback)")
+        super().__init__(name, problem, solver, replan_period, **kwargs)
+        self._xbar: tuple[np.ndarray, np.ndarray] | None = None
+        self._xbar_table: np.ndarray | None = None
+        self._u_lo, self._u_hi = problem.bounds("u")
+
+    def reset(self, t0, x0):
+        super().reset(t0, x0)
+        self._xbar = self._xbar_table = None
+
+    def _adopt(self, t: float, sol) -> None:
+        super()._adopt(t, sol)
+        self._xbar = (np.asarray(sol.t, float), self.problem.nominal_states(sol.x[0]))
+        self._xbar_table = plan_values(*self._xbar, np.arange(len(self._table)) * self.control_period)
+
+    def _xbar_at(self, t: float) -> np.ndarray:
+        s = t - self._t_plan
+        j = int(round(s / self.control_period))
+        if abs(j * self.control_period - s) < 1e-9 and 0 <= j < len(self._xbar_table):
+            return self._xbar_table[j]
+        return plan_values(*self._xbar, [s])[0]
+
+    def control(self, t, x):
+        x = np.asarray(x, float)
+        v = super().control(t, self.problem.lift_state(x))
+        if self._xbar is None:
+            return v
+        return np.clip(v + self.problem.K @ (x - self._xbar_at(t)), self._u_lo, self._u_hi)
 
 
 class LibraryRHC(_Planner):
