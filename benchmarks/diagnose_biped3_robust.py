@@ -29,7 +29,34 @@ from clients.sim.runner import build_controller, simulate
 
 OUT = Path(__file__).with_name("results") / "diagnose_biped3_robust"
 #: the stored open-loop worst-case w of S3/S4 (an exchange solve of minutes otherwise)
-WORST_CASE_DIR = Path(__file__).resolve().parents[1] / "docs" / "results" / "worst_case"
+STORED_WORST_CASE = Path(__file__).resolve().parents[1] / "docs" / "results" / "worst_case"
+WORST_CASE_DIR = OUT / "worst_case"
+
+
+def _seed_worst_case(sc, ctx) -> None:
+    """Reuse the stored worst-case solve of the report (docs/results/worst_case) under this
+    scenario's key when they differ only by fields added since with their old meaning as
+    default (theta_pieces = 0: θ as fast as w); any other difference is solved afresh."""
+    from clients.sim.runner import worst_case_key
+
+    if "worst_case" not in (sc.disturbance.kind, sc.theta.kind):
+        return
+    key, payload = worst_case_key(sc, ctx)
+    target = WORST_CASE_DIR / f"{key}.json"
+    if target.exists():
+        return
+    for path in STORED_WORST_CASE.glob("*.json"):
+        d = json.loads(path.read_text())
+        old, new = d.get("key", {}), dict(payload)
+        if {k: old.get(k) for k in ("solver", "options", "x0")} != {k: new[k] for k in ("solver", "options", "x0")}:
+            continue
+        a, b = json.loads(old["problem"]), json.loads(new["problem"])
+        added = {k for k in b if k not in a}
+        if all(a.get(k) == b[k] for k in b if k not in added) and all(b[k] in (0, None) for k in added):
+            target.parent.mkdir(parents=True, exist_ok=True)
+            target.write_text(json.dumps({**d, "key": payload, "seeded_from": str(path.name)}))
+            print(f"worst case: reusing {path.name} (differs only by {sorted(added)} at their defaults)")
+            return
 
 #: arm → (controller name, robust_options update, robust_problem update, controller attributes)
 ARMS = {
@@ -143,6 +170,7 @@ def run_arm(scenario_name: str, arm: str, duration: float, partial: Path | None 
     registry = default_registry()
     register_feedback_controllers(registry)
     ctx = Context(worst_case_dir=WORST_CASE_DIR, registry=registry)
+    _seed_worst_case(sc, ctx)
     name, _, _, attrs = _arm(arm)
     if arm in FEEDBACK_GAINS:
         from clients.sim.builders import _robust_solver
@@ -234,7 +262,7 @@ def summary(d: dict) -> str:
              for r in reps if r.get("u_prev_same_window") and r["u_first"]]
     return (f"{d['arm']:<22} ok={d['metrics'].get('success')} cost={d['metrics']['cost']:.4g} max|u|={u.max():.0f} max|dq|={x[:, 3:].max():.2f} "
             f"max|q|={x[:, :3].max():.3f} statuses={st} mean jump at replan={np.mean(jumps) if jumps else float('nan'):.0f} "
-            f"wall={d['wall_s']:.0f}s")
+            f"mean replan={d['stats'].get('solve_time_mean_s') or 0:.2f}s wall={d['wall_s']:.0f}s")
 
 
 def plot(paths: list[Path], out: Path) -> None:
