@@ -61,6 +61,7 @@ def _seed_worst_case(sc, ctx) -> None:
 #: arm → (controller name, robust_options update, robust_problem update, controller attributes)
 ARMS = {
     "nominal": ("nominal-rhc", {}, {}, {}),
+    "lqr": ("lqr", {}, {}, {}),
     # the nominal solver on the robust controller's mesh (10 × 7 LGL): transcription vs robustness
     "nominal-mesh": ("nominal-mesh", {}, {}, {}),
     # the same, planning for the robust plans' worst vertex (torso 75 kg) on the 65 kg plant
