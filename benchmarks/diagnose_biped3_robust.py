@@ -165,11 +165,9 @@ def run_arm(scenario_name: str, arm: str, duration: float, partial: Path | None 
     from offline.solvers import make_solver
 
     sc = _scenario(scenario_name, arm, duration)
-    from clients.sim.builders import register_feedback_controllers
     from clients.sim.systems import default_registry
 
     registry = default_registry()
-    register_feedback_controllers(registry)
     ctx = Context(worst_case_dir=WORST_CASE_DIR, registry=registry)
     _seed_worst_case(sc, ctx)
     name, _, _, attrs = _arm(arm)

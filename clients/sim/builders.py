@@ -15,11 +15,7 @@ controller settings and the context's problems:
   online instead, warm started from the nearest stored trajectory
   (:func:`clients.sim.library.library_rhc_solve`);
 * ``value-function`` — the HJI value-function feedback (thesis Ch. 3, Fig. 6.2) for the
-  systems in :data:`VALUE_FUNCTION_SETTINGS`.
-
-Not in the shared set (scenario files do not name them yet), registered by
-:func:`register_feedback_controllers`:
-
+  systems in :data:`VALUE_FUNCTION_SETTINGS`;
 * ``feedback-rhc`` / ``feedback-nominal-rhc`` — RHC on the feedback min–max problem
   (:func:`offline.models.feedback.with_feedback`, K the LQR gain of the controllers'
   problem): the robust solver on the robust problem, or the nominal solver on the
@@ -174,12 +170,9 @@ def register_shared_controllers(registry) -> None:
         ("library-rhc-step", _library_rhc("library-rhc-step", per_step=True)),
         ("library-rhc-solve", _library_rhc_solve),
         ("warm-rhc", _robust_rhc("warm-rhc", "library")),
+        ("feedback-rhc", feedback_rhc),
+        ("feedback-nominal-rhc", feedback_nominal_rhc),
         ("value-function", value_function),
     ):
         registry.add_controller(name, factory)
 
-
-def register_feedback_controllers(registry) -> None:
-    """Register ``feedback-rhc`` and ``feedback-nominal-rhc`` into ``registry``."""
-    registry.add_controller("feedback-rhc", feedback_rhc)
-    registry.add_controller("feedback-nominal-rhc", feedback_nominal_rhc)

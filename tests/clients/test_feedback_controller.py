@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 
-from clients.sim.builders import register_feedback_controllers
 from clients.sim.controllers import FeedbackRHC, OnlineRHC, plan_values
 from clients.sim.systems import default_registry
 from offline.models.feedback import lqr_gain, with_feedback
@@ -43,8 +42,5 @@ def test_feedback_controller_needs_a_feedback_problem(problem):
         FeedbackRHC("fb", problem, make_solver("nominal", certify=False))
 
 
-def test_feedback_controllers_register_on_request():
-    reg = default_registry()
-    assert "feedback-rhc" not in reg.controllers
-    register_feedback_controllers(reg)
-    assert {"feedback-rhc", "feedback-nominal-rhc"} <= set(reg.controllers)
+def test_feedback_controllers_are_scenario_controllers():
+    assert {"feedback-rhc", "feedback-nominal-rhc"} <= set(default_registry().controllers)
