@@ -50,6 +50,7 @@ def margins(
     report_only: Annotated[bool, typer.Option("--report-only", help="Print the tables of --out without running.")] = False,
 ) -> None:
     """Sweep biped3's perturbations until every controller falls; survival per level, margins, Table 6.2."""
+    from clients.sim import margin_report as report
     from clients.sim import margins as mg
 
     try:
@@ -82,10 +83,10 @@ def margins(
         typer.echo(f"no results for seed {seed} in {out}")
         return
     typer.echo("\nSurvival fraction (survived/finished runs) per controller and level:\n")
-    typer.echo(mg.format_survival_table(rows))
+    typer.echo(report.format_survival_table(rows))
     typer.echo(f"Margins (most severe level with ≥ {settings.survive_fraction:.0%} survival at it and every milder level):\n")
-    typer.echo(mg.format_margins(rows, settings.survive_fraction))
+    typer.echo(report.format_margins(rows, settings.survive_fraction))
     typer.echo("\nTable 6.2 side by side:\n")
-    typer.echo(mg.format_table_6_2(rows, chosen, settings.survive_fraction))
-    path = mg.plot_survival(rows, plot or out.with_suffix(".png"), settings.survive_fraction)
+    typer.echo(report.format_table_6_2(rows, chosen, settings.survive_fraction))
+    path = report.plot_survival(rows, plot or out.with_suffix(".png"), settings.survive_fraction)
     typer.echo(f"\nplot: {path}")

@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+from clients.sim import margin_report as report
 from clients.sim import margins as mg
 
 
@@ -107,13 +108,13 @@ def test_tiny_lqr_sweep_survival_falls_with_level_and_resumes(tmp_path, monkeypa
     plan = mg.SweepPlan(axes=["push"], controllers=["lqr"], settings=settings, levels={"push": [10.0, 400.0, 500.0]})
     out = tmp_path / "m.jsonl"
     rows = mg.sweep(plan, out, workers=1, progress=False)
-    surv = mg.survival(rows)
+    surv = report.survival(rows)
     assert surv[("push", "lqr", 10.0)]["fraction"] == 1.0
     assert surv[("push", "lqr", 400.0)]["fraction"] == 0.0
     # LQR fell at 400 N·s in every run, so 500 N·s is not run
     assert ("push", "lqr", 500.0) not in surv
     assert len(out.read_text().splitlines()) == 4
-    assert mg.margins(rows)[("push", "lqr")] == {"margin": 10.0, "fell": True, "levels_run": 2}
+    assert report.margins(rows)[("push", "lqr")] == {"margin": 10.0, "fell": True, "levels_run": 2}
 
     # a re-run skips every done run; with one line gone, exactly that run is redone
     calls = []
@@ -141,14 +142,14 @@ def test_margin_is_the_last_level_before_survival_drops_below_90_percent():
             + _rows("push", "b", {20.0: (8, 10)})
             + _rows("cutoff", "a", {10.0: (10, 10), 6.0: (10, 10), 2.0: (0, 10)})
             + _rows("cutoff", "b", {10.0: (10, 10), 6.0: (10, 10)}))
-    m = mg.margins(rows)
+    m = report.margins(rows)
     assert m[("push", "a")]["margin"] == 40.0 and m[("push", "a")]["fell"]
     assert m[("push", "b")]["margin"] is None
     assert m[("cutoff", "a")]["margin"] == 6.0  # a lower cutoff is the severer level
     assert m[("cutoff", "b")] == {"margin": 6.0, "fell": False, "levels_run": 2}
-    assert "did not fall" in mg.format_margins(rows)
+    assert "did not fall" in report.format_margins(rows)
     # Table 6.2: the cutoff column is shown where a and b differ (2 Hz: a fails, b not run)
-    table = mg.format_table_6_2(rows, {"push": 40.0})
+    table = report.format_table_6_2(rows, {"push": 40.0})
     assert "S1 ours: push = 40" in table and "S4 ours: cutoff = 2" in table
     assert "| lqr | FAILS | not run |" in table
 
