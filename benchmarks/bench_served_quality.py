@@ -159,7 +159,7 @@ def main(argv=None) -> int:
             continue
         t0 = time.perf_counter()
         sol = check.fresh(x)
-        fresh = float(sol.worst_case_cost) if sol.success else float("nan")
+        fresh = check.reference(sol)
         row = {"key": key, "i": i, "x0": x.tolist(), "in_domain": bool(inside[i]), "fresh_status": sol.status,
                "fresh_worst_case": fresh, "fresh_claim": float(sol.cost), "served": {}}
         cache: dict[bytes, float] = {}

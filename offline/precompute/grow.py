@@ -204,10 +204,16 @@ class QualityCheck:
             sol = solve_by_continuation(self.solver, x0, warm)
         return sol
 
+    @staticmethod
+    def reference(sol) -> float:
+        """The fresh solve's worst case, or NaN when it failed or is ``not_certified`` (its
+        claim and its certificate disagree, so it is no reference for the served plan)."""
+        return float(sol.worst_case_cost) if sol.status in ("optimal", "certified") else float("nan")
+
     def ratio(self, x0, t, u, warm=None) -> dict:
         served = self.served_worst_case(x0, t, u)
         sol = self.fresh(x0, warm)
-        fresh = sol.worst_case_cost if sol.success else float("nan")
+        fresh = self.reference(sol)
         return {"x0": np.asarray(x0, float).tolist(), "served_worst_case": served, "fresh_worst_case": fresh,
                 "fresh_status": sol.status, "ratio": served / fresh if np.isfinite(fresh) and fresh > 0 else float("nan")}
 
