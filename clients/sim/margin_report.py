@@ -143,7 +143,8 @@ def format_table_6_2(rows: list[dict], chosen: dict[str, float] | None = None, s
 
 
 def plot_survival(rows: list[dict], path: Path, survive_fraction: float = 0.9) -> Path:
-    """Survival fraction against level, one panel per axis, one line per controller."""
+    """Survival fraction against level, one panel per axis, one line per controller (the
+    same colour in every panel)."""
     from clients.sim.plots import pyplot
 
     plt = pyplot()
@@ -151,12 +152,14 @@ def plot_survival(rows: list[dict], path: Path, survive_fraction: float = 0.9) -
     axes = [a for a in AXES if any(k[0] == a for k in surv)]
     ncol = min(3, len(axes))
     nrow = int(np.ceil(len(axes) / ncol))
+    # one colour per controller across the panels, in order of first appearance
+    colour = {c: f"C{i % 10}" for i, c in enumerate(dict.fromkeys(c for _, c, _ in surv))}
     fig, grid = plt.subplots(nrow, ncol, figsize=(3.6 * ncol, 2.8 * nrow), squeeze=False)
     for ax, name in zip(grid.ravel(), axes):
         for c in dict.fromkeys(cc for a, cc, _ in surv if a == name):
             pts = sorted((lv, d["fraction"]) for (a, cc, lv), d in surv.items() if a == name and cc == c and d["finished"])
             if pts:
-                ax.plot(*zip(*pts), marker="o", ms=3, label=c)
+                ax.plot(*zip(*pts), marker="o", ms=3, label=c, color=colour[c])
         ax.axhline(survive_fraction, color="0.6", lw=0.8, ls="--")
         if name == "cutoff":
             ax.invert_xaxis()

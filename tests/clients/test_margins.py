@@ -154,6 +154,24 @@ def test_margin_is_the_last_level_before_survival_drops_below_90_percent():
     assert "| lqr | FAILS | not run |" in table
 
 
+def test_plot_gives_a_controller_the_same_colour_in_every_panel(tmp_path, monkeypatch):
+    import matplotlib.figure
+
+    figs = []
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", lambda self, *a, **k: figs.append(self))
+    # b is the second controller on push but the first on cutoff, c only on cutoff
+    rows = (_rows("push", "a", {20.0: (10, 10)}) + _rows("push", "b", {20.0: (5, 10)})
+            + _rows("cutoff", "b", {10.0: (10, 10)}) + _rows("cutoff", "c", {10.0: (0, 10)}))
+    report.plot_survival(rows, tmp_path / "m.png")
+    colours = {}
+    for ax in figs[0].axes:
+        for line in ax.get_lines()[:-1]:  # the last line is the 90 % mark
+            colours.setdefault(line.get_label(), set()).add(line.get_color())
+    assert set(colours) == {"a", "b", "c"}
+    assert all(len(v) == 1 for v in colours.values())
+    assert len(set.union(*colours.values())) == 3
+
+
 def test_cli_names_a_bad_axis_or_controller(tmp_path):
     from typer.testing import CliRunner
 
