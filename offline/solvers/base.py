@@ -189,56 +189,72 @@ def succeeded(stats: dict) -> bool:
 class KKTSensitivity:
     """First-order sensitivity d x*/d p of an NLP solution from its KKT system.
 
-    At a solution with multipliers (λ_g, λ_x), constraints with lbg = ubg or a multiplier
-    above ``active_tol`` are held active and variables on an active bound are held fixed;
-    then [H Aᵀ; A 0] [dx; dλ] = −[∂²L/∂x∂p; ∂g_A/∂p] (Fiacco's theorem). The system is formed
-    explicitly so that the active set is the one chosen here, and solved by a sparse LU
-    (a dense least-squares solve when it is singular); tests check it against finite
+    At a solution with multipliers (λ_g, λ_x), the constraints with lbg = ubg are held
+    active, and so are the inequalities with |λ_g| > ``active_tol`` whose value lies within
+    ``bound_tol``·max(1, |bound|) of that bound; variables with |λ_x| > ``active_tol`` are
+    held fixed. Then [H Aᵀ; A 0] [dx; dλ] = −[∂²L/∂x∂p; ∂g_A/∂p] (Fiacco's theorem). An
+    interior point leaves barrier multipliers μ/slack on inactive rows, large when a row is
+    scaled small (a relaxed complementarity μ·s ≤ ε): the primal test keeps them out.
+    The system is solved by a sparse LU (a −δI-shifted one, or a dense least-squares solve,
+    when it is singular); ``last_path`` names the one used. Tests check it against finite
     differences of re-solves.
     """
 
-    def __init__(self, nlp: dict, active_tol: float = 1e-7) -> None:
+    def __init__(self, nlp: dict, active_tol: float = 1e-7, bound_tol: float = 1e-7) -> None:
         x, p, f, g = nlp["x"], nlp["p"], nlp["f"], nlp["g"]
         lam = type(x).sym("lam", g.size1())  # SX or MX, as the NLP was built
         lag = f + ca.dot(lam, g)
         grad = ca.gradient(lag, x)
         self.fn = ca.Function(
             "kkt_sens", [x, p, lam],
-            [ca.jacobian(grad, x), ca.jacobian(g, x), ca.jacobian(grad, p), ca.jacobian(g, p)],
+            [ca.jacobian(grad, x), ca.jacobian(g, x), ca.jacobian(grad, p), ca.jacobian(g, p), g],
         )
-        self.active_tol = active_tol
+        self.active_tol, self.bound_tol = active_tol, bound_tol
+        self.last_path: str | None = None
+
+    def active_set(self, g, lam_g, lam_x, lbg, ubg) -> tuple[np.ndarray, np.ndarray]:
+        """(indices of the constraints held active, indices of the free variables)."""
+        g, lam_g, lbg, ubg = (np.asarray(v, float).ravel() for v in (g, lam_g, lbg, ubg))
+        with np.errstate(invalid="ignore"):
+            near = lambda b: np.isfinite(b) & (np.abs(g - b) <= self.bound_tol * np.maximum(1.0, np.abs(b)))  # noqa: E731
+            on_bound = near(lbg) | near(ubg)
+        act_g = np.flatnonzero((lbg == ubg) | ((np.abs(lam_g) > self.active_tol) & on_bound))
+        free = np.flatnonzero(np.abs(np.asarray(lam_x, float).ravel()) <= self.active_tol)
+        return act_g, free
 
     def __call__(self, x, p, lam_g, lam_x, lbg, ubg) -> np.ndarray:
         import scipy.sparse as sp
-        from scipy.sparse.linalg import splu
 
-        H, A, Bp, Gp = (sp.csc_matrix(ca.DM(m).sparse()) for m in self.fn(x, p, lam_g))
-        act_g = np.flatnonzero((np.asarray(lbg) == np.asarray(ubg)) | (np.abs(lam_g) > self.active_tol))
-        free = np.flatnonzero(np.abs(lam_x) <= self.active_tol)
-        Hf = H[free][:, free]
-        Af = A[act_g][:, free]
-        kkt = sp.bmat([[Hf, Af.T], [Af, None]], format="csc")
-        rhs = -sp.vstack([Bp[free], Gp[act_g]]).toarray()
-        # a sparse LU of the KKT matrix; a singular one (more active constraints than free
-        # variables) with a tiny −δ·I on the multipliers' block, kept only if it solves the
-        # unregularised system; else the least-squares solution of the dense system
-        na, tol = act_g.size, 1e-8 * (1.0 + np.linalg.norm(rhs))
-        delta = 1e-12 * max(1.0, float(abs(kkt).max()) if kkt.nnz else 1.0)
-        sol = None
-        for shift in (0.0, delta):
-            k = kkt if not shift else kkt - sp.block_diag([sp.csc_matrix((free.size, free.size)), shift * sp.identity(na)], format="csc")
-            try:
-                cand = splu(k).solve(rhs)
-            except RuntimeError:
-                continue
-            if np.all(np.isfinite(cand)) and np.linalg.norm(kkt @ cand - rhs) <= tol:
-                sol = cand
-                break
-        if sol is None:
-            sol = np.linalg.lstsq(kkt.toarray(), rhs, rcond=None)[0]
+        H, A, Bp, Gp, gv = self.fn(x, p, lam_g)
+        H, A, Bp, Gp = (sp.csc_matrix(ca.DM(m).sparse()) for m in (H, A, Bp, Gp))
+        act_g, free = self.active_set(np.asarray(gv).ravel(), lam_g, lam_x, lbg, ubg)
+        sol, self.last_path = solve_kkt(H[free][:, free], A[act_g][:, free], Bp[free], Gp[act_g])
         out = np.zeros((len(x), Bp.shape[1]))
         out[free] = sol[: free.size]
         return out
+
+
+def solve_kkt(H, A, Bp, Gp) -> tuple[np.ndarray, str]:
+    """[dx; dλ] solving [H Aᵀ; A 0] [dx; dλ] = −[Bp; Gp] (sparse inputs), and the path:
+    "lu"; "lu-shifted" (−δ·I on the multipliers' block, δ = 1e-12·max|K|, kept only if it
+    solves the unshifted system to 1e-8·(1 + ‖rhs‖)); else "lstsq" (dense least squares)."""
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import splu
+
+    nf, na = H.shape[0], A.shape[0]
+    kkt = sp.bmat([[H, A.T], [A, None]], format="csc") if na else sp.csc_matrix(H)
+    rhs = -(sp.vstack([Bp, Gp]) if na else sp.csc_matrix(Bp)).toarray()
+    tol = 1e-8 * (1.0 + np.linalg.norm(rhs))
+    delta = 1e-12 * max(1.0, float(abs(kkt).max()) if kkt.nnz else 1.0)
+    for path, shift in (("lu", 0.0), ("lu-shifted", delta)):
+        k = kkt if not shift else kkt - sp.block_diag([sp.csc_matrix((nf, nf)), shift * sp.identity(na)], format="csc")
+        try:
+            cand = splu(k).solve(rhs)
+        except RuntimeError:
+            continue
+        if np.all(np.isfinite(cand)) and np.linalg.norm(kkt @ cand - rhs) <= tol:
+            return cand, path
+    return np.linalg.lstsq(kkt.toarray(), rhs, rcond=None)[0], "lstsq"
 
 
 def warm_guess(problem: RobustProblem, warm: Solution | None, t: np.ndarray, x0: np.ndarray) -> dict[str, np.ndarray]:

@@ -2,6 +2,7 @@
 
 import casadi as ca
 import numpy as np
+import pytest
 
 from offline.solvers.base import KKTSensitivity
 
@@ -45,3 +46,23 @@ def test_a_variable_on_its_bound_is_held_fixed():
     r = _solve(nlp, 1.0, np.zeros(0), np.zeros(0), lbx=[-10, -10], ubx=[10, 0])
     sens = KKTSensitivity(nlp)(r["x"], [1.0], r["lam_g"], r["lam_x"], np.zeros(0), np.zeros(0))
     assert np.allclose(sens[:, 0], [1.0, 0.0], atol=1e-8)
+
+
+def test_an_inequality_off_its_bound_is_not_held_active_for_its_barrier_multiplier():
+    # min (w − p)² with multipliers m ≥ 0 of w ≥ −1 and w ≤ 1 and the relaxed
+    # complementarity m_L·(w + 1) ≤ ε, m_U·(1 − w) ≤ ε (ε = 1e-6), at an interior point's
+    # answer for p = 0.3: m ≈ 1e-9 on its bound (λ_x ≫ 0) and both products ≈ 1e-9, far
+    # below ε, yet with barrier multipliers μ/(ε − g) ≈ 1e-5 > active_tol. Held active,
+    # those rows (entries ±m on the column of w) would pin w: dw/dp = 0 instead of 1.
+    w, mL, mU, p = ca.SX.sym("w"), ca.SX.sym("mL"), ca.SX.sym("mU"), ca.SX.sym("p")
+    nlp = {"x": ca.vertcat(w, mL, mU), "p": p, "f": (w - p) ** 2, "g": ca.vertcat(mL * (w + 1), mU * (1 - w))}
+    x = np.array([0.3, 1e-9, 1e-9])
+    lam_g, lam_x = np.full(2, 1.3e-5), np.array([0.0, -6.6e-4, -6.6e-4])
+    eps = np.full(2, 1e-6)
+    sens = KKTSensitivity(nlp)
+    dx = sens(x, [0.3], lam_g, lam_x, np.full(2, -np.inf), eps)
+    assert np.allclose(dx[:, 0], [1.0, 0.0, 0.0], atol=1e-8)
+    assert sens.last_path == "lu"
+    # the lower product on its bound (g = ε) is held active and pins w
+    x_on = np.array([0.3, 1e-6 / 1.3, 1e-9])
+    assert sens(x_on, [0.3], lam_g, lam_x, np.full(2, -np.inf), eps)[0, 0] == pytest.approx(0.0, abs=1e-8)
