@@ -191,8 +191,8 @@ class KKTSensitivity:
 
     At a solution with multipliers (λ_g, λ_x), the constraints with lbg = ubg are held
     active, and so are the inequalities with |λ_g| > ``active_tol`` whose value lies within
-    ``bound_tol``·max(1, |bound|) of that bound; variables with |λ_x| > ``active_tol`` are
-    held fixed. Then [H Aᵀ; A 0] [dx; dλ] = −[∂²L/∂x∂p; ∂g_A/∂p] (Fiacco's theorem). An
+    ``bound_tol``·max(1, |bound|) of that bound; variables with lbx = ubx are held fixed,
+    and so are those with |λ_x| > ``active_tol`` (when lbx, ubx are given: and on that bound). Then [H Aᵀ; A 0] [dx; dλ] = −[∂²L/∂x∂p; ∂g_A/∂p] (Fiacco's theorem). An
     interior point leaves barrier multipliers μ/slack on inactive rows, large when a row is
     scaled small (a relaxed complementarity μ·s ≤ ε): the primal test keeps them out.
     The system is solved by a sparse LU (a −δI-shifted one, or a dense least-squares solve,
@@ -212,22 +212,27 @@ class KKTSensitivity:
         self.active_tol, self.bound_tol = active_tol, bound_tol
         self.last_path: str | None = None
 
-    def active_set(self, g, lam_g, lam_x, lbg, ubg) -> tuple[np.ndarray, np.ndarray]:
+    def active_set(self, g, lam_g, lam_x, lbg, ubg, x=None, lbx=None, ubx=None) -> tuple[np.ndarray, np.ndarray]:
         """(indices of the constraints held active, indices of the free variables)."""
-        g, lam_g, lbg, ubg = (np.asarray(v, float).ravel() for v in (g, lam_g, lbg, ubg))
-        with np.errstate(invalid="ignore"):
-            near = lambda b: np.isfinite(b) & (np.abs(g - b) <= self.bound_tol * np.maximum(1.0, np.abs(b)))  # noqa: E731
-            on_bound = near(lbg) | near(ubg)
-        act_g = np.flatnonzero((lbg == ubg) | ((np.abs(lam_g) > self.active_tol) & on_bound))
-        free = np.flatnonzero(np.abs(np.asarray(lam_x, float).ravel()) <= self.active_tol)
-        return act_g, free
+        act_g = np.flatnonzero(self._held(g, lam_g, lbg, ubg))
+        if lbx is None or ubx is None:
+            return act_g, np.flatnonzero(np.abs(np.asarray(lam_x, float).ravel()) <= self.active_tol)
+        return act_g, np.flatnonzero(~self._held(x, lam_x, lbx, ubx))
 
-    def __call__(self, x, p, lam_g, lam_x, lbg, ubg) -> np.ndarray:
+    def _held(self, v, lam, lo, hi) -> np.ndarray:
+        """lo = hi, or |λ| > active_tol with v within bound_tol·max(1, |bound|) of a bound."""
+        v, lam = np.asarray(v, float).ravel(), np.asarray(lam, float).ravel()
+        lo, hi = (np.broadcast_to(np.asarray(b, float).ravel(), v.shape) for b in (lo, hi))
+        with np.errstate(invalid="ignore"):
+            near = lambda b: np.isfinite(b) & (np.abs(v - b) <= self.bound_tol * np.maximum(1.0, np.abs(b)))  # noqa: E731
+            return (lo == hi) | ((np.abs(lam) > self.active_tol) & (near(lo) | near(hi)))
+
+    def __call__(self, x, p, lam_g, lam_x, lbg, ubg, lbx=None, ubx=None) -> np.ndarray:
         import scipy.sparse as sp
 
         H, A, Bp, Gp, gv = self.fn(x, p, lam_g)
         H, A, Bp, Gp = (sp.csc_matrix(ca.DM(m).sparse()) for m in (H, A, Bp, Gp))
-        act_g, free = self.active_set(np.asarray(gv).ravel(), lam_g, lam_x, lbg, ubg)
+        act_g, free = self.active_set(np.asarray(gv).ravel(), lam_g, lam_x, lbg, ubg, x, lbx, ubx)
         sol, self.last_path = solve_kkt(H[free][:, free], A[act_g][:, free], Bp[free], Gp[act_g])
         out = np.zeros((len(x), Bp.shape[1]))
         out[free] = sol[: free.size]

@@ -141,7 +141,7 @@ class CollocatedSolver:
         if ok and sensitivity:
             if self._sens is None:
                 self._sens = KKTSensitivity(self.nlp)
-            jac = self._sens(res["x"], x0, res["lam_g"], res["lam_x"], self.lbg, self.ubg)
+            jac = self._sens(res["x"], x0, res["lam_g"], res["lam_x"], self.lbg, self.ubg, lbx, ubx)
             o, r, c = self.x.blocks["U"]
             sol.sensitivity = jac[o : o + r * c].reshape(c, r, -1)  # column-major (m × N) → (N, m, n)
         if ok:

@@ -66,3 +66,14 @@ def test_an_inequality_off_its_bound_is_not_held_active_for_its_barrier_multipli
     # the lower product on its bound (g = ε) is held active and pins w
     x_on = np.array([0.3, 1e-6 / 1.3, 1e-9])
     assert sens(x_on, [0.3], lam_g, lam_x, np.full(2, -np.inf), eps)[0, 0] == pytest.approx(0.0, abs=1e-8)
+
+
+def test_a_variable_with_equal_bounds_is_fixed_whatever_its_multiplier():
+    # min (x0 − p)² + (x1 − p)² with lbx = ubx = 0 on x1, and λ_x = 0 (weakly active): dx/dp = (1, 0)
+    x, p = ca.SX.sym("x", 2), ca.SX.sym("p")
+    nlp = {"x": x, "p": p, "f": (x[0] - p) ** 2 + (x[1] - p) ** 2, "g": ca.SX(0, 1)}
+    sens = KKTSensitivity(nlp)
+    none = np.zeros(0)
+    assert np.allclose(sens([1.0, 0.0], [1.0], none, [0.0, 0.0], none, none, [-10, 0], [10, 0])[:, 0], [1.0, 0.0])
+    # off its bound, a multiplier above active_tol does not fix a variable
+    assert np.allclose(sens([1.0, 0.5], [1.0], none, [0.0, 1e-3], none, none, [-10, -10], [10, 10])[:, 0], [1.0, 1.0])
