@@ -43,12 +43,13 @@ def capture(scenario: str, x0) -> None:
     calls, solver_ref = [], []
     orig = base.KKTSensitivity.__call__
 
-    def grab(self, x, p, lam_g, lam_x, lbg, ubg):
+    def grab(self, x, p, lam_g, lam_x, lbg, ubg, lbx, ubx):
         import casadi as ca
         import scipy.sparse as sp
 
-        d = {k: np.asarray(v, float) for k, v in dict(x=x, p=p, lam_g=lam_g, lam_x=lam_x, lbg=lbg, ubg=ubg).items()}
-        d["mats"] = [sp.csc_matrix(ca.DM(m).sparse()) for m in self.fn(x, p, lam_g)]
+        d = {k: np.asarray(v, float) for k, v in dict(x=x, p=p, lam_g=lam_g, lam_x=lam_x, lbg=lbg, ubg=ubg,
+                                                             lbx=lbx, ubx=ubx).items()}
+        d["mats"] = [sp.csc_matrix(ca.DM(m).sparse()) for m in self.fn(x, p, lam_g)[:4]]
         if not hasattr(self, "_gfn"):
             self._gfn = ca.Function("g", [solver_ref[0].nlp["x"], solver_ref[0].nlp["p"]], [solver_ref[0].nlp["g"]])
         d["g"] = np.asarray(self._gfn(x, p)).ravel()
@@ -70,7 +71,7 @@ def capture(scenario: str, x0) -> None:
 
 
 
-def _one(scenario: str, rule: str) -> dict:
+def _one(scenario: str, rule: str, call: int = -1) -> dict:
     """One sensitivity solve of the captured KKT system (run in a child process)."""
     import resource
 
@@ -80,15 +81,14 @@ def _one(scenario: str, rule: str) -> dict:
     from offline.solvers.base import KKTSensitivity, solve_kkt
 
     with open(OUT / f"capture-{scenario}.pkl", "rb") as f:
-        d = pickle.load(f)["calls"][0]
-    H, A, Bp, Gp = d["mats"]
+        d = pickle.load(f)["calls"][call]
+    H, A, Bp, Gp = d["mats"][:4]
     if rule == "before":
         tol = 1e-7
         act_g = np.flatnonzero((d["lbg"] == d["ubg"]) | (np.abs(d["lam_g"]) > tol))
         free = np.flatnonzero(np.abs(d["lam_x"]) <= tol)
     else:
-        act_g, free = _rules().active_set(d["g"],
-                                     d["lam_g"], d["lam_x"], d["lbg"], d["ubg"])
+        act_g, free = _rules().active_set(d["g"], d["lam_g"], d["lam_x"], d["lbg"], d["ubg"], d["x"], d["lbx"], d["ubx"])
     Hf, Af = H[free][:, free], A[act_g][:, free]
     kkt = sp.bmat([[Hf, Af.T], [Af, None]], format="csc")
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
@@ -115,13 +115,13 @@ def _rules():
     return k
 
 
-def compare(scenario: str) -> None:
+def compare(scenario: str, call: int = -1) -> None:
     import subprocess
     import sys
 
     rows = []
     for rule in ("before", "after"):
-        out = subprocess.run([sys.executable, __file__, "--scenario", scenario, "--one", rule], capture_output=True,
+        out = subprocess.run([sys.executable, __file__, "--scenario", scenario, "--one", rule, "--call", str(call)], capture_output=True,
                              text=True, check=True).stdout
         rows.append(json.loads(out.strip().splitlines()[-1]))
     a, b = (np.load(OUT / f"dx-{scenario}-{r}.npy") for r in ("before", "after"))
@@ -132,15 +132,20 @@ def compare(scenario: str) -> None:
         print(" | ".join(f"{r[k]:.3g}" if isinstance(r[k], float) else str(r[k]) for k in keys))
     diff = float(np.max(np.abs(a - b)))
     print(f"max |dx/dx0 before − after| = {diff:.3g}")
-    (OUT / f"compare-{scenario}.json").write_text(json.dumps({"scenario": scenario, "x0": X0, "rows": rows,
+    (OUT / f"compare-{scenario}.json").write_text(json.dumps({"scenario": scenario, "call": call, "rows": rows, "x0": _x0_of(scenario),
                                                               "max_abs_diff": diff}, indent=1))
 
 
-def finite_differences(scenario: str, h: float) -> None:
+def _x0_of(scenario: str) -> list:
+    with open(OUT / f"capture-{scenario}.pkl", "rb") as f:
+        return pickle.load(f)["x0"]
+
+
+def finite_differences(scenario: str, h: float, x0) -> None:
     """du/dx0 of KKTSensitivity (at the nodes) against (u(x0 + h·e_i) − u(x0 − h·e_i)) / 2h,
     each re-solve warm-started from the solution at x0."""
     solver = build(scenario)
-    x0 = np.asarray(X0, float)
+    x0 = np.asarray(x0, float)
     t0 = time.perf_counter()
     base = solver.solve(x0, sensitivity=True)
     t_sens = time.perf_counter() - t0
@@ -161,7 +166,7 @@ def finite_differences(scenario: str, h: float) -> None:
               f"({up.status}, {dn.status})", flush=True)
     print(f"solve with sensitivity {t_sens:.1f} s, without {t_plain:.1f} s; status {base.status}")
     OUT.mkdir(parents=True, exist_ok=True)
-    (OUT / f"fd-{scenario}.json").write_text(json.dumps({"scenario": scenario, "x0": X0, "h": h, "status": base.status,
+    (OUT / f"fd-{scenario}.json").write_text(json.dumps({"scenario": scenario, "x0": list(x0), "h": h, "status": base.status,
                                                          "solve_with_sensitivity_s": t_sens, "solve_s": t_plain,
                                                          "columns": cols}, indent=1))
 
@@ -173,12 +178,14 @@ if __name__ == "__main__":
     ap.add_argument("--fd", action="store_true")
     ap.add_argument("--h", type=float, default=1e-4)
     ap.add_argument("--one", choices=("before", "after"))
+    ap.add_argument("--call", type=int, default=-1, help="which captured sensitivity call (θ round); -1: the last")
+    ap.add_argument("--x0", default=",".join(map(str, X0)))
     a = ap.parse_args()
     if a.capture:
-        capture(a.scenario, X0)
+        capture(a.scenario, [float(v) for v in a.x0.split(",")])
     elif a.one:
-        print(json.dumps(_one(a.scenario, a.one)))
+        print(json.dumps(_one(a.scenario, a.one, a.call)))
     elif a.fd:
-        finite_differences(a.scenario, a.h)
+        finite_differences(a.scenario, a.h, [float(v) for v in a.x0.split(",")])
     else:
-        compare(a.scenario)
+        compare(a.scenario, a.call)

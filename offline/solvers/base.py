@@ -239,10 +239,13 @@ class KKTSensitivity:
         return out
 
 
-def solve_kkt(H, A, Bp, Gp) -> tuple[np.ndarray, str]:
+def solve_kkt(H, A, Bp, Gp, refine: int = 20) -> tuple[np.ndarray, str]:
     """[dx; dλ] solving [H Aᵀ; A 0] [dx; dλ] = −[Bp; Gp] (sparse inputs), and the path:
-    "lu"; "lu-shifted" (−δ·I on the multipliers' block, δ = 1e-12·max|K|, kept only if it
-    solves the unshifted system to 1e-8·(1 + ‖rhs‖)); else "lstsq" (dense least squares)."""
+    "lu"; "lu-shifted" (−δ·I on the multipliers' block, δ = 1e-12·max|K|, then up to
+    ``refine`` steps of iterative refinement against the unshifted system while each halves
+    the residual — the proximal iteration, which converges on a consistent singular system
+    such as dependent active rows); each kept only if it solves the unshifted system to 1e-8·(1 + ‖rhs‖); else
+    "lstsq" (dense least squares)."""
     import scipy.sparse as sp
     from scipy.sparse.linalg import splu
 
@@ -251,13 +254,22 @@ def solve_kkt(H, A, Bp, Gp) -> tuple[np.ndarray, str]:
     rhs = -(sp.vstack([Bp, Gp]) if na else sp.csc_matrix(Bp)).toarray()
     tol = 1e-8 * (1.0 + np.linalg.norm(rhs))
     delta = 1e-12 * max(1.0, float(abs(kkt).max()) if kkt.nnz else 1.0)
+    solved = lambda c: bool(np.all(np.isfinite(c)) and np.linalg.norm(kkt @ c - rhs) <= tol)  # noqa: E731
     for path, shift in (("lu", 0.0), ("lu-shifted", delta)):
         k = kkt if not shift else kkt - sp.block_diag([sp.csc_matrix((nf, nf)), shift * sp.identity(na)], format="csc")
         try:
-            cand = splu(k).solve(rhs)
+            lu = splu(k)
         except RuntimeError:
             continue
-        if np.all(np.isfinite(cand)) and np.linalg.norm(kkt @ cand - rhs) <= tol:
+        cand = lu.solve(rhs)
+        res = np.linalg.norm(kkt @ cand - rhs)
+        for _ in range(refine if shift else 0):  # refinement against the unshifted system, while it gains
+            nxt = cand + lu.solve(rhs - kkt @ cand)
+            r_nxt = np.linalg.norm(kkt @ nxt - rhs)
+            if not np.isfinite(r_nxt) or r_nxt >= 0.5 * res:
+                break
+            cand, res = nxt, r_nxt
+        if solved(cand):
             return cand, path
     return np.linalg.lstsq(kkt.toarray(), rhs, rcond=None)[0], "lstsq"
 

@@ -77,3 +77,26 @@ def test_a_variable_with_equal_bounds_is_fixed_whatever_its_multiplier():
     assert np.allclose(sens([1.0, 0.0], [1.0], none, [0.0, 0.0], none, none, [-10, 0], [10, 0])[:, 0], [1.0, 0.0])
     # off its bound, a multiplier above active_tol does not fix a variable
     assert np.allclose(sens([1.0, 0.5], [1.0], none, [0.0, 1e-3], none, none, [-10, -10], [10, 10])[:, 0], [1.0, 1.0])
+
+
+def test_dependent_active_rows_are_solved_by_the_refined_shifted_lu(monkeypatch):
+    # x0 = p twice (rows c·(x0 − p), 2c·(x0 − p)) with a stiff objective 10⁴(x0 − 3p)²: the
+    # −δI-shifted LU alone misses the unshifted system by ~δ·|dλ|; refined, it solves it.
+    import scipy.sparse as sp
+
+    from offline.solvers.base import solve_kkt
+
+    w, c = 1e4, 0.1
+    H = sp.csc_matrix(np.array([[2 * w + 0.5, -1.0], [-1.0, 2.0]]))
+    A = sp.csc_matrix(np.array([[c, 0.0], [2 * c, 0.0]]))
+    Bp, Gp = sp.csc_matrix(np.array([[-6 * w], [0.0]])), sp.csc_matrix(np.array([[-c], [-2 * c]]))
+
+    def no_dense(*a, **k):
+        raise AssertionError("the dense least-squares fallback was used")
+
+    monkeypatch.setattr(np.linalg, "lstsq", no_dense)
+    sol, path = solve_kkt(H, A, Bp, Gp)
+    assert path == "lu-shifted"
+    assert np.allclose(sol[:2, 0], [1.0, 0.5], atol=1e-7)
+    with pytest.raises(AssertionError, match="dense"):
+        solve_kkt(H, A, Bp, Gp, refine=0)
