@@ -192,7 +192,8 @@ class KKTSensitivity:
     At a solution with multipliers (λ_g, λ_x), the constraints with lbg = ubg are held
     active, and so are the inequalities with |λ_g| > ``active_tol`` whose value lies within
     ``bound_tol``·max(1, |bound|) of that bound; variables with lbx = ubx are held fixed,
-    and so are those with |λ_x| > ``active_tol`` (when lbx, ubx are given: and on that bound). Then [H Aᵀ; A 0] [dx; dλ] = −[∂²L/∂x∂p; ∂g_A/∂p] (Fiacco's theorem). An
+    and so are those with |λ_x| > ``active_tol`` (when lbx, ubx are given: and on that
+    bound). Then [H Aᵀ; A 0] [dx; dλ] = −[∂²L/∂x∂p; ∂g_A/∂p] (Fiacco's theorem). An
     interior point leaves barrier multipliers μ/slack on inactive rows, large when a row is
     scaled small (a relaxed complementarity μ·s ≤ ε): the primal test keeps them out.
     The system is solved by a sparse LU (a −δI-shifted one, or a dense least-squares solve,
@@ -244,8 +245,8 @@ def solve_kkt(H, A, Bp, Gp, refine: int = 20) -> tuple[np.ndarray, str]:
     "lu"; "lu-shifted" (−δ·I on the multipliers' block, δ = 1e-12·max|K|, then up to
     ``refine`` steps of iterative refinement against the unshifted system while each halves
     the residual — the proximal iteration, which converges on a consistent singular system
-    such as dependent active rows); each kept only if it solves the unshifted system to 1e-8·(1 + ‖rhs‖); else
-    "lstsq" (dense least squares)."""
+    such as dependent active rows); each kept only if it solves the unshifted system to
+    1e-8·(1 + ‖rhs‖); else "lstsq" (dense least squares)."""
     import scipy.sparse as sp
     from scipy.sparse.linalg import splu
 
