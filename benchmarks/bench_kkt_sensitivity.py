@@ -49,11 +49,10 @@ def capture(scenario: str, x0) -> None:
 
         d = {k: np.asarray(v, float) for k, v in dict(x=x, p=p, lam_g=lam_g, lam_x=lam_x, lbg=lbg, ubg=ubg,
                                                              lbx=lbx, ubx=ubx).items()}
-        d["mats"] = [sp.csc_matrix(ca.DM(m).sparse()) for m in self.fn(x, p, lam_g)[:4]]
-        if not hasattr(self, "_gfn"):
-            self._gfn = ca.Function("g", [solver_ref[0].nlp["x"], solver_ref[0].nlp["p"]], [solver_ref[0].nlp["g"]])
-        d["g"] = np.asarray(self._gfn(x, p)).ravel()
-        d["blocks"] = dict(solver_ref[0].x.blocks)
+        out = self.fn(x, p, lam_g)
+        d["mats"] = [sp.csc_matrix(ca.DM(m).sparse()) for m in out[:4]]
+        d["g"] = np.asarray(out[4]).ravel()
+        d["blocks"] = dict(solver_ref[0].x.blocks) if len(x) == solver_ref[0].x.vec().size1() else None
         calls.append(d)
         return np.zeros((len(x), len(p)))
 
