@@ -191,7 +191,7 @@ class KKTSensitivity:
 
     At a solution with multipliers (λ_g, λ_x), the constraints with lbg = ubg are held
     active, and so are the inequalities with |λ_g| > ``active_tol`` whose value lies within
-    ``bound_tol``·max(1, |bound|) of that bound; variables with lbx = ubx are held fixed,
+    max(``bound_tol``·max(1, |bound|), 1e-4·|λ_g|) of that bound; variables with lbx = ubx are held fixed,
     and so are those with |λ_x| > ``active_tol`` (when lbx, ubx are given: and on that
     bound). Then [H Aᵀ; A 0] [dx; dλ] = −[∂²L/∂x∂p; ∂g_A/∂p] (Fiacco's theorem). An
     interior point leaves barrier multipliers μ/slack on inactive rows, large when a row is
@@ -221,12 +221,17 @@ class KKTSensitivity:
         return act_g, np.flatnonzero(~self._held(x, lam_x, lbx, ubx))
 
     def _held(self, v, lam, lo, hi) -> np.ndarray:
-        """lo = hi, or |λ| > active_tol with v within bound_tol·max(1, |bound|) of a bound."""
+        """lo = hi, or |λ| > active_tol with v within max(bound_tol·max(1, |b|), 1e-4·|λ|) of
+        a bound b."""
         v, lam = np.asarray(v, float).ravel(), np.asarray(lam, float).ravel()
         lo, hi = (np.broadcast_to(np.asarray(b, float).ravel(), v.shape) for b in (lo, hi))
+        big = np.abs(lam)
         with np.errstate(invalid="ignore"):
-            near = lambda b: np.isfinite(b) & (np.abs(v - b) <= self.bound_tol * np.maximum(1.0, np.abs(b)))  # noqa: E731
-            return (lo == hi) | ((np.abs(lam) > self.active_tol) & (near(lo) | near(hi)))
+            # within bound_tol·max(1, |b|) of b, or nearer than 1e-4·|λ| (λ·slack = μ_barrier,
+            # so a true active row has λ ≫ slack even when its terms are large)
+            near = lambda b: np.isfinite(b) & (np.abs(v - b) <= np.maximum(  # noqa: E731
+                self.bound_tol * np.maximum(1.0, np.abs(b)), 1e-4 * big))
+            return (lo == hi) | ((big > self.active_tol) & (near(lo) | near(hi)))
 
     def __call__(self, x, p, lam_g, lam_x, lbg, ubg, lbx=None, ubx=None) -> np.ndarray:
         import scipy.sparse as sp

@@ -100,3 +100,12 @@ def test_dependent_active_rows_are_solved_by_the_refined_shifted_lu(monkeypatch)
     assert np.allclose(sol[:2, 0], [1.0, 0.5], atol=1e-7)
     with pytest.raises(AssertionError, match="dense"):
         solve_kkt(H, A, Bp, Gp, refine=0)
+
+
+def test_a_row_with_a_large_multiplier_is_active_a_little_off_its_bound():
+    # min (x − p)² s.t. x − 2 ≥ 0 at p = 1: x = 2, λ = −2, dx/dp = 0; an interior point stops
+    # at x − 2 ≈ μ/|λ|, here 3e-7 > bound_tol, but ≪ |λ|: still held active
+    x, p = ca.SX.sym("x"), ca.SX.sym("p")
+    nlp = {"x": x, "p": p, "f": (x - p) ** 2, "g": x - 2}
+    dx = KKTSensitivity(nlp)([2 + 3e-7], [1.0], [-2.0], [0.0], [0.0], [np.inf])
+    assert dx[0, 0] == pytest.approx(0.0, abs=1e-8)
