@@ -40,8 +40,9 @@ clean:
 # S1–S4 (each scenario itself, then perturbed: initial-state offsets, sine, pushes, mass
 # offsets). Resumable: re-running the target goes on where it stopped (docs/grow.md).
 # A smaller one: make library-biped3 B3_NAME=biped3-robust-small B3_ROLLOUTS=8 B3_POINTS=40 B3_ROUNDS=3 B3_QUALITY=2
-# Stored without KKT sensitivities by default (served by idw and nearest): the dense fallback
-# of the sensitivity solve on the MCP game takes longer than the solve itself (docs/grow.md).
+# Stored without KKT sensitivities by default (served by idw and nearest): on some states the
+# sensitivity of the MCP game still falls back to a dense least-squares solve that takes longer
+# than the solve itself (docs/grow.md, docs/benchmarks.md).
 # With them (tangent interpolation): B3_FLAGS=--sensitivity
 B3_DB       ?= build/biped3.sqlite
 B3_NAME     ?= biped3-robust
