@@ -104,18 +104,12 @@ class LQR(Controller):
 
     def __init__(self, problem, q_reg: float = 0.0):
         super().__init__()
-        import casadi as ca
         from scipy.linalg import solve_continuous_are
 
-        m = problem.nominal
-        x = ca.SX.sym("x", m.nx)
-        u = ca.SX.sym("u", problem.nu)
-        w = ca.SX.sym("w", problem.nw)
-        th = problem.theta_nominal
-        fx = m.f(x, u, w, th, 0.0)
-        jac = ca.Function("linearise", [x, u, w], [ca.jacobian(fx, x), ca.jacobian(fx, u), ca.jacobian(m.h(x), x)])
-        A, B, C = (np.asarray(v, float) for v in jac(np.zeros(m.nx), np.zeros(problem.nu), np.zeros(problem.nw)))
-        Qx = C.T @ problem.Q @ C + q_reg * np.eye(m.nx)
+        from offline.models.feedback import linearise
+
+        A, B, C = linearise(problem)
+        Qx = C.T @ problem.Q @ C + q_reg * np.eye(A.shape[0])
         R = problem.R
         self.A, self.B = A, B
         self.P = solve_continuous_are(A, B, Qx, R)
