@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import time
 from pathlib import Path
 
@@ -34,29 +35,19 @@ WORST_CASE_DIR = OUT / "worst_case"
 
 
 def _seed_worst_case(sc, ctx) -> None:
-    """Reuse the stored worst-case solve of the report (docs/results/worst_case) under this
-    scenario's key when they differ only by fields added since with their old meaning as
-    default (theta_pieces = 0: θ as fast as w); any other difference is solved afresh."""
+    """Copy the report's stored worst-case solve (docs/results/worst_case) under this
+    scenario's key into this script's own directory, where new solves are written."""
     from clients.sim.runner import worst_case_key
 
     if "worst_case" not in (sc.disturbance.kind, sc.theta.kind):
         return
-    key, payload = worst_case_key(sc, ctx)
-    target = WORST_CASE_DIR / f"{key}.json"
-    if target.exists():
-        return
-    for path in STORED_WORST_CASE.glob("*.json"):
-        d = json.loads(path.read_text())
-        old, new = d.get("key", {}), dict(payload)
-        if {k: old.get(k) for k in ("solver", "options", "x0")} != {k: new[k] for k in ("solver", "options", "x0")}:
-            continue
-        a, b = json.loads(old["problem"]), json.loads(new["problem"])
-        added = {k for k in b if k not in a}
-        if all(a.get(k) == b[k] for k in b if k not in added) and all(b[k] in (0, None) for k in added):
-            target.parent.mkdir(parents=True, exist_ok=True)
-            target.write_text(json.dumps({**d, "key": payload, "seeded_from": str(path.name)}))
-            print(f"worst case: reusing {path.name} (differs only by {sorted(added)} at their defaults)")
-            return
+    key, _ = worst_case_key(sc, ctx)
+    stored, target = STORED_WORST_CASE / f"{key}.json", WORST_CASE_DIR / f"{key}.json"
+    if stored.exists() and not target.exists():
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(stored, target)
+        print(f"worst case: reusing {stored.name}")
+
 
 #: arm → (controller name, robust_options update, robust_problem update, controller attributes)
 ARMS = {
