@@ -22,6 +22,7 @@ import numpy as np
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from library_db.models import SERVED_STATUSES
 from library_db.scale import state_scale
 
 from offline.precompute.coordinator import run_precompute
@@ -208,7 +209,7 @@ class QualityCheck:
     def reference(sol) -> float:
         """The fresh solve's worst case, or NaN when it failed or is ``not_certified`` (its
         claim and its certificate disagree, so it is no reference for the served plan)."""
-        return float(sol.worst_case_cost) if sol.status in ("optimal", "certified") else float("nan")
+        return float(sol.worst_case_cost) if sol.status in SERVED_STATUSES else float("nan")
 
     def ratio(self, x0, t, u, warm=None) -> dict:
         served = self.served_worst_case(x0, t, u)
