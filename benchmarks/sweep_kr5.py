@@ -21,6 +21,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from clients.sim.sweeps import (  # noqa: E402
@@ -86,9 +88,12 @@ def cmd_table(a) -> None:
                    "sse": m["sse"], "rms_error": m["rms_error"], "max_error": m["max_error"],
                    "p50_ms": m["step_time_p50_ms"], "p99_ms": m["step_time_p99_ms"], "replans": s.get("replans", 0),
                    "solve_failures": s.get("failures", 0), "solve_time_mean_s": s.get("solve_time_mean_s"),
-                   "iterations_mean": s.get("iterations_mean"), "wall_s": rec.wall_time_s}
+                   "iterations_mean": s.get("iterations_mean"), "statuses": s.get("statuses", {}),
+                   "max_abs_q": np.nanmax(np.abs(np.asarray(rec.x, float)[:, :6]), axis=0).tolist(),
+                   "wall_s": rec.wall_time_s}
             print(f"  {sc.key} {c:22s} {dur:5.1f} s  {'ok  ' if m['success'] else 'FAIL'} SSE={m['sse']:.4g} "
-                  f"rms={m['rms_error']:.3g} m max={m['max_error']:.3g} m ({m['reason']}) wall={rec.wall_time_s:.0f} s",
+                  f"rms={m['rms_error']:.3g} m max={m['max_error']:.3g} m max|q5|={row['max_abs_q'][4]:.3f} "
+                  f"statuses={row['statuses']} ({m['reason']}) wall={rec.wall_time_s:.0f} s",
                   flush=True)
             rows.append(row)
             recs.append(rec)

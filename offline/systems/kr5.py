@@ -23,7 +23,12 @@ the velocity-level part of thesis eq. 6.20 (the acceleration term depends on u a
 cannot enter h(x)). ``options.joint_speed_output = 1`` appends the joint speeds q̇ to h
 (Q then needs six more weights): the flange position leaves three directions of the arm
 unweighted, a6 (the flange's own axis) entirely, so without it receding-horizon plans
-may wind a6 up to its joint limit.
+may wind a6 up to its joint limit. ``options.posture_output = 1`` appends the posture
+error q − q_ref(τ) (six more weights, after the speeds' if both): q_ref(τ) is the
+reference's inverse kinematics (:func:`reference_state`) along the whole circle, a
+Fourier series of order :data:`POSTURE_ORDER` fitted to :data:`POSTURE_SAMPLES` phases
+(:func:`posture_reference`), so it agrees with p_ref(τ) and pulls only the null space
+of the 3-D task towards the circle's joint path (the part OSC's null-space law plays).
 
 Drives: :data:`ARMATURE` (estimated reflected rotor inertia) is added to M's diagonal.
 
@@ -80,6 +85,10 @@ Q_SEED = np.array([0.0, -1.2, 1.2, 0.0, 0.0, 0.0])
 #: and gear ratios. URDF cannot carry it; without it the light wrist links make the
 #: dynamics needlessly stiff.
 ARMATURE = np.array([0.4, 0.4, 0.2, 0.05, 0.05, 0.03])
+#: the posture reference q_ref(τ): inverse kinematics at this many equally spaced phases,
+#: least-squares Fourier series of this order per joint
+POSTURE_SAMPLES = 48
+POSTURE_ORDER = 9
 
 
 @lru_cache(maxsize=1)
@@ -135,9 +144,39 @@ def reference_state(tau: float = 0.0, options: dict | None = None) -> np.ndarray
     return np.concatenate([qs, dq, [float(tau)]])
 
 
+def _fourier_basis(tau, order: int):
+    lib = ca if isinstance(tau, (ca.SX, ca.MX, ca.DM)) else np
+    terms = [lib.cos(0 * tau) if lib is np else ca.DM.ones(1)]
+    for k in range(1, order + 1):
+        terms += [lib.cos(k * tau), lib.sin(k * tau)]
+    return terms
+
+
+@lru_cache(maxsize=8)
+def _posture_coefficients(ref_key: tuple) -> np.ndarray:
+    options = dict(ref_key)
+    taus = np.arange(POSTURE_SAMPLES) * 2 * np.pi / POSTURE_SAMPLES
+    Q = np.stack([reference_state(t, options)[:6] for t in taus])
+    A = np.column_stack(_fourier_basis(taus, POSTURE_ORDER))
+    return np.linalg.lstsq(A, Q, rcond=None)[0]  # (2·order + 1) × 6
+
+
+def posture_reference(tau, options: dict | None = None):
+    """q_ref(τ): the circle's joint path, the inverse kinematics of p_ref(τ) nearest
+    :data:`Q_SEED` (:func:`reference_state`) as a fitted Fourier series (CasADi or numpy τ)."""
+    o = {**DEFAULT_OPTIONS, **(options or {})}
+    coef = _posture_coefficients(tuple((k, float(o[k])) for k in ("ref_scale", "ref_cx", "ref_cy", "ref_cz")))
+    basis = _fourier_basis(tau, POSTURE_ORDER)
+    if isinstance(tau, (ca.SX, ca.MX, ca.DM)):
+        return ca.mtimes(ca.DM(coef).T, ca.vertcat(*basis))
+    return np.asarray(basis, dtype=float).T @ coef if np.ndim(tau) else np.asarray(basis, dtype=float) @ coef
+
+
 def _output(options: dict, attractor: bool):
     dyn = dynamics()
     speeds = bool(options.get("joint_speed_output", 0.0))
+    posture = bool(options.get("posture_output", 0.0))
+    q_ref = (lambda tau: posture_reference(tau, options)) if posture else None
 
     def h(x, qj, vj):
         p = dyn.frame_placement(qj, EE_FRAME)[1]
@@ -148,7 +187,10 @@ def _output(options: dict, attractor: bool):
             out = ca.vertcat(out, edot + options["kp"] * out)
         # the joint speeds as extra outputs: the only part of the cost that sees the three
         # null-space directions of the 3-D task (a6 does not move the flange at all)
-        return ca.vertcat(out, vj) if speeds else out
+        if speeds:
+            out = ca.vertcat(out, vj)
+        # the posture error: pulls the null space towards the circle's joint path
+        return ca.vertcat(out, qj - q_ref(x[12])) if posture else out
 
     return h
 
@@ -184,7 +226,10 @@ def build(spec: ProblemSpec) -> RobustProblem:
     o = {**DEFAULT_OPTIONS, **spec.options}
     if o.get("joint_speed_output", 0.0) not in (0.0, 1.0):
         raise SpecError(f"options.joint_speed_output: must be 0 or 1 (append q̇ to h), got {o['joint_speed_output']}")
-    nh = (6 if attractor else 3) + (6 if o.get("joint_speed_output", 0.0) else 0)
+    if o.get("posture_output", 0.0) not in (0.0, 1.0):
+        raise SpecError(f"options.posture_output: must be 0 or 1 (append q − q_ref(τ) to h), got {o['posture_output']}")
+    nh = ((6 if attractor else 3) + (6 if o.get("joint_speed_output", 0.0) else 0)
+          + (6 if o.get("posture_output", 0.0) else 0))
     if len(spec.Q) != nh:
         raise SpecError(f"Q: kr5 variant {spec.variant!r} has {nh} outputs, got {len(spec.Q)} weights")
     if len(spec.R) != 6 or len(spec.w_lb) != 6 or len(spec.theta_lb) != 1:

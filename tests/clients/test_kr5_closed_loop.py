@@ -273,12 +273,12 @@ def test_v3_settings_weigh_joint_speeds_and_use_mcp_above_the_gain():
     from clients.sim.sweeps import SweepSettings, point_scenario
 
     for i in (1, 2, 3):
-        v2, v3 = get_scenario(f"kr5-s{i}@v2"), get_scenario(f"kr5-s{i}")
+        v2, v3 = get_scenario(f"kr5-s{i}@v2"), get_scenario(f"kr5-s{i}@v3")
         assert v3.version == 3 and v3.problem["Q"] == [1e4] * 3 + [KR5_QV] * 6
         assert v3.problem["R"] == v2.problem["R"] == [1e-5] * 3 + [KR5_WRIST_R] * 3
         assert v3.controllers.robust_solver == "mcp" and v3.controllers.robust_problem == {"gamma": 5.0}
         assert Scenario.from_json(v3.to_json()) == v3
-    sc = get_scenario("kr5-s1")
+    sc = get_scenario("kr5-s1@v3")
     x = np.asarray(KR5_X0, float).copy()
     x[6:12] = 0.3
     for variant, robust in (("single", False), ("mm_filter", False), ("single", True)):
@@ -295,5 +295,36 @@ def test_v3_settings_weigh_joint_speeds_and_use_mcp_above_the_gain():
 def test_v3_robust_rhc_by_mcp_tracks_s2():
     """Online robust RHC (MCP, θ at ±0.2 of the mass scale, γ = 5) against S2's varying mass
     matrix: every replan converges and the arm tracks."""
-    m = _short_run_converges("kr5-s2", 0.3, "robust-rhc", replans=3)
+    m = _short_run_converges("kr5-s2@v3", 0.3, "robust-rhc", replans=3)
     assert m["max_error"] < 0.003, m
+
+
+def test_v4_robust_rhc_weighs_the_posture_and_only_its_problem_changed():
+    """kr5 v4: robust RHC's cost adds the posture error q − q_ref(τ) (weight 10 per joint) with γ = 10,
+    above the open-loop gain that weight brings; nominal and two-model RHC, and the true plant's
+    cost, keep v3's problems (same config hashes)."""
+    from clients.sim.context import controller_problem
+    from offline.gain import open_loop_gain
+    from offline.solvers import make_solver
+
+    for i in (1, 2, 3):
+        v3, v4 = get_scenario(f"kr5-s{i}@v3"), get_scenario(f"kr5-s{i}")
+        assert v4.version == 4 and v4.problem == v3.problem
+        for variant, robust in (("single", False), ("mm_filter", False)):
+            assert (controller_problem(v4, variant, robust).spec.config_hash()
+                    == controller_problem(v3, variant, robust).spec.config_hash()), (i, variant)
+        assert (controller_problem(v4, robust=True).spec.config_hash()
+                != controller_problem(v3, robust=True).spec.config_hash())
+    sc = get_scenario("kr5-s1")
+    pr = controller_problem(sc, robust=True)
+    assert pr.nominal.nh == 15 and pr.gamma == 10.0
+    tau, delta = 1.0, np.array([0.0, 0.0, 0.0, 0.0, 0.5, 0.0])  # a5 off the circle's joint path
+    x = np.concatenate([kr5.posture_reference(tau) + delta, np.zeros(6), [tau]])
+    z = np.asarray(pr.nominal.h(x)).ravel()
+    np.testing.assert_allclose(z[9:], delta, atol=1e-12)
+    assert float(pr.stage_cost(pr.nominal, x, np.zeros(6), np.zeros(6))) >= 0.5 * 10.0 * 0.25
+    np.testing.assert_allclose(build_kr5_system(sc).plant.h(x).size, 9)  # the plant's cost is v3's
+    # γ = 10 clears the open-loop gain along the first plan, so MCP's first replan is not refused
+    nominal = make_solver("nominal", certify=False).build(pr).solve(np.asarray(KR5_X0, float))
+    gain = open_loop_gain(pr, nominal.t, nominal.x, nominal.u)
+    assert 5.0 < gain < pr.gamma, gain  # above v3's γ = 5: the posture weight is why γ rose

@@ -145,3 +145,34 @@ def test_joint_speed_output_appends_the_joint_speeds():
         kr5.SYSTEM.problem("single", nodes=5, options={"joint_speed_output": 1.0})
     with pytest.raises(SpecError, match="options.joint_speed_output: must be 0 or 1"):
         kr5.SYSTEM.problem("single", nodes=5, Q=[1e4] * 3 + [0.1] * 6, options={"joint_speed_output": 2.0})
+
+
+def test_posture_output_appends_the_posture_error_to_the_circles_joint_path():
+    """h gains q − q_ref(τ) (after the speeds); q_ref(τ) is the circle's inverse kinematics, so the
+    flange of q_ref(τ) is on the circle at phases between the fitted samples, and the cost of a
+    known posture error is ½ Q_p ‖δ‖² on top of the flange and speed terms."""
+    Q = [1e4] * 3 + [0.1] * 6 + [10.0] * 6
+    pr = kr5.SYSTEM.problem("single", nodes=5, Q=Q, options={"joint_speed_output": 1.0, "posture_output": 1.0})
+    assert pr.nominal.nh == 15
+    ee = kr5.ee_functions()
+    for tau in (0.0, 0.37, 2.0, 4.5):  # 0.37 and 4.5 lie between the fitted phases
+        q_ref = kr5.posture_reference(tau)
+        np.testing.assert_allclose(q_ref, kr5.reference_state(tau)[:6], atol=1e-4)
+        p = np.asarray(ee(q_ref, np.zeros(6))[0]).ravel()
+        assert np.linalg.norm(p - kr5.reference(tau)[0]) < 1e-5
+    tau = 2.0
+    delta = np.array([0.0, 0.0, 0.0, 0.1, -0.2, 0.3])  # wrist only: the flange moves a little
+    x = np.concatenate([kr5.posture_reference(tau) + delta, np.zeros(6), [tau]])
+    z = np.asarray(pr.nominal.h(x)).ravel()
+    np.testing.assert_allclose(z[9:], delta, atol=1e-12)
+    np.testing.assert_allclose(z[3:9], 0.0)
+    plain = kr5.SYSTEM.problem("single", nodes=5)
+    np.testing.assert_allclose(z[:3], np.asarray(plain.nominal.h(x)).ravel(), atol=1e-12)
+    cost = float(pr.stage_cost(pr.nominal, x, np.zeros(6), np.zeros(6)))
+    flange = 0.5 * 1e4 * float(np.sum(z[:3] ** 2))
+    np.testing.assert_allclose(cost - flange, 0.5 * 10.0 * float(delta @ delta), rtol=1e-9)
+    with pytest.raises(SpecError, match="Q: kr5 variant 'single' has 15 outputs"):
+        kr5.SYSTEM.problem("single", nodes=5, Q=[1e4] * 3 + [0.1] * 6,
+                           options={"joint_speed_output": 1.0, "posture_output": 1.0})
+    with pytest.raises(SpecError, match="options.posture_output: must be 0 or 1"):
+        kr5.SYSTEM.problem("single", nodes=5, Q=Q, options={"joint_speed_output": 1.0, "posture_output": 0.5})
