@@ -5,8 +5,8 @@ Each *arm* runs the first ``--duration`` seconds of a kr5 scenario with robust R
 scenario's controller settings plus the arm's ``robust_problem`` update) and records, per
 replan: the measured a5 position and speed, the solve's status, iterations and time, the
 plan's costliest scenario (MCP's ``scenario_costs``), the plan's null-space joint speed
-max‖(I − J⁺J) q̇‖ over its nodes (J the flange's translational Jacobian: the motion the
-3-D task does not see) and its a5 speed at the end of the first replan period, and the
+max‖(I − J⁺J) q̇‖ over its nodes and at the end of the first replan period (J the flange's
+translational Jacobian: the motion the 3-D task does not see) and its a5 speed there, and the
 same two for the nominal plan from the same state. One JSON per arm under
 ``benchmarks/results/diagnose_kr5_robust/``.
 
@@ -48,6 +48,8 @@ ARMS = {
     # v3's robust problem (γ = 5, the shared cost: flange position and Q_v = 0.1 on q̇)
     "v3": ("robust-rhc", V3, {}),
     "v3-cold": ("robust-rhc-cold", V3, {}),
+    # v4's γ without the posture term
+    "gamma10": ("robust-rhc", {"gamma": 10.0}, {}),
     # the game against w alone (θ fixed at nominal)
     "v3-w-only": ("robust-rhc", {**V3, "theta_lb": [0.0], "theta_ub": [0.0]}, {}),
     # nominal RHC planning for the robust plans' worst vertex (arm 20 % heavier)
@@ -97,12 +99,14 @@ def run_arm(arm: str, scenario: str, duration: float) -> dict:
             if not s.success:
                 continue
             X = np.asarray(s.x[0], float)
+            x_end = plan_values(s.t, X, [period])[0]
             row[f"{tag}_null_speed_max"] = float(_null_speed(ee, X).max())
-            row[f"{tag}_dq5_at_period"] = float(plan_values(s.t, X, [period])[0][10])
+            row[f"{tag}_null_speed_at_period"] = float(_null_speed(ee, x_end[None])[0])
+            row[f"{tag}_dq5_at_period"] = float(x_end[10])
             row[f"{tag}_u5_first_period_max"] = float(np.abs(plan_values(s.t, s.u, np.linspace(0, period, 11))[:, 4]).max())
         log.append(row)
         print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()
-                       if k not in ("scenario_costs", "message", "q") and "null" not in k), flush=True)
+                       if k not in ("scenario_costs", "message", "q") and "null_speed_max" not in k), flush=True)
         return sol
 
     ctrl.built.solve = logged
