@@ -101,7 +101,8 @@ class Kr5TruePlant(Plant):
     continuously varying θ(t) (S2, S3) is most of the simulation time, and evaluates h(x)
     through CasADi. Here the model is built once (θ only rescales M, as the kr5 system's
     mass-matrix parameter offset does), and h(x) = p_ee − p_ref comes from Pinocchio's
-    forward kinematics.
+    forward kinematics, with the joint speeds and the posture error q − q_ref(τ) appended
+    when the options ask for them (as the kr5 system's h does).
 
     Parameters
     ----------
@@ -145,7 +146,12 @@ class Kr5TruePlant(Plant):
         self.pin.framesForwardKinematics(self.model, self.data, x[:6])
         s, c = np.sin(x[12]), np.cos(x[12])
         e = self.data.oMf[self.fid].translation - (self._centre + self._radii * np.array([s, s, c]))
-        return np.concatenate([e, x[6:12]]) if self.options.get("joint_speed_output", 0.0) else e
+        out = [e, x[6:12]] if self.options.get("joint_speed_output", 0.0) else [e]
+        if self.options.get("posture_output", 0.0):
+            from offline.systems.kr5 import posture_reference
+
+            out.append(x[:6] - posture_reference(float(x[12]), self.options))
+        return np.concatenate(out)
 
 
 def plot_ee_path(records, path: Path, title: str = "") -> Path:

@@ -324,6 +324,9 @@ def test_v4_robust_rhc_weighs_the_posture_and_only_its_problem_changed():
     np.testing.assert_allclose(z[9:], delta, atol=1e-12)
     assert float(pr.stage_cost(pr.nominal, x, np.zeros(6), np.zeros(6))) >= 0.5 * 10.0 * 0.25
     np.testing.assert_allclose(build_kr5_system(sc).plant.h(x).size, 9)  # the plant's cost is v3's
+    # a plant asked for the posture output computes the robust problem's h
+    posture_plant = Kr5TruePlant(options=sc.controllers.robust_problem["options"])
+    np.testing.assert_allclose(posture_plant.h(x), z, atol=1e-9)
     # γ = 10 clears the open-loop gain along the first plan, so MCP's first replan is not refused
     nominal = make_solver("nominal", certify=False).build(pr).solve(np.asarray(KR5_X0, float))
     gain = open_loop_gain(pr, nominal.t, nominal.x, nominal.u)
