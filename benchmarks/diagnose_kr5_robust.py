@@ -11,7 +11,7 @@ same two for the nominal plan from the same state. One JSON per arm under
 ``benchmarks/results/diagnose_kr5_robust/``.
 
     nice -n 5 .venv/bin/python benchmarks/diagnose_kr5_robust.py --arm v3 --duration 2
-    nice -n 5 .venv/bin/python benchmarks/diagnose_kr5_robust.py --arm posture --duration 2
+    nice -n 5 .venv/bin/python benchmarks/diagnose_kr5_robust.py --arm posture10 --duration 2   # v4's robust problem
 """
 
 from __future__ import annotations
@@ -103,7 +103,8 @@ def run_arm(arm: str, scenario: str, duration: float) -> dict:
             row[f"{tag}_null_speed_max"] = float(_null_speed(ee, X).max())
             row[f"{tag}_null_speed_at_period"] = float(_null_speed(ee, x_end[None])[0])
             row[f"{tag}_dq5_at_period"] = float(x_end[10])
-            row[f"{tag}_u5_first_period_max"] = float(np.abs(plan_values(s.t, s.u, np.linspace(0, period, 11))[:, 4]).max())
+            u_first = plan_values(s.t, s.u, np.linspace(0, period, 11))
+            row[f"{tag}_u5_first_period_max"] = float(np.abs(u_first[:, 4]).max())
         log.append(row)
         print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()
                        if k not in ("scenario_costs", "message", "q") and "null_speed_max" not in k), flush=True)

@@ -227,7 +227,8 @@ def build(spec: ProblemSpec) -> RobustProblem:
     if o.get("joint_speed_output", 0.0) not in (0.0, 1.0):
         raise SpecError(f"options.joint_speed_output: must be 0 or 1 (append q̇ to h), got {o['joint_speed_output']}")
     if o.get("posture_output", 0.0) not in (0.0, 1.0):
-        raise SpecError(f"options.posture_output: must be 0 or 1 (append q − q_ref(τ) to h), got {o['posture_output']}")
+        raise SpecError(f"options.posture_output: must be 0 or 1 (append q − q_ref(τ) to h), "
+                        f"got {o['posture_output']}")
     nh = ((6 if attractor else 3) + (6 if o.get("joint_speed_output", 0.0) else 0)
           + (6 if o.get("posture_output", 0.0) else 0))
     if len(spec.Q) != nh:
