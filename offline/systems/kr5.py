@@ -27,8 +27,9 @@ may wind a6 up to its joint limit. ``options.posture_output = 1`` appends the po
 error q − q_ref(τ) (six more weights, after the speeds' if both): q_ref(τ) is the
 reference's inverse kinematics (:func:`reference_state`) along the whole circle, a
 Fourier series of order :data:`POSTURE_ORDER` fitted to :data:`POSTURE_SAMPLES` phases
-(:func:`posture_reference`), so it agrees with p_ref(τ) and pulls only the null space
-of the 3-D task towards the circle's joint path (the part OSC's null-space law plays).
+(:func:`posture_reference`). On the circle it asks nothing the flange task does not; it
+pulls the motion in the task's null space back to the circle's joint path (the part
+OSC's null-space law plays).
 
 Drives: :data:`ARMATURE` (estimated reflected rotor inertia) is added to M's diagonal.
 
