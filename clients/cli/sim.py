@@ -7,13 +7,18 @@ from typing import Annotated, Optional
 
 import typer
 
+#: every name of clients.sim.scenario.CONTROLLERS (a test checks), without importing it here
+CONTROLLER_HELP = (
+    "Controller (repeatable): lqr, nominal-rhc, robust-rhc, robust-rhc-cold, mm-theta-rhc, mm-filter-rhc, "
+    "mm-filter-nominal-rhc, feedback-rhc, feedback-nominal-rhc, library-rhc, library-rhc-step, library-rhc-solve, "
+    "warm-rhc, value-function (toy2d, biped3), osc (kr5)."
+)
+
 
 def simulate(
     scenario: Annotated[str, typer.Option(help="Scenario name or name@vN (e.g. toy2d-sine-w).")],
     controller: Annotated[
-        list[str], typer.Option(help="Controller (repeatable): lqr, nominal-rhc, robust-rhc, robust-rhc-cold, "
-                                     "mm-theta-rhc, mm-filter-rhc, library-rhc, library-rhc-step, library-rhc-solve, warm-rhc, "
-                                     "value-function (toy2d, biped3).")
+        list[str], typer.Option(help=CONTROLLER_HELP)
     ],
     out: Annotated[Path, typer.Option(help="Output directory for JSON records, PNG plots and worst-case solves.")] = Path("sim-out"),
     server: Annotated[Optional[str], typer.Option(help="Library server URL, e.g. http://127.0.0.1:8000.")] = None,

@@ -22,7 +22,6 @@ import numpy as np
 
 from clients.sim.plants import Plant
 from clients.sim.plots import pyplot, save_figure
-from clients.sim.robots import Kr5Plant
 from clients.sim.scenario import Scenario
 
 TRACK_TOL = 0.05  # m, the tube around the circle a successful run stays in
@@ -197,10 +196,16 @@ def osc_controller(scenario: Scenario, ctx=None, gravity_scale: float = 1.0, mas
                                       options=scenario.problem.get("options"))
 
 
+def true_plant(problem_options: dict | None = None, gravity_scale: float = 1.0) -> Kr5TruePlant:
+    """The registry's kr5 plant: :class:`Kr5TruePlant` with the scenario's problem options
+    (its cost outputs match the controllers' weights) and ``plant_options.gravity_scale``."""
+    return Kr5TruePlant(gravity_scale, problem_options)
+
+
 def register(registry) -> None:
     """kr5's plant (``pin.aba``), the ``osc`` controller, its tracking metrics and the
     end-effector figure, into ``registry`` (a :class:`~clients.sim.registry.Registry`)."""
-    registry.add_plant("kr5", Kr5Plant)
+    registry.add_plant("kr5", true_plant, with_problem_options=True)
     registry.add_controller("osc", osc_controller)
     registry.add_metrics("kr5", tracking_metrics)
     registry.add_plot("kr5", "ee_path", plot_ee_path)

@@ -18,7 +18,8 @@ from clients.sim.controllers import Controller
 from clients.sim.plants import Plant
 from clients.sim.scenario import Scenario
 
-#: ``factory(**scenario.plant_options) -> Plant``
+#: ``factory(**scenario.plant_options) -> Plant`` (and ``problem_options=`` the scenario's
+#: problem options, for a factory registered with ``with_problem_options=True``)
 PlantFactory = Callable[..., Plant]
 #: ``factory(scenario, ctx) -> Controller`` (``ctx`` a :class:`~clients.sim.context.Context`)
 ControllerFactory = Callable[[Scenario, Any], Controller]
@@ -36,10 +37,15 @@ class Registry:
     controllers: dict[str, ControllerFactory] = field(default_factory=dict)
     metrics: dict[str, MetricsFn] = field(default_factory=dict)
     plots: dict[str, list[tuple[str, PlotFn]]] = field(default_factory=dict)
+    _plant_takes_problem: set[str] = field(default_factory=set, repr=False)
 
-    def add_plant(self, system: str, factory: PlantFactory) -> None:
+    def add_plant(self, system: str, factory: PlantFactory, with_problem_options: bool = False) -> None:
+        """``with_problem_options``: the plant's outputs follow the problem's options (as
+        kr5's cost outputs do), so the factory also receives them as ``problem_options``."""
         _new("plant", system, self.plants)
         self.plants[system] = factory
+        if with_problem_options:
+            self._plant_takes_problem.add(system)
 
     def add_controller(self, name: str, factory: ControllerFactory) -> None:
         _new("controller", name, self.controllers)
@@ -56,10 +62,13 @@ class Registry:
             raise ValueError(f"plot: {system!r} already has a figure {suffix!r}")
         figures.append((suffix, plot))
 
-    def plant(self, system: str, **options) -> Plant:
-        """The true plant of ``system`` with the scenario's ``plant_options``."""
+    def plant(self, system: str, problem_options: dict | None = None, **options) -> Plant:
+        """The true plant of ``system`` with the scenario's ``plant_options`` (and its
+        problem's options, if the plant was registered to take them)."""
         if system not in self.plants:
             raise ValueError(f"system: no plant for {system!r}; known: {', '.join(sorted(self.plants))}")
+        if system in self._plant_takes_problem:
+            return self.plants[system](problem_options=dict(problem_options or {}), **options)
         return self.plants[system](**options)
 
     def controller(self, name: str, scenario: Scenario, ctx) -> Controller:

@@ -39,7 +39,7 @@ def build_true_system(scenario: Scenario, ctx: Context | None = None) -> TrueSys
     (a worst-case signal is solved first, see :func:`worst_case_solution`)."""
     ctx = ctx or Context()
     pr = ctx.problem(scenario)
-    plant = ctx.registry.plant(scenario.system, **scenario.plant_options)
+    plant = ctx.registry.plant(scenario.system, scenario.problem.get("options"), **scenario.plant_options)
     lo, hi = pr.bounds("u")
     if not scenario.actuator.saturate:
         lo, hi = np.full_like(lo, -np.inf), np.full_like(hi, np.inf)

@@ -34,3 +34,13 @@ def test_a_command_module_that_fails_to_import_stops_the_app():
     code = "import sys\nsys.modules['clients.cli.serve'] = None\nimport clients.cli.app"
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert out.returncode != 0 and "import of clients.cli.serve halted" in out.stderr
+
+
+def test_simulate_help_names_every_controller():
+    import re
+
+    from clients.cli.sim import CONTROLLER_HELP
+    from clients.sim.scenario import CONTROLLERS
+
+    named = set(re.findall(r"[a-z][a-z0-9-]*[a-z0-9]", CONTROLLER_HELP.partition(":")[2]))
+    assert named - {"toy2d", "biped3", "kr5"} == set(CONTROLLERS)

@@ -331,3 +331,16 @@ def test_v4_robust_rhc_weighs_the_posture_and_only_its_problem_changed():
     nominal = make_solver("nominal", certify=False).build(pr).solve(np.asarray(KR5_X0, float))
     gain = open_loop_gain(pr, nominal.t, nominal.x, nominal.u)
     assert 5.0 < gain < pr.gamma, gain  # above v3's γ = 5: the posture weight is why γ rose
+
+
+def test_the_shared_runner_runs_kr5_with_the_scenarios_cost_outputs():
+    # rtlib simulate goes through clients.sim.runner.run, not run_kr5: the registry's plant
+    # must carry the scenario's problem options, whose h has the speed and posture outputs
+    from clients.sim.runner import run
+
+    sc = get_scenario("kr5-s1").with_(duration=0.2)
+    rec = run(sc, "osc")
+    weights = len(sc.problem["Q"])
+    assert weights > 3 and len(kr5.SYSTEM.spec(**sc.problem).Q) == weights
+    assert rec.metrics["success"], rec.metrics["reason"]
+    assert rec.metrics["cost"] == pytest.approx(run_kr5(sc, "osc").metrics["cost"], rel=1e-9)
