@@ -7,7 +7,8 @@ modelling error in one shows up as a closed-loop difference instead of cancellin
 :class:`TrueSystem` wraps a plant with what the controller's model does not know:
 actuator saturation, an input delay, a 2nd-order input low-pass filter (thesis
 eq. 5.47, §6.2), the disturbance w(t, x) and the true parameter θ(t). It integrates
-one control period at a time with classical RK4 on sub-steps ≤ ``max_step``,
+one control period at a time with classical RK4 on sub-steps ≤ ``max_step`` (or, for a
+plant with ``own_integrator``, that plant's :meth:`Plant.advance` on the same sub-steps),
 splitting the period at every discontinuity (delayed command switches, jumps of a
 piecewise-constant signal) so the fixed-step integrator keeps its 4th order.
 
@@ -58,6 +59,15 @@ class Plant(ABC):
     def impulse(self, x: np.ndarray, theta: np.ndarray, link: str, p: np.ndarray) -> np.ndarray:
         """State right after an impulse ``p`` (N·s, world x, y, z) on ``link``'s centre of mass."""
         raise ValueError(f"pushes: the {self.name} plant does not model pushes (robot plants do)")
+
+    #: True: :class:`TrueSystem` steps the plant by :meth:`advance` (a plant with a stiff part
+    #: its own integrator handles) instead of classical RK4 on :meth:`f`
+    own_integrator: bool = False
+
+    def advance(self, x: np.ndarray, u: np.ndarray, w: np.ndarray, theta: np.ndarray, t: float,
+                h: float) -> np.ndarray:
+        """The state h seconds after x under constant (u, w, θ), by the plant's own integrator."""
+        raise NotImplementedError(f"{self.name}: the plant has no integrator of its own")
 
 
 class Toy2dPlant(Plant):
@@ -192,6 +202,22 @@ class TrueSystem:
         parts = [dx] + ([dxi.ravel()] if nf else []) + [np.asarray(quad)]
         return np.concatenate(parts)
 
+    def _advance(self, a: float, b: float, y: np.ndarray, u_in: np.ndarray, u_cmd: np.ndarray, n: int) -> np.ndarray:
+        """n sub-steps of the plant's own integrator over [a, b]; the cost integrals by the
+        left-point rule (no input filter: its states would need the plant's integrator too)."""
+        if self.actuator.n_filter:
+            raise ValueError(f"actuator.lowpass_hz: the {self.plant.name} plant integrates itself; it takes no input filter")
+        nx, h = self.plant.nx, (b - a) / n
+        x, quad = y[:nx].copy(), y[nx:].copy()
+        for i in range(n):
+            s = a + i * h
+            ts = signal_time(s, a, b, 1e-7)
+            w, th = self.disturbance.value(ts, x), self.theta.value(ts, x)
+            z = self.plant.h(x)
+            quad += h * np.array([0.5 * z @ self.Q @ z, 0.5 * u_cmd @ self.R @ u_cmd, float(w @ w)])
+            x = self.plant.advance(x, u_in, w, th, s, h)
+        return np.concatenate([x, quad])
+
     def step(self, t: float, xfull: np.ndarray, u_cmd: np.ndarray, dt: float) -> tuple[np.ndarray, StepResult]:
         """Hold the (already saturated) command ``u_cmd`` for ``dt`` seconds from ``t``."""
         u_cmd = np.asarray(u_cmd, float)
@@ -220,6 +246,9 @@ class TrueSystem:
             u_in = self._delayed(0.5 * (a + b))
             n = max(1, math.ceil((b - a) / self.max_step - 1e-9))
             h = (b - a) / n
-            y = rk4_numeric(lambda s, yy: self._rhs(s, yy, u_in, u_cmd, (a, b)), a, y, h, n)
+            if self.plant.own_integrator:
+                y = self._advance(a, b, y, u_in, u_cmd, n)
+            else:
+                y = rk4_numeric(lambda s, yy: self._rhs(s, yy, u_in, u_cmd, (a, b)), a, y, h, n)
         n = xfull.size
         return y[:n], StepResult(float(y[n]), float(y[n + 1]), float(y[n + 2]))

@@ -1,4 +1,4 @@
-"""The harness's default registry: the shared controllers and the three systems rtlib ships.
+"""The harness's default registry: the shared controllers and the four systems rtlib ships.
 
 Registration is explicit: :func:`default_registry` calls each system's ``register``; a
 new system adds a function like :func:`register_toy2d` (plant, and any controllers,
@@ -7,7 +7,7 @@ metrics or figures of its own) and one line here.
 
 from __future__ import annotations
 
-from clients.sim import kr5_tracking
+from clients.sim import atlas_push, kr5_tracking
 from clients.sim.builders import register_shared_controllers
 from clients.sim.plants import Toy2dPlant
 from clients.sim.plots import plot_com_phase
@@ -27,10 +27,11 @@ def register_biped3(registry: Registry) -> None:
 
 
 def default_registry() -> Registry:
-    """A new registry holding the shared controllers, toy2d, biped3 and kr5."""
+    """A new registry holding the shared controllers, toy2d, biped3, kr5 and atlas15."""
     registry = Registry()
     register_shared_controllers(registry)
     register_toy2d(registry)
     register_biped3(registry)
     kr5_tracking.register(registry)
+    atlas_push.register(registry)
     return registry

@@ -24,8 +24,9 @@ def test_default_registry_knows_every_controller_name_and_every_system_of_the_ca
     reg = default_registry()
     assert list(reg.controllers) == list(CONTROLLERS)  # the names scenario files may use
     assert {sc.system for sc in default_catalog()} <= set(reg.plants)
-    assert set(reg.metrics) == {"kr5"}
-    assert {s: [suffix for suffix, _ in p] for s, p in reg.plots.items()} == {"biped3": ["com"], "kr5": ["ee_path"]}
+    assert set(reg.metrics) == {"kr5", "atlas15"}
+    assert {s: [suffix for suffix, _ in p] for s, p in reg.plots.items()} == {"biped3": ["com"], "kr5": ["ee_path"],
+                                                                              "atlas15": ["push"]}
 
 
 def test_registries_are_independent_and_refuse_a_second_registration():
@@ -38,7 +39,7 @@ def test_registries_are_independent_and_refuse_a_second_registration():
         a.add_plant("toy2d", Toy2dPlant)
     with pytest.raises(ValueError, match="plot: 'kr5' already has a figure 'ee_path'"):
         a.add_plot("kr5", "ee_path", lambda recs, path, title: path)
-    with pytest.raises(ValueError, match="system: no plant for 'nope'; known: biped3, kr5, toy2d"):
+    with pytest.raises(ValueError, match="system: no plant for 'nope'; known: atlas15, biped3, kr5, toy2d"):
         a.plant("nope")
 
 

@@ -1,0 +1,126 @@
+"""Largest forward torso push each atlas15 balance controller survives (thesis §6.4, closed loop).
+
+Scenario ``atlas15-push`` (clients/sim/scenarios/atlas15-push.json) with the push impulse P
+(N·s, forward) and time t_p replaced, run for t_p + 2 s. Per controller and push time:
+a grid of P (``--step`` apart) until the run fails, then bisection between the last
+survived and the first failed P down to ``--tol``. Two verdicts per run, both from
+:func:`clients.sim.atlas_push.push_metrics`: *strict* — the scenario's success (stance foot
+supportable at every sample, besides the bounds on pitch, CoM drop, sole slide, final CoM
+speed); *posture* — the same without the stance support row (what the weld would allow).
+The search follows the strict verdict, then continues for the posture verdict.
+
+    PYTHONPATH=. nice -n 5 .venv/bin/python benchmarks/bench_atlas15_push.py --controllers atlas-pd atlas-lqr
+
+Prints a table and writes benchmarks/results/atlas15_push.json (and the records of each
+controller's largest survived push, for the figure, under --records).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+RESULTS = Path(__file__).with_name("results")
+
+
+def run_push(controller: str, P: float, t_p: float, max_step: float | None = None):
+    from clients.sim.catalog import get_scenario
+    from clients.sim.context import Context
+    from clients.sim.runner import run
+
+    sc = get_scenario("atlas15-push")
+    changes = {"pushes": [{"t": t_p, "impulse": [P, 0.0, 0.0], "link": "torso"}], "duration": round(t_p + 2.0, 6)}
+    if max_step is not None:
+        changes["max_step"] = max_step
+    return run(sc.with_(**changes), controller, Context())
+
+
+def verdicts(m: dict) -> tuple[bool, bool]:
+    from clients.sim.atlas_push import SUCCESS
+
+    posture = (m["reason"] == "ok" or m["reason"].startswith("stance foot unsupported")) and all(
+        np.isfinite(m[k]) for k in ("torso_pitch_excursion_rad", "com_drop_m", "foot_slide_m"))
+    posture = posture and m["final_com_speed_mps"] <= SUCCESS["final_com_speed_mps"] and \
+        m["torso_pitch_excursion_rad"] <= SUCCESS["torso_pitch_rad"] and m["com_drop_m"] <= SUCCESS["com_drop_m"] \
+        and m["foot_slide_m"] <= SUCCESS["foot_slide_m"]
+    return bool(m["success"]), bool(posture)
+
+
+def search(controller: str, t_p: float, step: float, tol: float, p_max: float, log) -> dict:
+    runs: dict[float, dict] = {}
+
+    def at(P: float) -> dict:
+        P = round(P, 4)
+        if P not in runs:
+            t0 = time.perf_counter()
+            rec = run_push(controller, P, t_p)
+            m = rec.metrics
+            s, p = verdicts(m)
+            runs[P] = {"P": P, "strict": s, "posture": p, "reason": m["reason"], "wall_s": time.perf_counter() - t0,
+                       **{k: m[k] for k in ("torso_pitch_excursion_rad", "com_drop_m", "com_shift_m", "foot_slide_m",
+                                            "stance_margin_min_n", "final_com_speed_mps", "com_velocity_change_mps")
+                          if k in m}}
+            log(f"    {controller} t_p={t_p:.3f} P={P:g}: strict={'ok' if s else 'FAIL'} posture={'ok' if p else 'FAIL'} "
+                f"({m['reason']}) {runs[P]['wall_s']:.1f} s")
+        return runs[P]
+
+    out = {}
+    for key in ("strict", "posture"):
+        lo = max([P for P, r in runs.items() if r[key]] + [0.0])
+        hi = min([P for P, r in runs.items() if not r[key] and P > lo] + [np.inf])
+        P = lo + step
+        while not np.isfinite(hi) and P <= p_max + 1e-9:
+            if at(P)[key]:
+                lo = P
+            else:
+                hi = P
+            P += step
+        while np.isfinite(hi) and hi - lo > tol:
+            mid = 0.5 * (lo + hi)
+            if at(mid)[key]:
+                lo = mid
+            else:
+                hi = mid
+        best = runs.get(round(lo, 4))
+        out[key] = {"largest_survived": lo, "first_failed": None if not np.isfinite(hi) else hi,
+                    "failed_reason": runs[round(hi, 4)]["reason"] if np.isfinite(hi) else None,
+                    "com_velocity_change_mps": (best or {}).get("com_velocity_change_mps")}
+    return {"controller": controller, "t_p": t_p, **out, "runs": sorted(runs.values(), key=lambda r: r["P"])}
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--controllers", nargs="+", default=["atlas-pd", "atlas-lqr"])
+    ap.add_argument("--times", type=int, default=3, help="push times, drawn uniformly in [0.2, 0.6] s (seeded)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--step", type=float, default=10.0, help="grid step of P [N·s]")
+    ap.add_argument("--tol", type=float, default=1.25, help="bisection tolerance on P [N·s]")
+    ap.add_argument("--p-max", type=float, default=200.0)
+    ap.add_argument("--out", type=Path, default=RESULTS / "atlas15_push.json")
+    args = ap.parse_args(argv)
+    times = sorted(np.round(np.random.default_rng(args.seed).uniform(0.2, 0.6, args.times), 3).tolist())
+    t0 = time.perf_counter()
+    results = []
+    for c in args.controllers:
+        for t_p in times:
+            results.append(search(c, t_p, args.step, args.tol, args.p_max, lambda s: print(s, flush=True)))
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            args.out.write_text(json.dumps({"times": times, "results": results, "load": os.getloadavg()}, indent=1))
+    print()
+    print("| controller | t_p s | largest P N·s (strict) | ΔvCoM m/s | first failed, why | largest P N·s (posture) | ΔvCoM m/s |")
+    print("|---|---|---|---|---|---|---|")
+    for r in results:
+        s, p = r["strict"], r["posture"]
+        dv = lambda d: f"{d['com_velocity_change_mps'][0]:.3f}" if d["com_velocity_change_mps"] else "—"  # noqa: E731
+        print(f"| {r['controller']} | {r['t_p']:.3f} | {s['largest_survived']:g} | {dv(s)} | {s['first_failed']} "
+              f"({s['failed_reason']}) | {p['largest_survived']:g} | {dv(p)} |")
+    print(f"\nwall {time.perf_counter() - t0:.0f} s, load {os.getloadavg()}; JSON: {args.out}")
+
+
+if __name__ == "__main__":
+    main()

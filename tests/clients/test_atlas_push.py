@@ -1,0 +1,114 @@
+"""atlas15 push recovery in the harness: the compliant-ground plant, the push, the balance controllers."""
+
+import numpy as np
+import pytest
+import scipy.linalg as sla
+
+pytest.importorskip("pinocchio")
+
+from clients.sim import atlas_push as ap  # noqa: E402
+from clients.sim.catalog import get_scenario  # noqa: E402
+from clients.sim.context import Context  # noqa: E402
+from clients.sim.runner import run  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def plant():
+    return ap.plant()
+
+
+def test_the_stand_load_puts_the_stance_centre_of_pressure_inside_and_the_wrench_matches_the_solvers(plant):
+    x = ap.settled_stand(plant)
+    u = ap.stand_torques(x[: plant.n], plant)
+    pos, vel = plant.corners(x[: plant.n], x[plant.n:])
+    assert np.allclose(plant.ground_forces(pos, vel)[:, 2], ap.stand_load(plant), rtol=1e-3)
+    assert plant.stance_margin(x, u) > 20.0
+    # the stance wrench against the contact model's CasADi ground wrench (the solver's rows)
+    n, c = plant.n, plant.contact
+    a = plant.f(x, u, np.zeros(2), (0.0,), 0.0)[n:]
+    lam = (plant.ground_forces(pos, vel)[:, [2, 0, 1]] / c.force_scale).ravel()
+    W = np.asarray(c.ground_wrench(x[:n], x[n:], a, lam, [0.0])).ravel()
+    assert np.allclose(plant.stance_wrench(x, u), W, rtol=1e-9, atol=1e-6)
+
+
+def test_the_semi_implicit_step_converges_to_rk4_on_a_stiff_contact_transient(plant):
+    """From the unsettled stand (sole on the surface, unloaded) the sole sinks onto its springs
+    for 10 ms: first-order convergence to fine-step RK4 of the same right-hand side."""
+    from offline.simulate import rk4_numeric
+
+    x0 = plant.x_stand.copy()
+    n = plant.n
+    u = ap.stand_torques(x0[:n], plant)
+    x_rk = rk4_numeric(lambda s, y: plant.f(y, u, np.zeros(2), (0.0,), s), 0.0, x0, 1e-5, 1000)
+    d = np.abs(x_rk - x0)
+    errors = []
+    for h in (1e-4, 5e-5):
+        x = x0.copy()
+        for i in range(int(round(0.01 / h))):
+            x = plant.advance(x, u, np.zeros(2), (0.0,), i * h, h)
+        errors.append((np.abs(x - x_rk)[:n].max() / d[:n].max(), np.abs(x - x_rk)[n:].max() / d[n:].max()))
+    assert errors[0][0] < 0.01 and errors[0][1] < 0.1  # the scenario's 0.1 ms step
+    assert 0.4 < errors[1][0] / errors[0][0] < 0.6 and 0.4 < errors[1][1] / errors[0][1] < 0.6
+
+
+def test_a_standing_robot_under_pd_stays_put_for_two_seconds():
+    sc = get_scenario("atlas15-push").with_(pushes=[], duration=2.0)
+    rec = run(sc, "atlas-pd", Context())
+    m = rec.metrics
+    assert m["success"], m["reason"]
+    assert m["com_drop_m"] < 1e-3 and m["com_shift_m"] < 1e-3 and m["foot_slide_m"] < 1e-3
+    assert np.max(np.abs(rec.x[-1, 15:])) < 1e-2  # at rest at the end
+    assert m["stance_margin_min_n"] > 20.0
+
+
+def test_the_push_jump_is_impulse_states_and_moves_the_com_by_the_impulse_over_the_mass(plant):
+    from clients.sim.atlas_strategies import impulse_state
+
+    P = 30.0
+    x = plant.impulse(plant.x_stand, (0.0,), "torso", np.array([P, 0.0, 0.0]))
+    assert np.allclose(x, impulse_state(P), atol=1e-9)
+    _, vel = plant.corners(x[: plant.n], x[plant.n:])
+    assert np.max(np.abs(vel)) < 1e-9  # the sole is held by the ground's impulse
+    dv = plant.com(x)[1] - plant.com(plant.x_stand)[1]
+    assert abs(plant.total_mass * dv[0] - P) < 0.05 * P  # the feet take little horizontal impulse
+    # constraint impulses do no work: kinetic energy = ½ Pᵀ v_push⁺ (Kelvin)
+    M = ap.stand_mass_matrix(plant)
+    ke = 0.5 * x[plant.n:] @ M @ x[plant.n:]
+    assert ke == pytest.approx(0.5 * P * (plant.push_jacobian(x[: plant.n]) @ x[plant.n:])[0], rel=1e-9)
+    with pytest.raises(ValueError, match="pushes.link: atlas15 is pushed at its torso"):
+        plant.impulse(plant.x_stand, (0.0,), "pelvis", np.zeros(3))
+
+
+def test_a_short_force_pulse_gives_the_impulse_jump(plant):
+    """The same impulse as a 2 ms force w on the compliant plant (no projection involved)."""
+    P, tau = 20.0, 2e-3
+    x = ap.settled_stand(plant)
+    u = ap.stand_torques(x[: plant.n], plant)
+    v0 = plant.com(x)[1]
+    h = 2.5e-5
+    for i in range(int(round(tau / h))):
+        x = plant.advance(x, u, np.array([P / tau, 0.0]), (0.0,), i * h, h)
+    jump = plant.impulse(ap.settled_stand(plant), (0.0,), "torso", np.array([P, 0.0, 0.0]))
+    dv_pulse, dv_jump = plant.com(x)[1] - v0, plant.com(jump)[1] - v0
+    assert dv_pulse[0] == pytest.approx(dv_jump[0], rel=0.05)
+
+
+def test_the_double_support_lqr_stabilises_the_linearisation_continuous_and_sampled(plant):
+    K, A, B, N, u0 = ap.lqr_design()
+    assert np.max(np.linalg.eigvals(A).real) > 5.0  # the stance leg buckles open loop
+    assert np.max(np.linalg.eigvals(A - B @ K).real) < -0.5
+    # sampled every control period (zero-order hold) on the same linearisation
+    cp = get_scenario("atlas15-push").control_period
+    E = sla.expm(np.block([[A, B], [np.zeros((B.shape[1], A.shape[0] + B.shape[1]))]]) * cp)
+    Phi, Gam = E[: A.shape[0], : A.shape[0]], E[: A.shape[0], A.shape[0]:]
+    assert np.max(np.abs(np.linalg.eigvals(Phi - Gam @ K))) < 1.0
+
+
+def test_the_pd_and_the_lqr_hold_a_small_push():
+    sc = get_scenario("atlas15-push").with_(pushes=[{"t": 0.05, "impulse": [5.0, 0.0, 0.0], "link": "torso"}],
+                                            duration=0.8)
+    for name in ("atlas-pd", "atlas-lqr"):
+        m = run(sc, name, Context()).metrics
+        assert m["success"], (name, m["reason"])
+        assert m["com_velocity_change_mps"][0] == pytest.approx(5.0 / 172.5, rel=0.05)
+        assert m["torso_pitch_excursion_rad"] < 0.05 and m["final_com_speed_mps"] < 0.05
