@@ -11,8 +11,9 @@ The search follows the strict verdict, then continues for the posture verdict.
 
     PYTHONPATH=. nice -n 5 .venv/bin/python benchmarks/bench_atlas15_push.py --controllers atlas-pd atlas-lqr
 
-Prints a table and writes benchmarks/results/atlas15_push.json (and the records of each
-controller's largest survived push, for the figure, under --records).
+Prints a table and writes benchmarks/results/atlas15_push.json. ``--figure PNG --from JSON…``
+instead reruns, per controller, its largest survived push of the first push time (both
+verdicts) and plots torso pitch and CoM over time.
 """
 
 from __future__ import annotations
@@ -93,6 +94,25 @@ def search(controller: str, t_p: float, step: float, tol: float, p_max: float, l
     return {"controller": controller, "t_p": t_p, **out, "runs": sorted(runs.values(), key=lambda r: r["P"])}
 
 
+def figure(paths: list[Path], png: Path) -> None:
+    from clients.sim.atlas_push import plot_push
+
+    recs = []
+    for path in paths:
+        data = json.loads(Path(path).read_text())
+        first = min(data["times"])
+        for r in data["results"]:
+            if r["t_p"] != first:
+                continue
+            for key in ("strict", "posture"):
+                P = r[key]["largest_survived"]
+                rec = run_push(r["controller"], P, r["t_p"])
+                rec.label = f"{r['controller']}, {P:g} N·s ({key}: {'ok' if verdicts(rec.metrics)[key == 'posture'] else 'FAIL'})"
+                recs.append(rec)
+    plot_push(recs, png, "atlas15: largest survived forward push per controller")
+    print(f"wrote {png}")
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--controllers", nargs="+", default=["atlas-pd", "atlas-lqr"])
@@ -102,7 +122,12 @@ def main(argv=None) -> None:
     ap.add_argument("--tol", type=float, default=1.25, help="bisection tolerance on P [N·s]")
     ap.add_argument("--p-max", type=float, default=200.0)
     ap.add_argument("--out", type=Path, default=RESULTS / "atlas15_push.json")
+    ap.add_argument("--figure", type=Path, default=None, help="write this PNG from --from results instead of sweeping")
+    ap.add_argument("--from", dest="sources", type=Path, nargs="*", default=[])
     args = ap.parse_args(argv)
+    if args.figure is not None:
+        figure(args.sources, args.figure)
+        return
     times = sorted(np.round(np.random.default_rng(args.seed).uniform(0.2, 0.6, args.times), 3).tolist())
     t0 = time.perf_counter()
     results = []

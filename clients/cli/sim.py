@@ -20,6 +20,8 @@ def simulate(
     library: Annotated[Optional[str], typer.Option(help="Library name on the server.")] = None,
     duration: Annotated[Optional[float], typer.Option(help="Override the scenario's simulated time [s].")] = None,
     x0: Annotated[Optional[str], typer.Option(help="Override the initial state, comma separated (use --x0=-1,1).")] = None,
+    push: Annotated[Optional[str], typer.Option(help="Replace the scenario's pushes by one forward impulse P N·s at t s "
+                                                     "on the pushed link, as P@t (e.g. 40@0.5).")] = None,
     match: Annotated[bool, typer.Option("--match/--no-match", help="Online controllers solve the library's problem.")] = True,
     plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Write PNG plots.")] = True,
 ) -> None:
@@ -39,6 +41,13 @@ def simulate(
                 changes["x0"] = [float(v) for v in x0.split(",")]
             except ValueError:
                 raise ValueError(f"x0: expected comma-separated numbers, got {x0!r}") from None
+        if push is not None:
+            try:
+                P, t_p = (float(v) for v in push.split("@"))
+            except ValueError:
+                raise ValueError(f"push: expected P@t (impulse N·s, time s), got {push!r}") from None
+            link = sc.pushes[0].link if sc.pushes else "torso"
+            changes["pushes"] = [{"t": t_p, "impulse": [P, 0.0, 0.0], "link": link}]
         sc = sc.with_(**changes) if changes else sc
         if (server is None) != (library is None):
             raise ValueError("server/library: give both --server and --library, or neither")

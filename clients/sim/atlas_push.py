@@ -556,10 +556,17 @@ def plot_push(records, path: Path, title: str = "") -> Path:
     return save_figure(fig, path)
 
 
+def _nominal_rhc(scenario, ctx):
+    from clients.sim.atlas_rhc import AtlasNominalRHC
+
+    return AtlasNominalRHC(replan_period=scenario.replan_period)
+
+
 def register(registry) -> None:
     """atlas15's plant, the balance controllers, the push metrics and figure, into ``registry``."""
     registry.add_plant("atlas15", Atlas15Plant)
     registry.add_controller("atlas-pd", lambda sc, ctx: BalancePD())
     registry.add_controller("atlas-lqr", lambda sc, ctx: BalanceLQR())
+    registry.add_controller("atlas-nominal-rhc", _nominal_rhc)
     registry.add_metrics("atlas15", push_metrics)
     registry.add_plot("atlas15", "push", plot_push)

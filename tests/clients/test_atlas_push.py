@@ -112,3 +112,25 @@ def test_the_pd_and_the_lqr_hold_a_small_push():
         assert m["success"], (name, m["reason"])
         assert m["com_velocity_change_mps"][0] == pytest.approx(5.0 / 172.5, rel=0.05)
         assert m["torso_pitch_excursion_rad"] < 0.05 and m["final_com_speed_mps"] < 0.05
+
+
+def test_simulate_takes_the_push_as_p_at_t(tmp_path):
+    import json
+
+    import typer
+    from typer.testing import CliRunner
+
+    from clients.cli.sim import simulate
+
+    app = typer.Typer()
+    app.command("simulate")(simulate)
+    app.command("other")(lambda: None)  # two commands: typer keeps the subcommand name
+    args = ["simulate", "--scenario", "atlas15-push", "--controller", "atlas-lqr", "--duration", "0.1", "--out",
+            str(tmp_path), "--no-plots"]
+    r = CliRunner().invoke(app, args + ["--push", "5@0.02"])
+    assert r.exit_code == 0, r.output
+    rec = json.loads((tmp_path / "atlas15-push" / "atlas-lqr.json").read_text())
+    assert rec["scenario"]["pushes"] == [{"t": 0.02, "impulse": [5.0, 0.0, 0.0], "link": "torso"}]
+    assert rec["metrics"]["com_velocity_change_mps"][0] == pytest.approx(5.0 / 172.5, rel=0.05)
+    r = CliRunner().invoke(app, args + ["--push", "5"])
+    assert r.exit_code == 2 and "push: expected P@t" in r.output
