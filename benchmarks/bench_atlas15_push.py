@@ -118,6 +118,7 @@ def main(argv=None) -> None:
     ap.add_argument("--controllers", nargs="+", default=["atlas-pd", "atlas-lqr"])
     ap.add_argument("--times", type=int, default=3, help="push times, drawn uniformly in [0.2, 0.6] s (seeded)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--at", type=float, nargs="*", default=None, help="explicit push times [s] instead of --times")
     ap.add_argument("--step", type=float, default=10.0, help="grid step of P [N·s]")
     ap.add_argument("--tol", type=float, default=1.25, help="bisection tolerance on P [N·s]")
     ap.add_argument("--p-max", type=float, default=200.0)
@@ -129,6 +130,8 @@ def main(argv=None) -> None:
         figure(args.sources, args.figure)
         return
     times = sorted(np.round(np.random.default_rng(args.seed).uniform(0.2, 0.6, args.times), 3).tolist())
+    if args.at:
+        times = sorted(args.at)
     t0 = time.perf_counter()
     results = []
     for c in args.controllers:

@@ -14,7 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from clients.sim.atlas_push import BalanceLQR, plant
+from clients.sim.atlas_plant import plant
+from clients.sim.atlas_push import BalanceLQR
 from clients.sim.controllers import Controller, plan_values
 
 
@@ -87,3 +88,8 @@ class AtlasNominalRHC(Controller):
             z = np.concatenate([lq.Pz @ (x[:n] - xp[:n]), lq.Pz @ (x[n:] - xp[n:])])
             u = u - lq.K @ z
         return np.clip(u, self.lqr.u_lo, self.lqr.u_hi)
+
+
+def register(registry) -> None:
+    """The ``atlas-nominal-rhc`` controller (replanning on the scenario's ``replan_period``)."""
+    registry.add_controller("atlas-nominal-rhc", lambda sc, ctx: AtlasNominalRHC(replan_period=sc.replan_period))

@@ -7,7 +7,7 @@ metrics or figures of its own) and one line here.
 
 from __future__ import annotations
 
-from clients.sim import atlas_push, kr5_tracking
+from clients.sim import atlas_push, atlas_rhc, kr5_tracking
 from clients.sim.builders import register_shared_controllers
 from clients.sim.plants import Toy2dPlant
 from clients.sim.plots import plot_com_phase
@@ -34,4 +34,5 @@ def default_registry() -> Registry:
     register_biped3(registry)
     kr5_tracking.register(registry)
     atlas_push.register(registry)
+    atlas_rhc.register(registry)
     return registry

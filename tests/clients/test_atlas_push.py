@@ -6,6 +6,7 @@ import scipy.linalg as sla
 
 pytest.importorskip("pinocchio")
 
+from clients.sim import atlas_plant as pl  # noqa: E402
 from clients.sim import atlas_push as ap  # noqa: E402
 from clients.sim.catalog import get_scenario  # noqa: E402
 from clients.sim.context import Context  # noqa: E402
@@ -14,14 +15,14 @@ from clients.sim.runner import run  # noqa: E402
 
 @pytest.fixture(scope="module")
 def plant():
-    return ap.plant()
+    return pl.plant()
 
 
 def test_the_stand_load_puts_the_stance_centre_of_pressure_inside_and_the_wrench_matches_the_solvers(plant):
-    x = ap.settled_stand(plant)
-    u = ap.stand_torques(x[: plant.n], plant)
+    x = pl.settled_stand(plant)
+    u = pl.stand_torques(x[: plant.n], plant)
     pos, vel = plant.corners(x[: plant.n], x[plant.n:])
-    assert np.allclose(plant.ground_forces(pos, vel)[:, 2], ap.stand_load(plant), rtol=1e-3)
+    assert np.allclose(plant.ground_forces(pos, vel)[:, 2], pl.stand_load(plant), rtol=1e-3)
     assert plant.stance_margin(x, u) > 20.0
     # the stance wrench against the contact model's CasADi ground wrench (the solver's rows)
     n, c = plant.n, plant.contact
@@ -38,7 +39,7 @@ def test_the_semi_implicit_step_converges_to_rk4_on_a_stiff_contact_transient(pl
 
     x0 = plant.x_stand.copy()
     n = plant.n
-    u = ap.stand_torques(x0[:n], plant)
+    u = pl.stand_torques(x0[:n], plant)
     x_rk = rk4_numeric(lambda s, y: plant.f(y, u, np.zeros(2), (0.0,), s), 0.0, x0, 1e-5, 1000)
     d = np.abs(x_rk - x0)
     errors = []
@@ -72,7 +73,7 @@ def test_the_push_jump_is_impulse_states_and_moves_the_com_by_the_impulse_over_t
     dv = plant.com(x)[1] - plant.com(plant.x_stand)[1]
     assert abs(plant.total_mass * dv[0] - P) < 0.05 * P  # the feet take little horizontal impulse
     # constraint impulses do no work: kinetic energy = ½ Pᵀ v_push⁺ (Kelvin)
-    M = ap.stand_mass_matrix(plant)
+    M = pl.stand_mass_matrix(plant)
     ke = 0.5 * x[plant.n:] @ M @ x[plant.n:]
     assert ke == pytest.approx(0.5 * P * (plant.push_jacobian(x[: plant.n]) @ x[plant.n:])[0], rel=1e-9)
     with pytest.raises(ValueError, match="pushes.link: atlas15 is pushed at its torso"):
@@ -82,13 +83,13 @@ def test_the_push_jump_is_impulse_states_and_moves_the_com_by_the_impulse_over_t
 def test_a_short_force_pulse_gives_the_impulse_jump(plant):
     """The same impulse as a 2 ms force w on the compliant plant (no projection involved)."""
     P, tau = 20.0, 2e-3
-    x = ap.settled_stand(plant)
-    u = ap.stand_torques(x[: plant.n], plant)
+    x = pl.settled_stand(plant)
+    u = pl.stand_torques(x[: plant.n], plant)
     v0 = plant.com(x)[1]
     h = 2.5e-5
     for i in range(int(round(tau / h))):
         x = plant.advance(x, u, np.array([P / tau, 0.0]), (0.0,), i * h, h)
-    jump = plant.impulse(ap.settled_stand(plant), (0.0,), "torso", np.array([P, 0.0, 0.0]))
+    jump = plant.impulse(pl.settled_stand(plant), (0.0,), "torso", np.array([P, 0.0, 0.0]))
     dv_pulse, dv_jump = plant.com(x)[1] - v0, plant.com(jump)[1] - v0
     assert dv_pulse[0] == pytest.approx(dv_jump[0], rel=0.05)
 
