@@ -13,7 +13,7 @@ def simulate(
     controller: Annotated[
         list[str], typer.Option(help="Controller (repeatable): lqr, nominal-rhc, robust-rhc, robust-rhc-cold, "
                                      "mm-theta-rhc, mm-filter-rhc, library-rhc, library-rhc-step, library-rhc-solve, warm-rhc, "
-                                     "value-function (toy2d, biped3).")
+                                     "value-function (toy2d, biped3), atlas-pd, atlas-lqr, atlas-nominal-rhc (atlas15).")
     ],
     out: Annotated[Path, typer.Option(help="Output directory for JSON records, PNG plots and worst-case solves.")] = Path("sim-out"),
     server: Annotated[Optional[str], typer.Option(help="Library server URL, e.g. http://127.0.0.1:8000.")] = None,
