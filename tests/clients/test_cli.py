@@ -43,4 +43,4 @@ def test_simulate_help_names_every_controller():
     from clients.sim.scenario import CONTROLLERS
 
     named = set(re.findall(r"[a-z][a-z0-9-]*[a-z0-9]", CONTROLLER_HELP.partition(":")[2]))
-    assert named - {"toy2d", "biped3", "kr5"} == set(CONTROLLERS)
+    assert named - {"toy2d", "biped3", "kr5", "atlas15"} == set(CONTROLLERS)
