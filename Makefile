@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench clean venv library-biped3 library-biped3-mm
+.PHONY: demo test bench clean venv library-biped3 library-biped3-mm library-biped3-fb
 
 venv: $(STAMP)
 
@@ -68,6 +68,26 @@ library-biped3: $(STAMP) $(B3_WORST)/biped3-ccb92935216b9668.json
 	    --x0-spread 0.1 --push 20 --push-growth 1.5 --sine-amplitude 30 --mass-offset 5 \
 	    --min-distance 0.25 --max-points $(B3_POINTS) --pick farthest --quality-sample $(B3_QUALITY) \
 	    --workers $(B3_WORKERS) --worst-case-dir $(B3_WORST) $(B3_FLAGS)
+
+# The same family's certified library of *feedback* min–max plans (the fb-const setting of
+# docs/findings/biped3-robust-rhc.md: MCP, θ constant, γ = 5, 10 × 7 LGL, u = v + K(x − x̄) with
+# K the LQR gain): keyed by the plant state, played by library-rhc as v + K(x − x̄). Resumable;
+# build time and size in docs/grow.md.
+FB_NAME     ?= biped3-fb
+FB_ROUNDS   ?= 1
+FB_ROLLOUTS ?= 8
+FB_POINTS   ?= 40
+FB_QUALITY  ?= 2
+library-biped3-fb: $(STAMP) $(B3_WORST)/biped3-ccb92935216b9668.json
+	@mkdir -p $(dir $(B3_DB))
+	nice -n 5 $(VENV)/bin/rtlib grow --scenario biped3-s1,biped3-s2,biped3-s3,biped3-s4 --robust --around-scenario \
+	    --db $(B3_DB) --name $(FB_NAME) --problem '{"feedback": {"gain": "lqr", "r_scale": 1.0}}' \
+	    --solver-options '{"theta_class": {"kind": "constant"}}' \
+	    --low=-0.4,-0.6,-0.5,-4,-4,-4 --high=0.4,0.6,0.5,4,4,4 --state-scale 0.1,0.1,0.1,0.5,0.5,0.5 \
+	    --seed-controller nominal-rhc --rounds $(FB_ROUNDS) --rollouts $(FB_ROLLOUTS) --duration 3 \
+	    --x0-spread 0.1 --push 20 --push-growth 1.5 --sine-amplitude 30 --mass-offset 5 \
+	    --min-distance 0.25 --max-points $(FB_POINTS) --pick farthest --quality-sample $(FB_QUALITY) \
+	    --workers $(B3_WORKERS) --worst-case-dir $(B3_WORST) --no-sensitivity
 
 # The two-model (mm_filter) robust library over a Sobol set of its 18-D domain; a documented
 # attempt: the two-model MCP does not converge on most states (failures are stored as failed).

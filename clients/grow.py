@@ -166,7 +166,7 @@ def run_rollouts(family: FamilySettings, scenario, ctx, problem, low, high, roun
     ``scenario`` is one scenario or a list; rollout i runs the (i mod n)-th."""
     from tqdm import tqdm
 
-    from clients.sim.controllers import LibraryRHC
+    from clients.sim.controllers import library_controller
     from clients.sim.runner import build_controller, build_true_system, simulate
     from clients.sim.signals import ConstantSignal
 
@@ -196,8 +196,8 @@ def run_rollouts(family: FamilySettings, scenario, ctx, problem, low, high, roun
             ctrl = build_controller(family.seed_controller, sc, ctx)
         else:
             client = RecordingIndexClient(index)
-            ctrl = LibraryRHC(client, "grow", problem.nu, sc.replan_period, method=family.method,
-                              control_period=sc.control_period)
+            ctrl = library_controller(client, "grow", index.info.config, problem.nu, sc.replan_period,
+                                      method=family.method, control_period=sc.control_period)
         rec = simulate(sc, ctrl, ctx, system=system)
         out.unsuccessful += not rec.metrics["success"]
         out.visited.extend(rec.x[::every])
@@ -230,12 +230,20 @@ def library_problem(family: FamilySettings, scenarios, ctx, overrides: dict | No
     return first
 
 
-def _quality(check, result: RoundResult, sample: int, rng, nearest) -> list[dict]:
+def _quality(check, result: RoundResult, sample: int, rng, nearest, lift=None) -> list[dict]:
+    """Quality checks of ``sample`` in-domain queries; ``lift`` maps a queried plant state to
+    the library problem's initial state (a feedback problem's (x, x)), None: the same."""
     inside = [q for q in result.queries if q[1]]
     if not inside or not sample:
         return []
     pick = rng.choice(len(inside), size=min(sample, len(inside)), replace=False)
-    return [check.ratio(inside[j][0], inside[j][2], inside[j][3], warm=nearest(inside[j][0])) for j in pick]
+    lift = lift or (lambda x: x)
+    out = []
+    for j in pick:
+        x = inside[j][0]
+        q = check.ratio(lift(x), inside[j][2], inside[j][3], warm=nearest(x))
+        out.append({**q, "x0": np.asarray(x, float).tolist()})
+    return out
 
 
 def grow(family: FamilySettings, settings, problem_spec_overrides: dict | None, solver_spec, *,
@@ -256,8 +264,12 @@ def grow(family: FamilySettings, settings, problem_spec_overrides: dict | None, 
     ctx = Context(worst_case_dir=None if worst_case_dir is None else Path(worst_case_dir))
     problem = library_problem(family, scenarios, ctx, problem_spec_overrides)
     spec = problem.spec
-    low = problem.domain_low if settings.low is None else np.asarray(settings.low, float)
-    high = problem.domain_high if settings.high is None else np.asarray(settings.high, float)
+    # a feedback library's points, domain and scale are of the plant state x (stored as (x, x))
+    plant = getattr(problem, "plant", None) or problem
+    n = plant.nominal.nx
+    lift = getattr(problem, "lift_state", None)
+    low = plant.domain_low if settings.low is None else np.asarray(settings.low, float)
+    high = plant.domain_high if settings.high is None else np.asarray(settings.high, float)
     scale = og.scale_of(settings, low, high)
     pinned = settings.model_dump(exclude={"rounds", "workers"} | ({"sensitivity"} if settings.sensitivity else set()))
     og.check_run(settings, {"grow": pinned, "family": family.model_dump(),
@@ -283,11 +295,11 @@ def grow(family: FamilySettings, settings, problem_spec_overrides: dict | None, 
                 lib = None
         finally:
             engine.dispose()
-        stored = lib.x0 if lib is not None and lib.x0.size else np.zeros((0, low.size))
+        stored = lib.x0[:, :n] if lib is not None and lib.x0.size else np.zeros((0, low.size))
         index = None
         if r > 0 and lib is not None and lib.ids.size:
             index = LibraryIndex.from_library(lib)
-        result = run_rollouts(family, scenarios, ctx, problem, low, high, r, settings.seed, index, progress)
+        result = run_rollouts(family, scenarios, ctx, plant, low, high, r, settings.seed, index, progress)
         visited = np.asarray(result.visited, float).reshape(-1, low.size)
         quality: list[dict] = []
         if index is not None:
@@ -298,13 +310,14 @@ def grow(family: FamilySettings, settings, problem_spec_overrides: dict | None, 
                 if check is None:
                     check = og.QualityCheck(problem, solver_spec)
                 def nearest(x):  # the nearest stored plan: where a failed fresh solve continues from
-                    j = int(np.argmin(np.linalg.norm((lib.x0 - x) / scale, axis=1)))
+                    j = int(np.argmin(np.linalg.norm((stored - x) / scale, axis=1)))
                     eng = make_engine(settings.db)
                     try:
                         return solution_from_record(get_trajectory(eng, settings.name, int(lib.ids[j])), solver_spec.kind)
                     finally:
                         eng.dispose()
-                quality = _quality(check, result, settings.quality_sample, np.random.default_rng([settings.seed, r, 99]), nearest)
+                quality = _quality(check, result, settings.quality_sample, np.random.default_rng([settings.seed, r, 99]),
+                                   nearest, lift)
             poor = np.asarray([q["x0"] for q in quality if np.isfinite(q["ratio"]) and q["ratio"] > settings.quality_ratio])
             in_frac = float(inside.mean()) if inside.size else float("nan")
         else:

@@ -42,6 +42,26 @@ def _finite_list(name: str, values: list[float]) -> list[float]:
     return values
 
 
+class FeedbackSpec(BaseModel):
+    """The fixed gain of a feedback min–max problem (:func:`offline.models.feedback.with_feedback`):
+    played control u = v + K(x − x̄). ``K`` None: the LQR gain of the plant's
+    linearisation with R · ``r_scale``, computed at build and pinned into the built
+    problem's spec, so a library's config states the gain it was solved with."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    gain: Literal["lqr"] = Field("lqr", description="How K is made: 'lqr' (the LQR gain at the equilibrium).")
+    r_scale: float = Field(1.0, gt=0, description="R multiplier of the LQR gain (larger: a softer gain).")
+    K: list[list[float]] | None = Field(None, description="The gain (controls × plant states); None: computed at build.")
+
+    @field_validator("K")
+    @classmethod
+    def _finite_gain(cls, v):
+        if v is not None and not all(math.isfinite(k) for row in v for k in row):
+            raise SpecError("feedback.K: values must be finite")
+        return v
+
+
 class ProblemSpec(BaseModel):
     """All numbers of one robust problem; defaults are filled in by the system factory."""
 
@@ -71,6 +91,9 @@ class ProblemSpec(BaseModel):
     )
     aggregate: Literal["max", "sum"] = Field("max", description="How costs of several models combine.")
     options: dict[str, float] = Field(default_factory=dict, description="System-specific numbers (filter cutoff, …).")
+    feedback: FeedbackSpec | None = Field(
+        None, description="A feedback min–max problem on (x, x̄) with played control v + K(x − x̄) "
+        "(offline.models.feedback); None: the open-loop problem.")
 
     @field_validator("Q", "R", "u_lb", "u_ub", "w_lb", "w_ub", "theta_lb", "theta_ub", "theta_nominal")
     @classmethod
@@ -97,8 +120,16 @@ class ProblemSpec(BaseModel):
             raise SpecError("Q must be ≥ 0 and R > 0 element-wise")
         return self
 
+    def model_dump(self, **kwargs) -> dict:
+        # an open-loop problem dumps without the key: its identity (library hashes, worst-case keys) predates it
+        out = super().model_dump(**kwargs)
+        if out.get("feedback", 0) is None:
+            out.pop("feedback")
+        return out
+
     def canonical_json(self) -> str:
-        """Every field, defaults included, as canonical JSON (:func:`library_db.identity.canonical_json`).
+        """Every field, defaults included, as canonical JSON (:func:`library_db.identity.canonical_json`);
+        ``feedback`` only when set.
 
         This dict is the ``problem`` part of a library's config
         (:func:`library_db.identity.library_config`), so both spell a problem alike.

@@ -250,7 +250,7 @@ def create_app(settings: Settings | None = None, *, engine=None) -> FastAPI:
         if len(lengths) != 1:
             bad = next(i for i, s in enumerate(body.states) if len(s) != index.state_dim)
             raise HTTPException(
-                422, detail=f"states[{bad}]: expected {index.state_dim} values ({', '.join(index.info.state_names)}), got {len(body.states[bad])}"
+                422, detail=f"states[{bad}]: expected {index.state_dim} values ({', '.join(index.info.state_names[: index.state_dim])}), got {len(body.states[bad])}"
             )
         states = np.asarray(body.states, dtype=float)
         if n > BATCH_INLINE:  # a big batch would stall every other request on the event loop

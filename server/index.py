@@ -19,6 +19,12 @@ Methods (request field ``method``):
     correction knows nothing of saturation. The state plan of ``tangent`` is the
     blended state plan of ``idw`` (the library stores no ∂x/∂x₀).
 
+A *feedback* library (config ``problem.feedback``, :mod:`offline.models.feedback`) stores
+plans on the lifted state z = (x, x̄) from z(0) = (x₀, x₀); it is keyed and queried by the
+plant state x (the first half of its states, domain and distance scale), and its served
+``plan.x`` is the full z plan, so a client reads x̄ from its second half. It serves no
+``tangent`` (its sensitivities would be with respect to z₀).
+
 ``in_domain`` is false when the state lies outside the domain box or when its
 nearest stored state is farther than the *coverage radius*: on a tensor grid of
 scaled spacing h the farthest any point of a cell is from a grid point is
@@ -157,18 +163,27 @@ class LibraryIndex:
         self.sensitivity = None if sensitivity is None else _readonly(sensitivity)
         if self.sensitivity is not None and self.sensitivity.shape != (n, N, m, d):
             raise ValueError(f"sensitivity: expected shape {(n, N, m, d)}, got {self.sensitivity.shape}")
+        self.feedback = info.feedback
+        if self.feedback is not None:
+            if d % 2:
+                raise ValueError(f"state_names: a feedback library stores (x, x̄), an even number of states, got {d}")
+            d //= 2  # keyed by the plant state x, the first half of z = (x, x̄)
+            self.sensitivity = None
+        self._names = tuple(info.state_names[:d])
+        self._key_x0 = _readonly(self.x0[:, :d])
         self._id_pos = {int(i): p for p, i in enumerate(self.ids.tolist())}
         # Sᵢ x₀ᵢ per trajectory (n, N·m): the tangent blend then needs two small products per query
         self._s_x0 = None if self.sensitivity is None else _readonly(np.einsum("knmd,kd->knm", self.sensitivity, self.x0).reshape(n, -1))
 
         low = np.asarray(info.domain_low, dtype=float)
         high = np.asarray(info.domain_high, dtype=float)
-        self._low, self._high = low, high
         # distances in the library's own scale (recorded with it), else the domain's half-widths
-        scale = state_scale(low, high, info.state_scale)
+        scale = state_scale(low, high, info.state_scale)[:d]
+        low, high = low[:d], high[:d]
+        self._low, self._high = low, high
         self.neighbors = ScaledNeighbors(
             center=(low + high) / 2, half_width=scale, algorithm=opt.algorithm, metric=opt.metric, leaf_size=opt.leaf_size
-        ).fit(self.x0)
+        ).fit(self._key_x0)
         self._max_abs = float(_MAX_SCALED * np.min(np.abs(high - low) / 2) - np.max(np.abs((low + high) / 2)))
         geometry = {"euclidean": math.sqrt(d) / 2, "manhattan": d / 2, "chebyshev": 0.5}[opt.metric]
         spacing = self.neighbors.spacing()
@@ -234,7 +249,8 @@ class LibraryIndex:
 
     @property
     def state_dim(self) -> int:
-        return int(self.x0.shape[1])
+        """Values of a query state (the plant's states for a feedback library)."""
+        return int(self._key_x0.shape[1])
 
     @property
     def control_dim(self) -> int:
@@ -279,7 +295,7 @@ class LibraryIndex:
         d = self.state_dim
         if states.ndim != 2 or states.shape[1] != d:
             got = states.shape[-1] if states.ndim >= 1 else 0
-            raise QueryError(field, f"expected {d} values ({', '.join(self.info.state_names)}), got {got}")
+            raise QueryError(field, f"expected {d} values ({', '.join(self._names)}), got {got}")
         if not np.abs(states).max(initial=0.0) <= self._max_abs:  # one test for NaN, inf and too large
             if not np.all(np.isfinite(states)):
                 raise QueryError(field, "values must be finite (no NaN or inf)")
@@ -288,6 +304,9 @@ class LibraryIndex:
         method = method or self.default_method
         if method not in METHODS:
             raise QueryError("method", f"unknown value {method!r}; possible values: {', '.join(METHODS)}")
+        if method == "tangent" and self.feedback is not None:
+            raise QueryError("method", f"library {self.info.name!r} is a feedback library (plans on (x, x̄)); 'tangent' "
+                             "is not served for it; use 'idw' or 'nearest'")
         if method == "tangent" and self.sensitivity is None:
             raise QueryError("method", f"'tangent' needs stored sensitivities and library {self.info.name!r} has none; use 'idw' or 'nearest'")
         n = self.n_trajectories

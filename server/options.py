@@ -95,6 +95,13 @@ class LibraryInfo:
     revision: int = 0
     n_failed: int = 0
 
+    @property
+    def feedback(self) -> dict | None:
+        """The feedback of a feedback min–max library (its config's ``problem.feedback``:
+        gain, ``r_scale`` and the gain matrix ``K``), else None."""
+        fb = (self.config.get("problem") or {}).get("feedback") if isinstance(self.config, dict) else None
+        return fb or None
+
     @classmethod
     def from_library(cls, data) -> "LibraryInfo":
         """Metadata of a :class:`library_db.read.LibraryData` (duck-typed)."""

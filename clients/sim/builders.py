@@ -11,7 +11,9 @@ controller settings and the context's problems:
 * ``mm-theta-rhc`` / ``mm-filter-rhc`` — online robust RHC on a multi-model variant;
 * ``mm-filter-nominal-rhc`` — the two-model design solved by the nominal solver;
 * ``library-rhc`` / ``library-rhc-step`` — the library server, replanning or per step;
-  out of domain they play the served plan and count it; ``library-rhc-solve`` solves
+  out of domain they play the served plan and count it; for a feedback min–max library
+  (config ``problem.feedback``) ``library-rhc`` plays the served feedforward plus the
+  library's K(x − x̄) at every control step (:class:`FeedbackLibraryRHC`); ``library-rhc-solve`` solves
   online instead, warm started from the nearest stored trajectory
   (:func:`clients.sim.library.library_rhc_solve`);
 * ``value-function`` — the HJI value-function feedback (thesis Ch. 3, Fig. 6.2) for the
@@ -24,7 +26,7 @@ controller settings and the context's problems:
 
 from __future__ import annotations
 
-from clients.sim.controllers import LQR, FeedbackRHC, LibraryRHC, OnlineRHC, ValueFunctionFeedback
+from clients.sim.controllers import LQR, FeedbackRHC, LibraryRHC, OnlineRHC, ValueFunctionFeedback, library_controller
 
 #: the Galerkin settings of the value-function controller by system: a degree-4 polynomial
 #: Ṽ for toy2d (2 states) and a quadratic one for biped3 (6 states, Smolyak quadrature)
@@ -59,11 +61,20 @@ def _warn_if_other_problem(scenario, ctx) -> None:
     from clients.sim.library import problem_differences
 
     info = ctx.client.library(ctx.library)
-    diffs = [problem_differences(info.config, ctx.problem(scenario, scenario.library_variant, robust=r).spec)
-             for r in (False, True)]
+    fb = (info.config.get("problem") or {}).get("feedback")
+    specs = [ctx.problem(scenario, scenario.library_variant, robust=r).spec for r in (False, True)]
+    if fb:  # a feedback library: compared with the scenarios' problems under the same feedback
+        specs = [_with_feedback_spec(s, fb) for s in specs]
+    diffs = [problem_differences(info.config, spec) for spec in specs]
     if all(diffs):
         warnings.warn(f"library {ctx.library!r} was solved for another problem than the controllers of "
                       f"{scenario.key}; differing fields: " + "; ".join(diffs[0]), UserWarning, stacklevel=3)
+
+
+def _with_feedback_spec(spec, feedback: dict):
+    from offline.problem import FeedbackSpec
+
+    return spec.model_copy(update={"feedback": FeedbackSpec(**feedback)})
 
 
 def _library_rhc(name: str, per_step: bool):
@@ -71,9 +82,10 @@ def _library_rhc(name: str, per_step: bool):
         _needs_server(name, ctx)
         _warn_if_other_problem(scenario, ctx)
         cs = scenario.controllers
-        return LibraryRHC(ctx.client, ctx.library, ctx.problem(scenario).nu, scenario.replan_period,
-                          per_step=per_step, k=cs.library_k, method=cs.library_method, name=name,
-                          control_period=scenario.control_period)
+        return library_controller(ctx.client, ctx.library, ctx.client.library(ctx.library).config,
+                                  ctx.problem(scenario).nu, scenario.replan_period, per_step=per_step,
+                                  k=cs.library_k, method=cs.library_method, name=name,
+                                  control_period=scenario.control_period)
 
     return build
 

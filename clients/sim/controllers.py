@@ -388,3 +388,92 @@ class LibraryRHC(_Planner):
 
     def close(self):
         self.client.close()
+
+
+class FeedbackLibraryRHC(LibraryRHC):
+    """Library RHC from a feedback min–max library (plans of
+    :func:`offline.models.feedback.with_feedback` on z = (x, x̄), served keyed by the plant
+    state x): every replan takes the served feedforward v(s) and nominal states x̄(s) (the
+    second half of the served ``plan.x``), and every control step plays
+
+        u = clip(v(s) + K (x − x̄(s)), u_lb, u_ub)
+
+    at the measured x (s: time since the replan), K the library's gain (its config's
+    ``problem.feedback.K``, :func:`feedback_of_config`).
+    """
+
+    def __init__(self, client, library: str, K, u_bounds, replan_period: float = 0.1, k: int | None = None,
+                 method: str | None = None, name: str = "library-rhc", control_period: float = 0.01):
+        self.K = np.atleast_2d(np.asarray(K, float))
+        super().__init__(client, library, self.K.shape[0], replan_period, per_step=False, k=k, method=method,
+                         name=name, control_period=control_period)
+        lo, hi = (np.asarray(b, float).ravel() for b in u_bounds)
+        if lo.shape != (self.nu,) or hi.shape != (self.nu,):
+            raise ValueError(f"u_bounds: expected {self.nu} lower and upper bounds (one per control), got {lo.size} and {hi.size}")
+        self._u_lo, self._u_hi = lo, hi
+        self._xbar_table: np.ndarray | None = None
+        self._xbar: tuple[np.ndarray, np.ndarray] | None = None
+
+    def reset(self, t0, x0):
+        super().reset(t0, x0)
+        self._xbar = self._xbar_table = None
+
+    def control(self, t, x):
+        x = np.asarray(x, float).ravel()
+        n = self.K.shape[1]
+        if x.size != n:
+            raise ValueError(f"x: expected {n} plant states (the gain's columns), got {x.size}")
+        if self._due(t):
+            t0 = time.perf_counter()
+            q = self.client.query(self.library, x, k=self.k, method=self.method)
+            self.stats.solve_times.append(time.perf_counter() - t0)
+            self.stats.replans += 1
+            if not q.in_domain:
+                self.stats.out_of_domain += 1
+            tn, vn, zn = q.plan.arrays()
+            zn = np.asarray(zn, float)
+            if zn.ndim != 2 or zn.shape[1] != 2 * n:
+                raise ValueError(f"plan.x: a feedback library serves (x, x̄) plans of {2 * n} states, got shape {zn.shape}")
+            self._set_plan(t, tn, vn)
+            self._xbar = (np.asarray(tn, float), zn[:, n:])
+            self._xbar_table = plan_values(*self._xbar, np.arange(len(self._table)) * self.control_period)
+        v = self._play(t, self.nu)
+        if self._xbar is None:
+            return v
+        s = t - self._t_plan
+        j = int(round(s / self.control_period))
+        if abs(j * self.control_period - s) < 1e-9 and 0 <= j < len(self._xbar_table):
+            xbar = self._xbar_table[j]
+        else:
+            xbar = plan_values(*self._xbar, [s])[0]
+        return np.clip(v + self.K @ (x - xbar), self._u_lo, self._u_hi)
+
+
+def feedback_of_config(config: dict) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]] | None:
+    """(K, (u_lb, u_ub)) of a feedback library's config (``problem.feedback.K`` and the
+    problem's control bounds, null as ∓inf), or None for an open-loop library."""
+    problem = (config or {}).get("problem", config or {})
+    fb = problem.get("feedback")
+    if not fb:
+        return None
+    if fb.get("K") is None:
+        raise ValueError("config.problem.feedback.K: a feedback library must record its gain K")
+    K = np.atleast_2d(np.asarray(fb["K"], float))
+    lo = np.array([-np.inf if v is None else v for v in problem.get("u_lb", [None] * K.shape[0])], float)
+    hi = np.array([np.inf if v is None else v for v in problem.get("u_ub", [None] * K.shape[0])], float)
+    return K, (lo, hi)
+
+
+def library_controller(client, library: str, config: dict, nu: int, replan_period: float = 0.1, **kwargs) -> LibraryRHC:
+    """The library RHC for a library of ``config``: :class:`FeedbackLibraryRHC` for a
+    feedback library (:func:`feedback_of_config`), else :class:`LibraryRHC`."""
+    fb = feedback_of_config(config)
+    if fb is None:
+        return LibraryRHC(client, library, nu, replan_period, **kwargs)
+    if kwargs.pop("per_step", False):
+        raise ValueError(f"controller: library {library!r} is a feedback library; per-step queries are not played "
+                         "for it (its plan's feedback is played between replans)")
+    K, bounds = fb
+    if K.shape[0] != nu:
+        raise ValueError(f"config.problem.feedback.K: {K.shape[0]} rows, the controllers have {nu} controls")
+    return FeedbackLibraryRHC(client, library, K, bounds, replan_period, **kwargs)

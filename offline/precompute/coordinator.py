@@ -51,17 +51,29 @@ def _code_version() -> str:
         return "rtlib (source)"
 
 
+def _lift(problem, grid: Grid) -> Grid:
+    """A feedback problem's grid: the plant-state points x₀ as lifted states (x₀, x₀), the box doubled."""
+    n = problem.n_plant
+    return Grid(spec=grid.spec, points=np.hstack([grid.points, grid.points]).reshape(-1, 2 * n),
+                low=np.concatenate([grid.low, grid.low]), high=np.concatenate([grid.high, grid.high]))
+
+
 def _grid(problem, problem_spec: ProblemSpec, settings: PrecomputeSettings) -> Grid:
-    low = problem.domain_low if settings.low is None else np.asarray(settings.low, float)
-    high = problem.domain_high if settings.high is None else np.asarray(settings.high, float)
+    """The points to solve. For a feedback problem (:mod:`offline.models.feedback`) the
+    grid, domain and distance scale are of the plant state x and are stored lifted."""
+    from offline.models.feedback import FeedbackProblem
+
+    plant = problem.plant if isinstance(problem, FeedbackProblem) else problem
+    low = plant.domain_low if settings.low is None else np.asarray(settings.low, float)
+    high = plant.domain_high if settings.high is None else np.asarray(settings.high, float)
     if settings.grid:
         grid = parse_grid(settings.grid, low, high, seed=settings.seed)
     else:  # resume: no new points, only what is queued
         lo, hi = np.asarray(low, float), np.asarray(high, float)
         grid = Grid(spec="", points=np.zeros((0, lo.size)), low=lo, high=hi)
-    if grid.dim != problem.nominal.nx:
-        raise SpecError(f"grid: points have {grid.dim} values, {problem_spec.system} has {problem.nominal.nx} states")
-    return grid
+    if grid.dim != plant.nominal.nx:
+        raise SpecError(f"grid: points have {grid.dim} values, {problem_spec.system} has {plant.nominal.nx} states")
+    return grid if plant is problem else _lift(problem, grid)
 
 
 def _meta(problem, solver_spec, grid: Grid, state_scale=None) -> LibraryMeta:
@@ -85,11 +97,16 @@ def run_precompute(problem_spec: ProblemSpec, solver_spec, settings: PrecomputeS
 
     t_start = time.perf_counter()
     problem = build_problem(problem_spec)
+    if problem_spec.feedback is not None:
+        problem_spec = problem.spec  # with the gain K the build used: the library config records it
     grid = _grid(problem, problem_spec, settings)
+    scale = settings.state_scale
+    if scale is not None and hasattr(problem, "n_plant"):  # a feedback problem's, given for x: the same for x̄
+        scale = list(scale) * 2
     engine = init_db(make_engine(settings.db))
     try:
         lib = open_library(
-            engine, settings.name, _config(problem_spec, solver_spec), _meta(problem, solver_spec, grid, settings.state_scale), grid.points,
+            engine, settings.name, _config(problem_spec, solver_spec), _meta(problem, solver_spec, grid, scale), grid.points,
             retry_failed=settings.retry_failed,
         )
         neighbours = Neighbours(grid.low, grid.high)

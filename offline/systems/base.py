@@ -21,16 +21,21 @@ class System:
     extras: dict = field(default_factory=dict)
 
     def build(self, spec: ProblemSpec) -> RobustProblem:
-        """The problem ``builder`` makes of ``spec``, its models checked as a multi-model set."""
-        problem = self.builder(spec)
+        """The problem ``builder`` makes of ``spec``, its models checked as a multi-model set;
+        with ``spec.feedback``, the feedback min–max problem of it
+        (:func:`offline.models.feedback.with_feedback`), whose spec carries the gain K used."""
+        plant = spec if spec.feedback is None else spec.model_copy(update={"feedback": None})
+        problem = self.builder(plant)
         check_models(problem.models, spec.aggregate)
-        return problem
+        if spec.feedback is None:
+            return problem
+        return _with_feedback(problem, spec)
 
     def spec(self, variant: str = "single", **overrides) -> ProblemSpec:
         """The system's default spec for ``variant`` with ``overrides`` applied."""
         if variant not in self.variants:
             raise SpecError(f"variant: unknown variant {variant!r} of {self.name}; known: {', '.join(self.variants)}")
-        base = self.default_spec(variant).model_dump()
+        base = {"feedback": None, **self.default_spec(variant).model_dump()}
         unknown = set(overrides) - set(base)
         if unknown:
             raise SpecError(f"{sorted(unknown)[0]}: unknown problem setting; known: {', '.join(sorted(base))}")
@@ -39,3 +44,22 @@ class System:
 
     def problem(self, variant: str = "single", **overrides) -> RobustProblem:
         return self.build(self.spec(variant, **overrides))
+
+
+def _with_feedback(problem: RobustProblem, spec: ProblemSpec) -> RobustProblem:
+    """``problem`` (built from ``spec`` without its feedback) with the feedback of ``spec``
+    applied; the result's spec is ``spec`` with K filled in."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from offline.models.feedback import with_feedback
+
+    fb = spec.feedback
+    K = None if fb.K is None else np.asarray(fb.K, float)
+    if K is not None and K.shape != (problem.nu, problem.nominal.nx):
+        raise SpecError(f"feedback.K: expected shape {(problem.nu, problem.nominal.nx)} (controls × plant states), "
+                        f"got {K.shape}")
+    fp = with_feedback(problem, K=K, r_scale=fb.r_scale)
+    pinned = spec.model_copy(update={"feedback": fb.model_copy(update={"K": fp.K.tolist()})})
+    return replace(fp, spec=pinned)
