@@ -78,12 +78,14 @@ FB_ROUNDS   ?= 1
 FB_ROLLOUTS ?= 8
 FB_POINTS   ?= 40
 FB_QUALITY  ?= 2
+FB_LOW      ?= -0.4,-0.6,-0.5,-4,-4,-4
+FB_HIGH     ?= 0.4,0.6,0.5,4,4,4
 library-biped3-fb: $(STAMP) $(B3_WORST)/biped3-ccb92935216b9668.json
 	@mkdir -p $(dir $(B3_DB))
 	nice -n 5 $(VENV)/bin/rtlib grow --scenario biped3-s1,biped3-s2,biped3-s3,biped3-s4 --robust --around-scenario \
 	    --db $(B3_DB) --name $(FB_NAME) --problem '{"feedback": {"gain": "lqr", "r_scale": 1.0}}' \
 	    --solver-options '{"theta_class": {"kind": "constant"}}' \
-	    --low=-0.4,-0.6,-0.5,-4,-4,-4 --high=0.4,0.6,0.5,4,4,4 --state-scale 0.1,0.1,0.1,0.5,0.5,0.5 \
+	    --low=$(FB_LOW) --high=$(FB_HIGH) --state-scale 0.1,0.1,0.1,0.5,0.5,0.5 \
 	    --seed-controller nominal-rhc --rounds $(FB_ROUNDS) --rollouts $(FB_ROLLOUTS) --duration 3 \
 	    --x0-spread 0.1 --push 20 --push-growth 1.5 --sine-amplitude 30 --mass-offset 5 \
 	    --min-distance 0.25 --max-points $(FB_POINTS) --pick farthest --quality-sample $(FB_QUALITY) \
