@@ -9,6 +9,10 @@ checked on a sample of the round's queries. Growth stops when a round adds nothi
 raises the in-domain fraction by less than ``min_gain`` and finds no poor plan, or when
 the round budget is used up.
 
+A feedback min–max library (``feedback`` in the problem overrides) has its points,
+domain and distance scale in the plant state x; its rounds play it with
+:class:`~clients.sim.controllers.FeedbackLibraryRHC` and check quality from (x, x).
+
 The solving goes through :mod:`offline.precompute.grow` (the precompute coordinator);
 this module owns only the rollouts, which need :mod:`clients.sim`.
 """

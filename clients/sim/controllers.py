@@ -16,6 +16,9 @@ thesis's "apply the obtained control inputs for a fixed duration").
   plan's feedforward plus a fixed gain on the deviation from the plan's nominal states.
 * :class:`LibraryRHC` — asks the library server over HTTP; either replans like
   the others (plan from the query) or takes the server's ``u`` at every step.
+* :class:`FeedbackLibraryRHC` — :class:`LibraryRHC` for a library of feedback min–max
+  plans: plays the served feedforward plus the library's K(x − x̄) at every step
+  (:func:`library_controller` picks it from the served config).
 * :class:`ValueFunctionFeedback` — the HJI value function's feedback u*(x) of thesis
   eq. 3.19 (Galerkin, :mod:`offline.value_function`), clipped to the control bounds.
 """

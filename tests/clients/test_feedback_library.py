@@ -171,3 +171,15 @@ def test_library_controller_refusals():
         library_controller(None, "x", cfg, 1, per_step=True)
     with pytest.raises(ValueError, match="1 rows, the controllers have 2 controls"):
         library_controller(None, "x", cfg, 2)
+
+
+def test_a_feedback_library_is_not_extended_with_open_loop_plans(fb_db):
+    from library_db.write import ConfigMismatch
+
+    with pytest.raises(ConfigMismatch, match=r"problem\.feedback\.gain: stored 'lqr', requested '\(absent\)'"):
+        build_library(fb_db, LIB, solver="nominal", solver_options={"certify": False}, problem={"nodes": 8},
+                      grid="tensor:3", low=[-0.6, -0.6], high=[0.6, 0.6], workers=1, sensitivity=False, progress=False)
+    # the same feedback problem resumes: nothing new to solve
+    rep = build_library(fb_db, LIB, solver="nominal", solver_options={"certify": False}, problem=PROBLEM,
+                        grid="tensor:3", low=[-0.6, -0.6], high=[0.6, 0.6], workers=1, sensitivity=False, progress=False)
+    assert rep.new_points == 0 and rep.done == 0 and rep.already_done == 9
