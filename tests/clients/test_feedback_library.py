@@ -183,3 +183,25 @@ def test_a_feedback_library_is_not_extended_with_open_loop_plans(fb_db):
     rep = build_library(fb_db, LIB, solver="nominal", solver_options={"certify": False}, problem=PROBLEM,
                         grid="tensor:3", low=[-0.6, -0.6], high=[0.6, 0.6], workers=1, sensitivity=False, progress=False)
     assert rep.new_points == 0 and rep.done == 0 and rep.already_done == 9
+
+
+def test_grow_a_feedback_library_in_plant_coordinates(tmp_path):
+    from clients.grow import FamilySettings, grow
+    from offline.precompute.grow import GrowSettings
+    from offline.solvers import make_solver
+
+    db = tmp_path / "g.sqlite"
+    fam = FamilySettings(scenario="toy2d-nodist", rollouts=2, duration=1.0)
+    settings = GrowSettings(name="g", db=str(db), rounds=2, quality_sample=1, state_scale=[1.0, 2.0], min_distance=0.2,
+                            sensitivity=False)
+    out = grow(fam, settings, {"feedback": FEEDBACK}, make_solver("nominal", certify_cold_starts="nominal"),
+               progress=False, echo=lambda _: None)
+    lib = load_library(init_db(make_engine(db)), "g")
+    assert out[0]["done"] == lib.ids.size - sum(s["done"] for s in out[1:]) > 0
+    assert lib.x0.shape[1] == 4 and lib.state_scale.tolist() == [1.0, 2.0, 1.0, 2.0]
+    np.testing.assert_array_equal(lib.x0[:, :2], lib.x0[:, 2:])
+    second = out[1]
+    # the library round queried with plant states (2 values) and checked a served plan from (x, x)
+    assert second["controller"] == "library-rhc" and second["queries"] == 2 * 10
+    (check,) = second["quality"]["checks"]
+    assert len(check["x0"]) == 2 and check["served_worst_case"] > 0
