@@ -73,13 +73,14 @@ library-biped3: $(STAMP) $(B3_WORST)/biped3-ccb92935216b9668.json
 # docs/findings/biped3-robust-rhc.md: MCP, θ constant, γ = 5, 10 × 7 LGL, u = v + K(x − x̄) with
 # K the LQR gain): keyed by the plant state, played by library-rhc as v + K(x − x̄). Resumable;
 # build time and size in docs/grow.md.
-FB_NAME     ?= biped3-fb
+# The box is wider in q than library-biped3's: S1 swings q1 to 0.6 rad.
+FB_NAME     ?= biped3-fb-wide
 FB_ROUNDS   ?= 1
 FB_ROLLOUTS ?= 8
-FB_POINTS   ?= 40
+FB_POINTS   ?= 48
 FB_QUALITY  ?= 2
-FB_LOW      ?= -0.4,-0.6,-0.5,-4,-4,-4
-FB_HIGH     ?= 0.4,0.6,0.5,4,4,4
+FB_LOW      ?= -0.7,-1.0,-0.8,-4,-4,-4
+FB_HIGH     ?= 0.7,1.0,0.8,4,4,4
 library-biped3-fb: $(STAMP) $(B3_WORST)/biped3-ccb92935216b9668.json
 	@mkdir -p $(dir $(B3_DB))
 	nice -n 5 $(VENV)/bin/rtlib grow --scenario biped3-s1,biped3-s2,biped3-s3,biped3-s4 --robust --around-scenario \
