@@ -13,8 +13,8 @@ controller settings and the context's problems:
 * ``library-rhc`` / ``library-rhc-step`` — the library server, replanning or per step;
   out of domain they play the served plan and count it; for a feedback min–max library
   (config ``problem.feedback``) ``library-rhc`` plays the served feedforward plus the
-  library's K(x − x̄) at every control step (:class:`FeedbackLibraryRHC`); ``library-rhc-solve`` solves
-  online instead, warm started from the nearest stored trajectory
+  library's K(x − x̄) at every control step (:class:`FeedbackLibraryRHC`);
+  ``library-rhc-solve`` solves online instead, warm started from the nearest stored trajectory
   (:func:`clients.sim.library.library_rhc_solve`);
 * ``value-function`` — the HJI value-function feedback (thesis Ch. 3, Fig. 6.2) for the
   systems in :data:`VALUE_FUNCTION_SETTINGS`;

@@ -101,7 +101,7 @@ def run_precompute(problem_spec: ProblemSpec, solver_spec, settings: PrecomputeS
         problem_spec = problem.spec  # with the gain K the build used: the library config records it
     grid = _grid(problem, problem_spec, settings)
     scale = settings.state_scale
-    if scale is not None and hasattr(problem, "n_plant"):  # a feedback problem's, given for x: the same for x̄
+    if scale is not None and problem_spec.feedback is not None:  # given for x (n values): the same for x̄
         scale = list(scale) * 2
     engine = init_db(make_engine(settings.db))
     try:
