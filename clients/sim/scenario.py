@@ -64,8 +64,9 @@ class SuccessSpec(_Spec):
         return self
 
 
-#: A solver option's value: a number, flag or name, or a dict of IPOPT options (``ipopt``, ``certify_ipopt``).
-SolverOption = float | int | bool | str | dict[str, float | int | str]
+#: A solver option's value: a number, flag or name, or a dict: IPOPT options (``ipopt``,
+#: ``certify_ipopt``) or a θ class (``theta_class``, whose ``rate`` is a list).
+SolverOption = float | int | bool | str | dict[str, float | int | str | list[float]]
 
 
 class ControllerSettings(_Spec):

@@ -87,3 +87,17 @@ def test_library_warm_start_saves_iterations(robust_server):
     assert warm.controller_stats["replans"] == cold.controller_stats["replans"] == 5
     assert warm.controller_stats["failures"] == cold.controller_stats["failures"] == 0
     assert warm.controller_stats["iterations_mean"] < cold.controller_stats["iterations_mean"]
+
+
+def test_match_library_takes_a_stored_theta_class():
+    # a library's solver config stores the θ class whole (rate a list); the scenario's
+    # controllers must accept it, so `rtlib simulate --match` can copy it
+    from types import SimpleNamespace
+
+    theta_class = {"kind": "rate", "pieces": 5, "rate": [31.4]}
+    info = SimpleNamespace(config={"solver": {"kind": "mcp", "theta_class": theta_class, "theta_rounds": 3}},
+                           solver="mcp")
+    sc = match_library(get_scenario("biped3-s2"), info)
+    assert sc.controllers.robust_solver == "mcp"
+    assert sc.controllers.solver_options["theta_class"] == theta_class
+    assert sc.controllers.solver_options["certify"] is False
