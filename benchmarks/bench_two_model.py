@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/bench_two_model.py [--states 30] [--spread 0.8] [--max-iter 500]
         [--theta-rounds 0] [--ways old,new,relax] [--eps-path 1e-2,1e-4] [--old-every 1] [--problem JSON] [--solver-options JSON] [--json out.json]
+        [--feedback] [--time-budget SECONDS]
 
 Both ways use one built MCP solver (square transcription, 3 control modes per interval,
 θ on 5 pieces of the 10 × 7 mesh) and the cheap certificate (θ-upper-bound start,
@@ -14,6 +15,11 @@ compiled pieces):
   the nearest state solved so far (the centre itself first, from cold), with
   :func:`offline.solvers.continuation.solve_by_continuation` walking the segment from
   that neighbour in 2 or 4 steps when the direct warm start fails.
+
+``--feedback`` solves the feedback min–max form instead
+(:func:`offline.models.feedback.with_feedback`: each model plays v + K(Cᵢxᵢ − x̄), K the
+LQR gain) from the lifted states (x0, x0), with the ways ``old`` and ``relax``.
+``--time-budget`` starts no new state after that many seconds.
 
 States are drawn uniformly in the domain box shrunk by ``--spread``; per state the two
 ways run one after the other (paired timings). Prints per state and a summary: converged
@@ -99,25 +105,34 @@ def main() -> None:
     ap.add_argument("--old-every", type=int, default=1, help="run the old way on every k-th state only (it is slow)")
     ap.add_argument("--problem", default="{}", metavar="JSON")
     ap.add_argument("--solver-options", default="{}", metavar="JSON")
+    ap.add_argument("--feedback", action="store_true", help="the feedback min–max form (ways old, relax)")
+    ap.add_argument("--time-budget", type=float, default=float("inf"), help="start no new state after this many s")
     ap.add_argument("--json", default=str(Path(__file__).resolve().parent / "results" / "bench_two_model.json"))
     a = ap.parse_args()
     limit_blas_threads()
     ways = [w.strip() for w in a.ways.split(",")]
     if not set(ways) <= {"old", "new", "relax"} or not ways:
         raise SystemExit(f"--ways: a comma-separated subset of old,new,relax, got {a.ways!r}")
+    if a.feedback and "new" in ways:
+        raise SystemExit("--ways: 'new' (continuation over plant states) is not wired for --feedback; use old,relax")
     eps_path = [float(v) for v in a.eps_path.split(",")]
     pr = biped3.SYSTEM.problem("mm_filter", **{**PROBLEM, **json.loads(a.problem)})
+    plant = pr
+    if a.feedback:
+        from offline.models.feedback import with_feedback
+
+        pr = with_feedback(pr)
     opts = {**SOLVER, "max_iter": a.max_iter, "gap_tol": a.gap_tol, **json.loads(a.solver_options)}
     if a.theta_rounds:
         opts["theta_rounds"] = a.theta_rounds
     t0 = time.perf_counter()
     solver = make_solver("mcp", certify=True, **opts).build(pr)
     build = time.perf_counter() - t0
-    states = draw_states(pr, a.states, a.spread, a.seed)
-    nb = Neighbours(pr.domain_low, pr.domain_high)
+    states = draw_states(plant, a.states, a.spread, a.seed)
+    nb = Neighbours(plant.domain_low, plant.domain_high)
     order = np.argsort(np.linalg.norm(nb.z(states), axis=1), kind="stable")
     out = {"problem": pr.spec.model_dump(mode="json"), "solver": opts, "build_s": build, "spread": a.spread,
-           "load_average": os.getloadavg()[0], "anchor": None, "states": [], "old": [], "new": [], "relax": []}
+           "feedback": a.feedback, "load_average": os.getloadavg()[0], "anchor": None, "states": [], "old": [], "new": [], "relax": []}
     print(f"load average {os.getloadavg()[0]:.1f}; build {build:.1f} s; {a.states} states, spread {a.spread}")
     if "new" in ways:
         t1 = time.perf_counter()
@@ -130,8 +145,13 @@ def main() -> None:
     print(f"{'#':>3s} {'way':4s} {'status':14s} {'iter':>5s} {'wall':>7s} {'worst':>9s} {'gap':>8s} guess")
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)
     for j, i in enumerate(order):
+        if time.perf_counter() - t0 > a.time_budget:
+            print(f"time budget of {a.time_budget:.0f} s spent: {j} of {a.states} states run")
+            break
         x0 = states[i]
         out["states"].append(x0.tolist())
+        if a.feedback:
+            x0 = pr.lift_state(x0)
         for way in ways:
             if way == "old" and j % a.old_every:
                 continue
@@ -152,6 +172,7 @@ def main() -> None:
             print(f"{i:3d} {way:4s} {r['status']:14s} {r['iterations']:5d} {r['wall_s']:7.1f} {r['worst_case']:9.4g} "
                   f"{r['gap']:8.3g} {guess}{'' if r['steps'] == 1 else ' (' + str(r['steps']) + ' steps)'}", flush=True)
         out["summary"] = {w: summary(out[w], a.gap_tol) for w in ways}
+        out["load_average_now"] = os.getloadavg()[0]
         with open(a.json, "w") as fh:
             json.dump(out, fh, indent=1, default=float)
     print(f"{'way':4s} {'n':>3s} {'converged':>9s} {'certified':>9s} {'gap<=tol':>8s} {'median s':>8s} {'total s':>8s} {'med iter':>8s}")

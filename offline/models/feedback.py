@@ -20,6 +20,19 @@ the feedforward v; the feedback part K(x − x̄) is bounded only through the st
 which hold for x and x̄ alike, and the actuator saturates the sum. With w = 0 and θ
 nominal, x = x̄ and u = v, so the nominal solution of the transformed problem is the
 original's. Solvers and the certificate consume the result unchanged.
+
+Multi-model problems (nominal model 0 with n states, augmented models i with nᵢ states,
+lift Lᵢ a selection of the nominal states): one x̄, the nominal model under v, and in
+every model the played control of that model's own plant states Cᵢxᵢ, Cᵢ = Lᵢᵀ (added
+filter or delay states are internal to the model):
+
+    ẋᵢ = fᵢ(xᵢ, v + K(Cᵢxᵢ − x̄), w, θ, t),   x̄̇ = f₀(x̄, v, 0, θ_nominal, t)
+
+on zᵢ = (xᵢ, x̄) from zᵢ(0) = (Lᵢx0, x0), each model's cost ½∫(‖hᵢ(xᵢ)‖²_Q +
+‖v + K(Cᵢxᵢ − x̄)‖²_R − γ²‖w‖²)dt + ½xᵢ(T)ᵀPᵢxᵢ(T), combined by the problem's aggregate.
+Each model carries its own copy of x̄ (the transcription keeps models apart); the copies
+obey the same equation from the same start, so they are one trajectory. Model 0 is
+transformed exactly as a single-model problem's.
 """
 
 from __future__ import annotations
@@ -63,25 +76,44 @@ def lqr_gain(problem: RobustProblem, r_scale: float = 1.0) -> np.ndarray:
 @dataclass(frozen=True)
 class FeedbackProblem(RobustProblem):
     """A problem made by :func:`with_feedback`: state z = (x, x̄), control v, played
-    control u = v + K(x − x̄). ``plant`` is the original problem."""
+    control u = v + K(x − x̄). ``plant`` is the original problem; ``plant_parts``, for a
+    multi-model problem, maps each augmented model's name to Cᵢ (n × nᵢ), the selection
+    of its plant states (the nominal model's is the identity)."""
 
     K: np.ndarray = field(default=None, compare=False)
     plant: RobustProblem = field(default=None, compare=False, repr=False)
+    plant_parts: dict = field(default_factory=dict, compare=False, repr=False)
 
     @property
     def n_plant(self) -> int:
         return self.plant.nominal.nx
 
-    def played(self, z, v):
-        """u = v + K(x − x̄) for an augmented state z (CasADi or numeric)."""
+    def _part(self, model: Model | None) -> np.ndarray | None:
+        """Cᵢ of ``model`` (an augmented model of this problem), None for the nominal model."""
+        if model is None or model.name == self.nominal.name:
+            return None
+        if model.name not in self.plant_parts:
+            raise SpecError(f"model: {model.name!r} is not a model of this feedback problem "
+                            f"({', '.join(m.name for m in self.models)})")
+        return self.plant_parts[model.name]
+
+    def played(self, z, v, model: Model | None = None):
+        """u = v + K(Cᵢxᵢ − x̄) for model ``model``'s augmented state z = (xᵢ, x̄) (CasADi
+        or numeric); None: the nominal model, u = v + K(x − x̄)."""
         n = self.n_plant
+        C = self._part(model)
+        if C is None:
+            if isinstance(z, np.ndarray) and isinstance(v, np.ndarray):
+                return v + self.K @ (z[:n] - z[n:2 * n])
+            return v + ca.mtimes(ca.DM(self.K), z[:n] - z[n:2 * n])
+        ni = C.shape[1]
         if isinstance(z, np.ndarray) and isinstance(v, np.ndarray):
-            return v + self.K @ (z[:n] - z[n:2 * n])
-        return v + ca.mtimes(ca.DM(self.K), z[:n] - z[n:2 * n])
+            return v + self.K @ (C @ z[:ni] - z[ni:ni + n])
+        return v + ca.mtimes(ca.DM(self.K), ca.mtimes(ca.DM(C), z[:ni]) - z[ni:ni + n])
 
     def stage_cost(self, model: Model, x, u, w):
         """½(‖h(x)‖²_Q + ‖v + K(x − x̄)‖²_R − γ²‖w‖²): the original cost of the played control."""
-        return super().stage_cost(model, x, self.played(x, u), w)
+        return super().stage_cost(model, x, self.played(x, u, model), w)
 
     def lift_state(self, x) -> np.ndarray:
         """The augmented initial state (x, x) of a plant state x."""
@@ -90,10 +122,12 @@ class FeedbackProblem(RobustProblem):
             raise SpecError(f"x: expected {self.n_plant} plant states, got {x.size}")
         return np.concatenate([x, x])
 
-    def nominal_states(self, z: np.ndarray) -> np.ndarray:
-        """x̄ of augmented states z (..., 2n)."""
+    def nominal_states(self, z: np.ndarray, model: Model | None = None) -> np.ndarray:
+        """x̄ of augmented states z (..., nᵢ + n) of ``model`` (None: the nominal model)."""
         n = self.n_plant
-        return np.asarray(z, float)[..., n:2 * n]
+        C = self._part(model)
+        ni = n if C is None else C.shape[1]
+        return np.asarray(z, float)[..., ni:ni + n]
 
 
 def _feedback_model(model: Model, K: np.ndarray, theta_nominal: np.ndarray, nw: int) -> Model:
@@ -128,30 +162,80 @@ def _feedback_model(model: Model, K: np.ndarray, theta_nominal: np.ndarray, nw: 
     return RobotModel(**common, robot=None, numeric=numeric)
 
 
+def plant_part(model: Model, nominal: Model) -> np.ndarray:
+    """Cᵢ = Lᵢᵀ (n × nᵢ): the plant states of an augmented model, which must be a copy of
+    the nominal states selected by its lift Lᵢ (0/1 entries, LᵢᵀLᵢ = I)."""
+    L = np.asarray(model.lift, float)
+    n = nominal.nx
+    if L.shape != (model.nx, n) or not np.all((L == 0) | (L == 1)) or not np.array_equal(L.T @ L, np.eye(n)):
+        raise SpecError(f"models: the lift of {model.name!r} must select the {n} nominal states among its "
+                        f"{model.nx} (0/1 entries, each nominal state once) for feedback on its plant states")
+    return L.T.copy()
+
+
+def _feedback_copy(model: Model, nominal: Model, C: np.ndarray, K: np.ndarray, theta_nominal: np.ndarray,
+                   nw: int) -> Model:
+    """Augmented model i on zᵢ = (xᵢ, x̄) (module docstring)."""
+    ni, n = model.nx, nominal.nx
+    nu, nq = int(model.f.size1_in(1)), int(model.f.size1_in(3))
+    z, v = ca.SX.sym("z", ni + n), ca.SX.sym("v", nu)
+    w, th, t = ca.SX.sym("w", nw), ca.SX.sym("theta", nq), ca.SX.sym("t")
+    x, xb = z[:ni], z[ni:]
+    u = v + ca.mtimes(ca.DM(K), ca.mtimes(ca.DM(C), x) - xb)
+    zdot = ca.vertcat(model.f(x, u, w, th, t), nominal.f(xb, v, ca.DM.zeros(nw), ca.DM(theta_nominal), t))
+    f = ca.Function("f", [z, v, w, th, t], [zdot], ["x", "u", "w", "theta", "t"], ["xdot"])
+    zh = ca.SX.sym("x", ni + n)
+    h = ca.Function("h", [zh], [model.h(zh[:ni])], ["x"], ["z"])
+    P = np.zeros((ni + n, ni + n))
+    P[:ni, :ni] = model.P
+    lift = np.zeros((ni + n, 2 * n))
+    lift[:ni, :n] = model.lift
+    lift[ni:, n:] = np.eye(n)
+    common = dict(
+        name=f"{model.name}+feedback", f=f, h=h,
+        state_names=model.state_names + tuple(f"{s}_bar" for s in nominal.state_names),
+        x_lb=np.concatenate([model.x_lb, nominal.x_lb]), x_ub=np.concatenate([model.x_ub, nominal.x_ub]),
+        P=P, lift=lift, uses_theta=model.uses_theta,
+    )
+    inner, inner0 = getattr(model, "numeric", None), getattr(nominal, "numeric", None)
+    if not (isinstance(model, RobotModel) and isinstance(nominal, RobotModel) and inner is not None
+            and inner0 is not None):
+        return Model(**common)
+
+    def numeric(zz, vv, ww, tt, t_=0.0):
+        zz, vv = np.asarray(zz, float).ravel(), np.asarray(vv, float).ravel()
+        xx, xbb = zz[:ni], zz[ni:]
+        return np.concatenate([inner(xx, vv + K @ (C @ xx - xbb), ww, tt, t_),
+                               inner0(xbb, vv, np.zeros(nw), theta_nominal, t_)])
+
+    return RobotModel(**common, robot=None, numeric=numeric)
+
+
 def with_feedback(problem: RobustProblem, K: np.ndarray | None = None, r_scale: float = 1.0) -> FeedbackProblem:
     """The feedback min–max problem of ``problem`` (see the module docstring).
 
     ``K`` (nu × nx): the fixed gain; None: :func:`lqr_gain` with ``r_scale``. A
-    single-model problem only (the nominal model's x̄ has no counterpart in augmented
-    models with other state sizes).
+    multi-model problem's augmented models must hold the nominal states as a selection
+    (:func:`plant_part`); each gets the played control of its own plant states.
     """
     if isinstance(problem, FeedbackProblem):
         raise SpecError("problem: already a feedback problem")
-    if len(problem.models) != 1:
-        raise SpecError(f"problem: with_feedback takes a single-model problem, got {len(problem.models)} models "
-                        f"({', '.join(m.name for m in problem.models)})")
     m = problem.nominal
     K = lqr_gain(problem, r_scale) if K is None else np.asarray(K, float)
     if K.shape != (problem.nu, m.nx):
         raise SpecError(f"K: expected shape {(problem.nu, m.nx)} (controls × states), got {K.shape}")
     if not np.all(np.isfinite(K)):
         raise SpecError("K: values must be finite")
+    parts = {a.name: plant_part(a, m) for a in problem.models[1:]}
+    augmented = tuple(_feedback_copy(a, m, parts[a.name], K, problem.theta_nominal, problem.nw)
+                      for a in problem.models[1:])
     base = {f.name: getattr(problem, f.name) for f in fields(RobustProblem)}
     base.update(
-        models=(_feedback_model(m, K, problem.theta_nominal, problem.nw),),
+        models=(_feedback_model(m, K, problem.theta_nominal, problem.nw), *augmented),
         domain_low=np.concatenate([problem.domain_low, problem.domain_low]),
         domain_high=np.concatenate([problem.domain_high, problem.domain_high]),
         # memos of the original (build fingerprints, Jacobians) must not carry over
         extras={k: v for k, v in problem.extras.items() if not k.startswith("_")},
     )
-    return FeedbackProblem(**base, K=K, plant=problem)
+    return FeedbackProblem(**base, K=K, plant=problem,
+                           plant_parts={f"{a.name}+feedback": parts[a.name] for a in problem.models[1:]})

@@ -2,10 +2,17 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
+
+import casadi as ca
 import numpy as np
 import pytest
+from dataclasses import replace
+
 from scipy.integrate import solve_ivp
 
+from offline.buildcache import problem_fingerprint
 from offline.models.feedback import FeedbackProblem, lqr_gain, with_feedback
 from offline.problem import SpecError
 from offline.simulate import simulate
@@ -99,11 +106,117 @@ def test_the_certificate_reads_the_feedback_game(toy):
 
 
 def test_refuses_what_it_cannot_transform(toy):
-    with pytest.raises(SpecError, match="single-model"):
-        with_feedback(get_system("toy2d").problem("mm_theta", nodes=10))
+    bad = replace(toy.nominal, name="scaled", lift=2.0 * np.eye(2))
+    with pytest.raises(SpecError, match="lift of 'scaled' must select"):
+        with_feedback(replace(toy, models=(toy.nominal, bad)))
     with pytest.raises(SpecError, match="K: expected shape"):
         with_feedback(toy, np.zeros((2, 2)))
     with pytest.raises(SpecError, match="already"):
         with_feedback(with_feedback(toy))
     with pytest.raises(SpecError, match="plant states"):
         with_feedback(toy).lift_state([1.0, 2.0, 3.0])
+
+
+#: problem_fingerprint of with_feedback(toy2d single, nodes=20) as built by main before
+#: multi-model feedback (9bd6bce), CasADi 3.8.2: the single-model path must not move
+SINGLE_FINGERPRINT = {"3.8.2": "504e25e1e8a43d4d4344cf0c8b9c1ffa3ce922562aa458f359e9b869840cffd8"}
+
+
+def test_single_model_problem_is_unchanged(toy):
+    fb = with_feedback(toy)
+    assert fb.spec.config_hash() == toy.spec.config_hash()
+    if ca.__version__ not in SINGLE_FINGERPRINT:
+        pytest.skip(f"fingerprint recorded for CasADi {', '.join(SINGLE_FINGERPRINT)}, not {ca.__version__}")
+    got = hashlib.sha256(json.dumps(problem_fingerprint(fb), sort_keys=True).encode()).hexdigest()
+    assert got == SINGLE_FINGERPRINT[ca.__version__]
+
+
+@pytest.fixture(scope="module")
+def twin(toy):
+    """toy2d with an identical second model (costs summed)."""
+    copy = replace(toy.nominal, name="copy")
+    return replace(toy, models=(toy.nominal, copy), spec=toy.spec.model_copy(update={"aggregate": "sum"}), extras={})
+
+
+def test_identical_models_reduce_to_the_nominal_prediction(toy, twin):
+    """w = 0, θ nominal: every model's x equals x̄ and plays v, so the plan is the single model's."""
+    fb = with_feedback(twin, lqr_gain(toy))
+    assert [m.nx for m in fb.models] == [4, 4]
+    solver = make_solver("nominal", certify=False)
+    ref = solver.build(toy).solve(X0)
+    sol = solver.build(fb).solve(fb.lift_state(X0))
+    assert ref.success and sol.success
+    np.testing.assert_allclose(sol.cost, 2 * ref.cost, rtol=1e-6)
+    np.testing.assert_allclose(sol.u, ref.u, atol=1e-5)
+    for k, m in enumerate(fb.models):
+        np.testing.assert_allclose(sol.x[k][:, :2], ref.x[0], atol=1e-6)
+        np.testing.assert_allclose(fb.nominal_states(sol.x[k], m), ref.x[0], atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def filtered():
+    return get_system("toy2d").problem("mm_filter", nodes=10)
+
+
+def test_each_model_plays_v_plus_K_of_its_own_plant_states(filtered):
+    K = lqr_gain(filtered)
+    fb = with_feedback(filtered, K)
+    nom, filt = filtered.models
+    fnom, ffilt = fb.models
+    assert (ffilt.nx, ffilt.lift.shape) == (6, (6, 4))  # (x₁, y, ẏ per input, x̄)
+    np.testing.assert_array_equal(ffilt.lift @ fb.lift_state(X0), np.r_[X0, 0.0, 0.0, X0])
+    rng = np.random.default_rng(3)
+    z0, z1 = rng.normal(size=4), rng.normal(size=6)
+    v, w, th = np.array([0.7]), np.array([0.2]), np.array([0.4])
+    u0 = v + K @ (z0[:2] - z0[2:])
+    u1 = v + K @ (z1[:2] - z1[4:])  # the filter states z1[2:4] do not enter the feedback
+    np.testing.assert_allclose(fb.played(z0, v, fnom), u0)
+    np.testing.assert_allclose(fb.played(z1, v, ffilt), u1)
+    np.testing.assert_allclose(np.asarray(ca.evalf(fb.played(ca.DM(z1), ca.DM(v), ffilt))).ravel(), u1)
+    np.testing.assert_allclose(fb.nominal_states(z1, ffilt), z1[4:])
+    want = np.r_[np.asarray(filt.f(z1[:4], u1, w, th, 0.3)).ravel(),
+                 np.asarray(nom.f(z1[4:], v, 0.0, filtered.theta_nominal, 0.3)).ravel()]
+    np.testing.assert_allclose(np.asarray(ffilt.f(z1, v, w, th, 0.3)).ravel(), want, rtol=1e-12)
+    got = float(fb.stage_cost(ffilt, z1, v, w))
+    assert got == pytest.approx(float(filtered.stage_cost(filt, z1[:4], u1, w)), rel=1e-12)
+    assert float(fb.terminal_cost(ffilt, z1)) == pytest.approx(float(filtered.terminal_cost(filt, z1[:4])), rel=1e-12)
+    with pytest.raises(SpecError, match="not a model of this feedback problem"):
+        fb.played(z1, v, filt)
+
+
+def test_filtered_model_matches_a_direct_closed_loop_simulation(filtered):
+    """The filtered plant under u = v + K(x − x̄), x̄ the nominal model under v: one ODE by hand."""
+    K = lqr_gain(filtered)
+    fb = with_feedback(filtered, K)
+    nom, filt = filtered.models
+    th = np.array([0.4])
+
+    def v(t):
+        return np.array([0.5 * np.sin(3.0 * t) - 0.2])
+
+    def w(t):
+        return np.array([0.3 * np.cos(2.0 * t)])
+
+    def rhs(t, y):
+        x, xb = y[:4], y[4:]
+        u = v(t) + K @ (x[:2] - xb)
+        return np.concatenate([np.asarray(filt.f(x, u, w(t), th, t)).ravel(),
+                               np.asarray(nom.f(xb, v(t), 0.0, filtered.theta_nominal, t)).ravel()])
+
+    times = np.linspace(0.0, 2.0, 21)
+    y0 = fb.models[1].lift @ fb.lift_state(X0)
+    ref = solve_ivp(rhs, (0, 2.0), y0, t_eval=times, rtol=1e-10, atol=1e-12).y.T
+
+    def vec(fn):
+        return lambda tt: np.stack([fn(s) for s in np.atleast_1d(tt)])
+
+    got = simulate(fb.models[1], y0, 2.0, vec(v), vec(w), lambda tt: np.tile(th, (len(tt), 1)), times, steps=4000)
+    np.testing.assert_allclose(got, ref, atol=1e-7)
+    assert np.max(np.abs(got[:, :2] - got[:, 4:])) > 1e-2
+
+
+def test_the_certificate_reads_the_two_model_feedback_game(filtered):
+    fb = with_feedback(filtered)
+    sol = make_solver("mcp", certify=True).build(fb).solve(fb.lift_state(X0))
+    assert sol.success, sol.message
+    assert len(sol.x) == 2 and np.isfinite(sol.worst_case_cost) and sol.gap < 0.05
