@@ -70,6 +70,8 @@ ARMS = {
     "fb-const": ("feedback-rhc", {"theta_class": {"kind": "constant"}}, {}, {}),
     "fb-rate": ("feedback-rhc", {"theta_class": {"kind": "rate", "pieces": 5, "rate": [10 * np.pi]}}, {}, {}),
     "fb-const-fallback": ("feedback-rhc", {"theta_class": {"kind": "constant"}}, {}, {"fallback": "nominal"}),
+    # the two-model (input-filter) design in feedback form, as benchmarks/bench_two_model.py --feedback solves it
+    "fb-mm-const": ("feedback-mm-filter-rhc", {"theta_class": {"kind": "constant"}, "control_modes": 3}, {}, {}),
 }
 
 #: feedback arms with another gain: arm → (base arm, r_scale of lqr_gain)

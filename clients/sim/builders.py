@@ -19,7 +19,10 @@ controller settings and the context's problems:
 * ``feedback-rhc`` / ``feedback-nominal-rhc`` — RHC on the feedback min–max problem
   (:func:`offline.models.feedback.with_feedback`, K the LQR gain of the controllers'
   problem): the robust solver on the robust problem, or the nominal solver on the
-  nominal one; both play the plan's feedforward plus K(x − x̄).
+  nominal one; both play the plan's feedforward plus K(x − x̄);
+* ``feedback-mm-filter-rhc`` — the two-model design (variant ``mm_filter``) in feedback
+  min–max form, solved by the robust solver: each model predicts its plant under
+  v + K(Cᵢxᵢ − x̄); the controller plays v + K(x − x̄).
 """
 
 from __future__ import annotations
@@ -141,6 +144,13 @@ def feedback_nominal_rhc(scenario, ctx) -> FeedbackRHC:
                        control_period=scenario.control_period)
 
 
+def feedback_mm_filter_rhc(scenario, ctx) -> FeedbackRHC:
+    from offline.models.feedback import with_feedback
+
+    return FeedbackRHC("feedback-mm-filter-rhc", with_feedback(ctx.problem(scenario, "mm_filter", robust=True)),
+                       _robust_solver(scenario), scenario.replan_period, control_period=scenario.control_period)
+
+
 def mm_filter_nominal_rhc(scenario, ctx) -> OnlineRHC:
     """The two-model design (nominal + input-filtered model, variant ``mm_filter``) solved
     online by the nominal solver: w = 0, θ nominal, no adversary.
@@ -172,6 +182,7 @@ def register_shared_controllers(registry) -> None:
         ("warm-rhc", _robust_rhc("warm-rhc", "library")),
         ("feedback-rhc", feedback_rhc),
         ("feedback-nominal-rhc", feedback_nominal_rhc),
+        ("feedback-mm-filter-rhc", feedback_mm_filter_rhc),
         ("value-function", value_function),
     ):
         registry.add_controller(name, factory)
