@@ -220,3 +220,15 @@ def test_the_certificate_reads_the_two_model_feedback_game(filtered):
     sol = make_solver("mcp", certify=True).build(fb).solve(fb.lift_state(X0))
     assert sol.success, sol.message
     assert len(sol.x) == 2 and np.isfinite(sol.worst_case_cost) and sol.gap < 0.05
+
+
+def test_robot_twin_of_the_filtered_feedback_model_matches_its_casadi_dynamics():
+    pr = get_system("biped3").problem("mm_filter", nodes=7, intervals=2)
+    fb = with_feedback(pr)
+    m = fb.models[1]
+    assert m.nx == 18 and m.numeric is not None
+    rng = np.random.default_rng(5)
+    z = np.r_[0.05 * rng.normal(size=6), 20.0 * rng.normal(size=6), 0.05 * rng.normal(size=6)]
+    v, w, th = 30.0 * rng.normal(size=3), 5.0 * rng.normal(size=3), np.array([4.0])
+    np.testing.assert_allclose(m.numeric(z, v, w, th, 0.2), np.asarray(m.f(z, v, w, th, 0.2)).ravel(),
+                               rtol=1e-9, atol=1e-9)
