@@ -24,7 +24,9 @@ Cases (``--cases``, comma-separated):
   stops has one too) and a time limit (``--kr5-timeout``). ``--kr5-old COMMIT`` runs the
   same case on that commit's sources (``git archive`` into ``benchmarks/results/old-COMMIT``)
   after the new code, under the same cap; without it the old code's run of 2026-12-16
-  (461 s, 8–15 GB) is cited from docs/benchmarks.md.
+  (461 s, 8–15 GB) is cited from docs/benchmarks.md;
+* ``kr5_rounds_v4`` — the same solve (mesh, θ pieces, rounds, cap) on scenarios v4's robust
+  cost (kr5-s1's ``controllers.robust_problem``: posture term, γ = 10), new code only.
 
 The first point of a worker includes its one-off builds (compiled pieces, sibling NLPs)
 and is reported apart; medians are over the rest. Prints a table with each target and
@@ -60,6 +62,7 @@ NEW = {
     "biped3_nominal": {"certify_cold_starts": "theta_ub", "certify_jit": True},
     "biped3_rounds": {"certify_jit": True},  # every cold start: θ_ub alone misses MCP controls' worst cases
     "kr5_rounds": {},
+    "kr5_rounds_v4": {"certify_jit": True},
 }
 #: Targets: (what is compared, seconds).
 TARGETS = {
@@ -69,6 +72,7 @@ TARGETS = {
     "biped3_nominal": ("median s / point", 1.0),
     "biped3_rounds": ("median s / point", 1.5),
     "kr5_rounds": ("solve s", 120.0),
+    "kr5_rounds_v4": ("solve s", 120.0),
 }
 KR5_X0 = "0,-1.58813,1.79118,0,0.230702,0,0.0831959,0.529852,-0.482395,0.00338198,-0.214053,0,0"
 KR5_PROBLEM = {"nodes": 4, "intervals": 5, "horizon": 0.5, "R": [1e-5, 1e-5, 1e-5, 1e-2, 1e-2, 1e-2],
@@ -103,6 +107,15 @@ def _chain(problem, solver, states) -> list[dict]:
     return rows
 
 
+def _kr5_v4_cost() -> dict:
+    """kr5-s1's (v4) robust cost: its problem's weights with ``controllers.robust_problem`` on top."""
+    from clients.sim.catalog import get_scenario
+
+    sc = get_scenario("kr5-s1")
+    merged = {**sc.problem, **sc.controllers.robust_problem}
+    return {k: merged[k] for k in ("R", "Q", "options", "gamma") if k in merged}
+
+
 def worker(case: str, options: dict, points: int) -> dict:
     import numpy as np
 
@@ -128,10 +141,10 @@ def worker(case: str, options: dict, points: int) -> dict:
         solver = make_solver("mcp", certify=True, theta_rounds=4, gap_tol=0.01, **options).build(problem)
         build = time.perf_counter() - t0
         rows = _chain(problem, solver, initial_states(problem, points))
-    elif case == "kr5_rounds":
+    elif case in ("kr5_rounds", "kr5_rounds_v4"):
         from offline.systems import kr5
 
-        problem = kr5.SYSTEM.problem("single", **KR5_PROBLEM)
+        problem = kr5.SYSTEM.problem("single", **{**KR5_PROBLEM, **(_kr5_v4_cost() if case == "kr5_rounds_v4" else {})})
         solver = make_solver("mcp", certify=True, **{**KR5_OPTIONS, **options}).build(problem)
         build = time.perf_counter() - t0
         rows = _chain(problem, solver, [np.array([float(v) for v in KR5_X0.split(",")])])
@@ -286,9 +299,9 @@ def main(argv=None) -> None:
                     for v in ("old", "new"):
                         runs[v].append(run_cli(trees[v], caches[v], solver, NEW[case] if v == "new" else {}))
                         print(f"{case} {v}: {runs[v][-1]['line']}  (wall {runs[v][-1]['wall_s']:.2f} s)", flush=True)
-            elif case == "kr5_rounds":
+            elif case in ("kr5_rounds", "kr5_rounds_v4"):
                 kr5_trees = {"new": ROOT}
-                if args.kr5_old:
+                if args.kr5_old and case == "kr5_rounds":
                     kr5_trees["old"] = old_tree(HERE / "results" / f"old-{args.kr5_old}", args.kr5_old)
                 for v, tree in kr5_trees.items():  # the new code first: its result is the one that must come back
                     new_opts = NEW[case] if args.kr5_options is None else json.loads(args.kr5_options)
@@ -301,8 +314,9 @@ def main(argv=None) -> None:
                                               args.points, None))
                     print(f"{case} {v}: {json.dumps(summarise(case, runs[v]), default=float)}", flush=True)
             summary = {v: summarise(case, rs) for v, rs in runs.items() if rs}
-            if case == "kr5_rounds":
-                summary.setdefault("old", KR5_OLD_CITED)
+            if case in ("kr5_rounds", "kr5_rounds_v4"):
+                if case == "kr5_rounds":
+                    summary.setdefault("old", KR5_OLD_CITED)
                 for s in summary.values():
                     if not s.get("failed") and "first_point_s" in s:
                         s["solve_s"] = s["first_point_s"]
@@ -317,13 +331,13 @@ def main(argv=None) -> None:
     print(head + "\n" + "-" * len(head))
     for case, res in out["cases"].items():
         what, target = TARGETS[case]
-        old, new = (measured(case, res["summary"][v]) for v in ("old", "new"))
+        old, new = (measured(case, res["summary"].get(v, {"failed": True})) for v in ("old", "new"))
         verdict = ("failed: " + res["summary"]["new"].get("error", "")[:60] if new != new
                    else "no target" if target is None else "met" if new <= target
                    else f"missed by {new / target:.1f}x ({new - target:+.2f} s)")
         res["target_s"], res["verdict"] = target, verdict
         print(f"{case:15s} {what:22s} {old:9.3f} {new:9.3f} {old / new:8.1f} {target or float('nan'):7.2f}  {verdict}")
-        wo, wn = (res["summary"][v].get("worst_cases") for v in ("old", "new"))
+        wo, wn = (res["summary"].get(v, {}).get("worst_cases") for v in ("old", "new"))
         if isinstance(wo, list) and isinstance(wn, list) and len(wo) == len(wn):
             dev = max(abs(n / o - 1) for o, n in zip(wo, wn))
             res["worst_case_max_rel_diff"] = dev

@@ -2,12 +2,14 @@
 
     .venv/bin/python benchmarks/sweep_kr5.py sweep [--kinds delay,mass,assumed_gravity,true_gravity]
         [--controllers osc,nominal-rhc] [--runs 20] [--rhc-runs 1] [--values-<kind> a,b,c]
-        [--duration 6.283] [--json out.json] [--png out.png]
+        [--duration 6.283] [--json out.json] [--png out.png] [--resume]
     .venv/bin/python benchmarks/sweep_kr5.py table [--controllers osc,nominal-rhc,mm-filter-nominal-rhc]
         [--duration 15] [--rhc-duration 15] [--out docs/results] [--json out.json]
 
 ``sweep`` prints one row per (sweep, value, controller) — mean/std of the end-effector SSE
-over the completed runs, the success rate — and writes JSON and a Fig. 6.11-like PNG.
+over the completed runs, the success rate — and writes JSON and a Fig. 6.11-like PNG after
+every point. It runs run i of every point before run i + 1 of any; ``--resume`` keeps what
+``--json`` already holds (same settings) and adds the missing runs.
 ``table`` runs kr5-s1..s3 with each controller (osc for both ``--rhc-duration`` and
 ``--duration``), prints success/SSE/RMS/max error and per-step controller time, and writes
 the end-effector path plots ``kr5-sN_ee.png`` (every run of the scenario in one figure).
@@ -26,7 +28,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from clients.sim.sweeps import (  # noqa: E402
-    DEFAULT_VALUES, SWEEP_KINDS, SweepSettings, format_sweep_table, plot_sweeps, run_sweep,
+    DEFAULT_VALUES, SWEEP_KINDS, SweepSettings, format_sweep_table, merge_points, plot_sweeps, run_point,
 )
 from offline.solution import json_safe  # noqa: E402
 
@@ -45,16 +47,44 @@ def cmd_sweep(a) -> None:
             raise SystemExit(f"error: --kinds: unknown sweep {k!r}; known: {', '.join(SWEEP_KINDS)}")
     ctrls = [c for c in a.controllers.split(",") if c]
     settings = SweepSettings(runs=a.runs, duration=a.duration, seed=a.seed)
-    runs_for = {c: a.rhc_runs for c in ctrls if c != "osc"}
-    results = []
-    t0 = time.perf_counter()
+    n_for = {c: a.runs if c == "osc" else min(a.runs, a.rhc_runs) for c in ctrls}
+    points = []
     for k in kinds:
         values = _floats(getattr(a, f"values_{k}")) if getattr(a, f"values_{k}") else DEFAULT_VALUES[k]
         cs = [c for c in ctrls if not (c == "mm-filter-nominal-rhc" and k in ("assumed_gravity", "true_gravity"))]
-        results += run_sweep(k, cs, values, settings, runs_for)
-        _write(a, settings, results, time.perf_counter() - t0)  # keep partial results
+        points += [(k, c, v) for c in cs for v in values]
+    results = _resumed(a, settings) if a.resume else []
+    cache: dict = {}
+    t0 = time.perf_counter()
+    # run i of every point before run i + 1 of any: a sweep cut short keeps batches of equal size
+    for n in range(1, max(n_for.values(), default=0) + 1):
+        for k, c, v in points:
+            i = next((j for j, r in enumerate(results) if (r["kind"], r["value"], r["controller"]) == (k, v, c)), None)
+            have = 0 if i is None else results[i]["runs"]
+            if n > n_for[c] or have >= n:
+                continue
+            r = run_point(k, v, c, settings, runs=list(range(have, n)), cache=cache)
+            if i is None:
+                results.append(r)
+            else:
+                results[i] = r = merge_points(results[i], r, settings.duration)
+            print(f"  {k:16s} {v:7.3g} {c:22s} runs={r['runs']:2d} ok={r['success_rate']:.2f} "
+                  f"SSE={r['sse_mean']:.4g}±{r['sse_std']:.2g} ({r['wall_s']:.0f} s)", flush=True)
+            _write(a, settings, results, time.perf_counter() - t0)  # keep partial results
     print(format_sweep_table(results))
     print(f"total wall time {time.perf_counter() - t0:.0f} s")
+
+
+def _resumed(a, settings) -> list[dict]:
+    """The points of an earlier run of the same sweep settings in ``--json`` (none if it does not exist)."""
+    if not a.json or not Path(a.json).exists():
+        return []
+    prev = json.loads(Path(a.json).read_text())
+    mine = json.loads(json.dumps(json_safe(settings.__dict__)))
+    diff = sorted(k for k in mine if k != "runs" and prev["settings"].get(k) != mine[k])
+    if diff:
+        raise SystemExit(f"error: --resume: {a.json} was run with other settings ({', '.join(diff)})")
+    return prev["results"]
 
 
 def _write(a, settings, results, wall) -> None:
@@ -125,6 +155,7 @@ def main(argv=None) -> None:
         s.add_argument(f"--values-{k.replace('_', '-')}", dest=f"values_{k}", default="")
     s.add_argument("--json", default="")
     s.add_argument("--png", default="")
+    s.add_argument("--resume", action="store_true", help="keep the points and runs already in --json, run the rest")
     t = sub.add_parser("table", help="kr5-s1..s3 with each controller")
     t.add_argument("--controllers", default="osc,nominal-rhc,mm-filter-nominal-rhc")
     t.add_argument("--duration", type=float, default=15.0, help="run length for osc (thesis: 15 s) [s]")

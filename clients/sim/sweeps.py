@@ -20,8 +20,8 @@ single model; in the gravity sweeps its model has the assumed gravity) and
 ``mm-filter-nominal-rhc`` (the two-model design of §6.3 — nominal + 10 Hz input
 low-pass on every joint — solved by the nominal solver, i.e. without the w/θ adversary,
 because a robust exchange solve of kr5 takes minutes; not run in the gravity sweeps, the
-mm_filter variant's θ is the mass scale). Robust (exchange) RHC is available as
-``robust-rhc`` but far too slow for closed loop here.
+mm_filter variant's θ is the mass scale). ``robust-rhc`` is the scenario's online robust RHC
+(its ``controllers.robust_problem`` and robust solver, as in the S1–S3 table).
 """
 
 from __future__ import annotations
@@ -152,7 +152,10 @@ def _controller(name: str, kind: str, value: float, sc: Scenario, ctx):
         # the scenario's own two-model settings (mm_problem, mm_nominal_options), as in the S1-S3 table
         return mm_filter_nominal_rhc(sc, ctx)
     if name == "robust-rhc":
-        return OnlineRHC(name, ctx.problem(sc, variant), make_solver("exchange", **opts), sc.replan_period,
+        from clients.sim.builders import _robust_solver
+
+        # the scenario's robust problem and solver (v4: MCP on the cost with the posture term)
+        return OnlineRHC(name, ctx.problem(sc, variant, robust=True), _robust_solver(sc), sc.replan_period,
                          control_period=sc.control_period)
     raise ValueError(f"controller: unknown sweep controller {name!r}; known: {', '.join(SWEEP_CONTROLLERS)}")
 
@@ -186,8 +189,14 @@ def run_point(kind: str, value: float, controller: str, settings: SweepSettings 
                      "replans": rec.controller_stats.get("replans", 0),
                      "solve_failures": rec.controller_stats.get("failures", 0),
                      "solve_time_mean_s": rec.controller_stats.get("solve_time_mean_s")})
-    sse = np.array([r["sse"] for r in rows])
-    done = np.array([r["t_end"] >= settings.duration - 1e-6 for r in rows])
+    return summarise_point(kind, value, controller, rows, settings.duration, time.perf_counter() - t0)
+
+
+def summarise_point(kind: str, value: float, controller: str, rows: list[dict], duration: float,
+                    wall_s: float) -> dict:
+    """One point's summary from its per-run rows (each with ``success``, ``sse``, ``t_end``)."""
+    sse = np.array([r["sse"] for r in rows], float)
+    done = np.array([r["t_end"] >= duration - 1e-6 for r in rows], bool)
     return {
         "kind": kind, "value": value, "controller": controller, "runs": len(rows),
         "success_rate": float(np.mean([r["success"] for r in rows])),
@@ -197,8 +206,20 @@ def run_point(kind: str, value: float, controller: str, settings: SweepSettings 
         "sse_mean": float(sse[done].mean()) if done.any() else float("nan"),
         "sse_std": float(sse[done].std()) if done.any() else float("nan"),
         "sse_median": float(np.median(sse[done])) if done.any() else float("nan"),
-        "wall_s": time.perf_counter() - t0, "per_run": rows,
+        "wall_s": wall_s, "per_run": rows,
     }
+
+
+def merge_points(a: dict, b: dict, duration: float) -> dict:
+    """Two batches of the same point as one (runs in ``a`` first; a run index in both is an error)."""
+    if (a["kind"], a["value"], a["controller"]) != (b["kind"], b["value"], b["controller"]):
+        raise ValueError(f"merge_points: different points {(a['kind'], a['value'], a['controller'])} and "
+                         f"{(b['kind'], b['value'], b['controller'])}")
+    both = {r["run"] for r in a["per_run"]} & {r["run"] for r in b["per_run"]}
+    if both:
+        raise ValueError(f"merge_points: runs {sorted(both)} are in both batches")
+    return summarise_point(a["kind"], a["value"], a["controller"], a["per_run"] + b["per_run"], duration,
+                           a["wall_s"] + b["wall_s"])
 
 
 def run_sweep(kind: str, controllers: list[str], values: list[float] | None = None,

@@ -193,6 +193,37 @@ def test_sweep_points_are_reproducible_and_checked():
         SweepSettings(runs=0)
 
 
+def test_sweep_batches_merge_into_one_point_summary():
+    from clients.sim.sweeps import merge_points, summarise_point
+
+    row = lambda i, sse, t_end, ok: {"run": i, "sse": sse, "t_end": t_end, "success": ok}  # noqa: E731
+    a = summarise_point("mass", 0.2, "robust-rhc", [row(0, 1.0, 2.0, True), row(1, 3.0, 2.0, True)], 2.0, 5.0)
+    b = summarise_point("mass", 0.2, "robust-rhc", [row(2, 0.5, 0.7, False)], 2.0, 1.0)
+    m = merge_points(a, b, 2.0)
+    assert (m["runs"], m["completed"], m["wall_s"]) == (3, 2, 6.0)
+    assert m["sse_mean"] == 2.0 and m["sse_std"] == 1.0 and m["success_rate"] == pytest.approx(2 / 3)
+    assert [r["run"] for r in m["per_run"]] == [0, 1, 2]
+    with pytest.raises(ValueError, match="in both"):
+        merge_points(a, a, 2.0)
+    with pytest.raises(ValueError, match="different points"):
+        merge_points(a, {**b, "value": 0.4}, 2.0)
+
+
+def test_sweep_robust_rhc_is_the_scenarios_robust_controller(monkeypatch):
+    import clients.sim.controllers as controllers
+    from clients.sim.context import Context
+    from clients.sim.sweeps import SweepSettings, _controller, point_scenario
+
+    made = {}
+    monkeypatch.setattr(controllers, "OnlineRHC", lambda name, problem, solver, *a, **k: made.update(
+        problem=problem, solver=solver))
+    sc = point_scenario("delay", 0.01, 0, SweepSettings(runs=1))
+    _controller("robust-rhc", "delay", 0.01, sc, Context())
+    assert made["problem"].gamma == get_scenario("kr5-s1").controllers.robust_problem["gamma"]
+    assert made["problem"].nominal.nh == 15  # the posture term of the latest scenarios
+    assert type(made["solver"]).__name__.lower().startswith("mcp")
+
+
 def test_osc_sweep_points_degrade_with_delay_and_gravity_mismatch():
     from clients.sim.sweeps import SweepSettings, run_point
 
