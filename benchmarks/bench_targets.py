@@ -25,8 +25,9 @@ Cases (``--cases``, comma-separated):
   same case on that commit's sources (``git archive`` into ``benchmarks/results/old-COMMIT``)
   after the new code, under the same cap; without it the old code's run of 2026-12-16
   (461 s, 8–15 GB) is cited from docs/benchmarks.md;
-* ``kr5_rounds_v4`` — the same solve (mesh, θ pieces, rounds, cap) on scenarios v4's robust
-  cost (kr5-s1's ``controllers.robust_problem``: posture term, γ = 10), new code only.
+* ``kr5_rounds_v4`` — the same solve (θ pieces, rounds, cap; compiled certificate) on
+  scenarios v4's online robust problem (kr5-s1's mesh and ``controllers.robust_problem``:
+  posture term, γ = 10), new code only.
 
 The first point of a worker includes its one-off builds (compiled pieces, sibling NLPs)
 and is reported apart; medians are over the rest. Prints a table with each target and
@@ -100,20 +101,20 @@ def _chain(problem, solver, states) -> list[dict]:
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         prev = sol if sol.success else None
         rows.append({"wall_s": wall, "cpu_s": cpu, "status": sol.status, "cost": sol.cost, "worst_case": sol.worst_case_cost,
-                     "gap": sol.gap, "iterations": sol.iterations,
+                     "gap": sol.gap, "iterations": sol.iterations, "message": sol.message,
                      "rounds": len(sol.extras.get("theta_rounds", [])),
                      "round_times": [{k: rd.get(k) for k in ("ipopt_s", "solve_s", "certify_s", "iterations", "gap")}
                                      for rd in sol.extras.get("theta_rounds", [])]})
     return rows
 
 
-def _kr5_v4_cost() -> dict:
-    """kr5-s1's (v4) robust cost: its problem's weights with ``controllers.robust_problem`` on top."""
+def _kr5_v4_problem() -> dict:
+    """kr5-s1's (v4) online robust problem (its problem with ``controllers.robust_problem`` on top:
+    8 nodes on one 0.5 s interval, the posture term, γ = 10) with θ(t) on KR5_PROBLEM's pieces."""
     from clients.sim.catalog import get_scenario
 
     sc = get_scenario("kr5-s1")
-    merged = {**sc.problem, **sc.controllers.robust_problem}
-    return {k: merged[k] for k in ("R", "Q", "options", "gamma") if k in merged}
+    return {**sc.problem, **sc.controllers.robust_problem, "theta_pieces": KR5_PROBLEM["theta_pieces"]}
 
 
 def worker(case: str, options: dict, points: int) -> dict:
@@ -144,7 +145,7 @@ def worker(case: str, options: dict, points: int) -> dict:
     elif case in ("kr5_rounds", "kr5_rounds_v4"):
         from offline.systems import kr5
 
-        problem = kr5.SYSTEM.problem("single", **{**KR5_PROBLEM, **(_kr5_v4_cost() if case == "kr5_rounds_v4" else {})})
+        problem = kr5.SYSTEM.problem("single", **(_kr5_v4_problem() if case == "kr5_rounds_v4" else KR5_PROBLEM))
         solver = make_solver("mcp", certify=True, **{**KR5_OPTIONS, **options}).build(problem)
         build = time.perf_counter() - t0
         rows = _chain(problem, solver, [np.array([float(v) for v in KR5_X0.split(",")])])
