@@ -20,7 +20,10 @@ def match_library(scenario: Scenario, info) -> Scenario:
     from clients.sim.library import problem_overrides
 
     cfg = info.config or {}
-    changes: dict = {"problem": problem_overrides(cfg)} if cfg.get("problem") else {}
+    # a feedback library's gain is how its plans are played; the scenario's problem stays
+    # the plant's (its feedback controllers add the gain themselves)
+    changes: dict = {"problem": {k: v for k, v in problem_overrides(cfg).items() if k != "feedback"}} \
+        if cfg.get("problem") else {}
     solver = (cfg.get("solver") or {}).get("kind") or info.solver
     if solver in ("mcp", "exchange"):
         opts = {k: v for k, v in (cfg.get("solver") or {}).items() if k not in ("kind",)}

@@ -101,3 +101,17 @@ def test_match_library_takes_a_stored_theta_class():
     assert sc.controllers.robust_solver == "mcp"
     assert sc.controllers.solver_options["theta_class"] == theta_class
     assert sc.controllers.solver_options["certify"] is False
+
+
+def test_match_library_keeps_the_plant_problem_of_a_feedback_library():
+    # the gain is how a feedback library's plans are played, not the plant's problem: the
+    # matched scenario takes the library's mesh but not its feedback (the true system's cost
+    # and terminal weight stay on the 6 plant states)
+    from types import SimpleNamespace
+
+    problem = {"system": "biped3", "variant": "single", "nodes": 7, "intervals": 10,
+               "feedback": {"gain": "lqr", "r_scale": 1.0, "K": [[0.0] * 6] * 3}}
+    info = SimpleNamespace(config={"problem": problem, "solver": {"kind": "mcp"}}, solver="mcp")
+    sc = match_library(get_scenario("biped3-s2"), info)
+    assert sc.problem["nodes"] == 7 and sc.problem["intervals"] == 10
+    assert "feedback" not in sc.problem
