@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench clean venv library-biped3 library-biped3-mm library-biped3-fb
+.PHONY: demo test bench clean venv library-biped3 library-biped3-mm library-biped3-fb library-biped3-mm-fb
 
 venv: $(STAMP)
 
@@ -92,8 +92,13 @@ library-biped3-fb: $(STAMP) $(B3_WORST)/biped3-ccb92935216b9668.json
 	    --min-distance 0.25 --max-points $(FB_POINTS) --pick farthest --quality-sample $(FB_QUALITY) \
 	    --workers $(B3_WORKERS) --worst-case-dir $(B3_WORST) --no-sensitivity
 
-# The two-model (mm_filter) robust library over a Sobol set of its 18-D domain; a documented
+# The two-model (mm_filter) robust library over a Sobol set of its 6-D (plant-state) domain; a documented
 # attempt: the two-model MCP does not converge on most states (failures are stored as failed).
 library-biped3-mm: $(STAMP)
 	@mkdir -p build
 	nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-biped3-mm.toml
+
+# The two-model library in feedback min–max form (certifies where the open-loop game does not).
+library-biped3-mm-fb: $(STAMP)
+	@mkdir -p build
+	nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-biped3-mm-fb.toml
