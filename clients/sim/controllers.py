@@ -375,14 +375,19 @@ class LibraryRHC(_Planner):
         self.k = k
         self.method = method
 
+    def _query(self, x):
+        """The server's answer at x, timed and counted (replans, out of domain)."""
+        t0 = time.perf_counter()
+        q = self.client.query(self.library, x, k=self.k, method=self.method)
+        self.stats.solve_times.append(time.perf_counter() - t0)
+        self.stats.replans += 1
+        if not q.in_domain:
+            self.stats.out_of_domain += 1
+        return q
+
     def control(self, t, x):
         if self.per_step or self._due(t):
-            t0 = time.perf_counter()
-            q = self.client.query(self.library, x, k=self.k, method=self.method)
-            self.stats.solve_times.append(time.perf_counter() - t0)
-            self.stats.replans += 1
-            if not q.in_domain:
-                self.stats.out_of_domain += 1
+            q = self._query(x)
             if self.per_step:
                 return q.u_array
             tn, un, _ = q.plan.arrays()
@@ -427,12 +432,7 @@ class FeedbackLibraryRHC(LibraryRHC):
         if x.size != n:
             raise ValueError(f"x: expected {n} plant states (the gain's columns), got {x.size}")
         if self._due(t):
-            t0 = time.perf_counter()
-            q = self.client.query(self.library, x, k=self.k, method=self.method)
-            self.stats.solve_times.append(time.perf_counter() - t0)
-            self.stats.replans += 1
-            if not q.in_domain:
-                self.stats.out_of_domain += 1
+            q = self._query(x)
             tn, vn, zn = q.plan.arrays()
             zn = np.asarray(zn, float)
             if zn.ndim != 2 or zn.shape[1] != 2 * n:
