@@ -250,6 +250,7 @@ def run_one(axis: str, level: float, controller: str, run: int, settings: Margin
             "t_end": m["t_end"], "max_deviation": m["max_deviation"], "cost": m["cost"],
             "max_abs_u": float(np.max(np.abs(rec.u))) if rec.u.size else 0.0,
             "replans": rec.controller_stats.get("replans", 0), "solve_failures": rec.controller_stats.get("failures", 0),
+            "out_of_domain": rec.controller_stats.get("out_of_domain", 0),
             "wall_s": time.perf_counter() - t0}
 
 
