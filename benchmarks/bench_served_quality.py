@@ -68,12 +68,15 @@ def held_out_states(lib, problem, scenarios: str, rollouts: int, duration: float
     ctx = Context(worst_case_dir=ROOT / "build" / "worst_case")
     scs = [get_scenario(s) for s in fam.scenario_names()]
     index = LibraryIndex.from_library(lib)
-    res = run_rollouts(fam, scs, ctx, problem, lib.domain_low, lib.domain_high, 1, seed, index=index, progress=True)
+    # a feedback library stores (x, x̄) and is keyed by the plant state x: its first n components
+    n = getattr(problem, "n_plant", None) or lib.domain_low.size
+    low, high, scale, x0 = lib.domain_low[:n], lib.domain_high[:n], lib.state_scale[:n], lib.x0[:, :n]
+    res = run_rollouts(fam, scs, ctx, problem, low, high, 1, seed, index=index, progress=True)
     xs = np.asarray([q[0] for q in res.queries], float)
     inside = np.asarray([q[1] for q in res.queries], bool)
-    boxed = np.all((xs >= lib.domain_low) & (xs <= lib.domain_high), axis=1)
-    z = lambda a: a / lib.state_scale  # noqa: E731
-    d = np.min(np.linalg.norm(z(xs)[:, None] - z(lib.x0)[None], axis=2), axis=1)
+    boxed = np.all((xs >= low) & (xs <= high), axis=1)
+    z = lambda a: a / scale  # noqa: E731
+    d = np.min(np.linalg.norm(z(xs)[:, None] - z(x0)[None], axis=2), axis=1)
     ok = np.flatnonzero(boxed & (d > 1e-9))
     rng = np.random.default_rng([seed, 7])
     pick = rng.choice(ok, size=min(n, ok.size), replace=False)
@@ -158,7 +161,8 @@ def main(argv=None) -> int:
         if i in done:
             continue
         t0 = time.perf_counter()
-        sol = check.fresh(x)
+        xl = problem.lift_state(x) if hasattr(problem, "lift_state") else x  # a feedback problem solves from (x, x)
+        sol = check.fresh(xl)
         fresh = check.reference(sol)
         row = {"key": key, "i": i, "x0": x.tolist(), "in_domain": bool(inside[i]), "fresh_status": sol.status,
                "fresh_worst_case": fresh, "fresh_claim": float(sol.cost), "served": {}}
@@ -170,7 +174,7 @@ def main(argv=None) -> int:
                 r = index.query(np.asarray(x, float), method=m)
                 tag = np.asarray(r.plan_u, float).tobytes()
                 if tag not in cache:
-                    cache[tag] = check.served_worst_case(x, r.plan_t, r.plan_u)
+                    cache[tag] = check.served_worst_case(xl, r.plan_t, r.plan_u)
                 row["served"][f"{m}@{size}"] = {"worst_case": cache[tag], "in_domain": bool(r.in_domain),
                                                 "ratio": cache[tag] / fresh if np.isfinite(fresh) and fresh > 0 else float("nan")}
         row["time_s"] = time.perf_counter() - t0
