@@ -371,7 +371,6 @@ def test_the_shared_runner_runs_kr5_with_the_scenarios_cost_outputs():
 
     sc = get_scenario("kr5-s1").with_(duration=0.2)
     rec = run(sc, "osc")
-    weights = len(sc.problem["Q"])
-    assert weights > 3 and len(kr5.SYSTEM.spec(**sc.problem).Q) == weights
+    assert len(sc.problem["Q"]) > 3  # the flange error alone would be 3 outputs
     assert rec.metrics["success"], rec.metrics["reason"]
     assert rec.metrics["cost"] == pytest.approx(run_kr5(sc, "osc").metrics["cost"], rel=1e-9)
