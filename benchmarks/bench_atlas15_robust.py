@@ -4,11 +4,16 @@ contact forces, best response on the compliant ground) per push bound.
 Start: the stand after a forward impulse ``--push`` (N·s) on the torso. Per push bound
 w̄ (N, forward; sideways ±w̄/4) one problem and one exchange build; with ``--warm`` each
 bound after the first starts from the previous bound's solution (its u and worst
-scenario). Reports build, epigraph and best-response times (wall; and the process's CPU time,
+scenario); with ``--warm-nominal`` the first bound starts from a nominal solve of the same
+contact problem (its u and the w = 0 scenario). Reports build, epigraph and best-response times (wall; and the process's CPU time,
 which on a shared machine is the better measure of the work), rounds, gap, status, the
 worst contact conditions over the epigraph's scenarios and the peak resident memory.
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_atlas15_robust.py --bounds 50 100 --warm
+
+The fine grid's RK4 step must be within RK4's stability limit on the compliant ground
+(its loaded sole has modes of a few 10⁴ 1/s, so steps ≤ ~70 µs: ``--substeps`` 6 on 150
+pieces of 0.05 s); the exchange solver checks this and fails at once otherwise.
 
 Writes benchmarks/results/atlas15_robust.json.
 """
@@ -41,20 +46,36 @@ def main() -> None:
     ap.add_argument("--intervals", type=int, default=2)
     ap.add_argument("--push", type=float, default=10.0)
     ap.add_argument("--fine", type=int, default=150)
-    ap.add_argument("--substeps", type=int, default=1)
+    ap.add_argument("--substeps", type=int, default=6, help="RK4 steps per fine piece (see the module docstring)")
     ap.add_argument("--scenario-intervals", type=int, default=10)
     ap.add_argument("--scenario-substeps", type=int, default=0,
-                    help="RK4 steps per scenario piece (0: --substeps); the compliant ground's spring needs "
-                         "steps of about 1 ms")
+                    help="RK4 steps per scenario piece (0: --substeps); the epigraph's contact copy takes its "
+                         "forces as decisions, so its steps need only resolve the chain's own modes")
     ap.add_argument("--max-rounds", type=int, default=4)
     ap.add_argument("--gap-tol", type=float, default=1e-2)
     ap.add_argument("--warm", action="store_true")
+    ap.add_argument("--warm-nominal", action="store_true", help="start the first bound from a nominal solve")
+    ap.add_argument("--max-iter", type=int, default=500, help="IPOPT iteration cap of each epigraph NLP")
+    ap.add_argument("--print-level", type=int, default=0, help="IPOPT print level of the epigraph NLPs")
     ap.add_argument("--hessian", choices=["exact", "limited-memory"], default="limited-memory",
                     help="of the epigraph NLP and of the best response (exact second derivatives of the "
                          "150-piece atlas grid need more than 9 GB to build)")
     args = ap.parse_args()
     x0 = impulse_state(args.push)
-    rows, prev = [], None
+    rows, prev, nominal = [], None, None
+    if args.warm_nominal:
+        pr = atlas15.SYSTEM.problem("contact", horizon=args.horizon, nodes=args.nodes, intervals=args.intervals)
+        t0, c0 = time.perf_counter(), time.process_time()
+        built = make_solver("nominal", certify=False, max_iter=500).build(pr)
+        b_s, b_cpu = time.perf_counter() - t0, time.process_time() - c0
+        t1, c1 = time.perf_counter(), time.process_time()
+        prev = built.solve(x0)
+        nominal = {"build_s": b_s, "build_cpu_s": b_cpu, "solve_s": time.perf_counter() - t1,
+                   "solve_cpu_s": time.process_time() - c1, "status": prev.status, "iterations": prev.iterations,
+                   "cost": prev.cost}
+        print(f"nominal: build {b_s:.1f} s ({b_cpu:.1f} CPU), solve {nominal['solve_s']:.1f} s "
+              f"({nominal['solve_cpu_s']:.1f} CPU), {prev.iterations} it, {prev.status}, cost {prev.cost:.4g}", flush=True)
+        del built
     print(f"{'w̄ N':>6} {'build s':>8} {'solve s':>8} {'epi s':>7} {'br s':>7} {'rounds':>6} {'gap':>9} {'status':>14} "
           f"{'min gap m':>10} {'max φλ':>9} {'RSS GB':>6}")
     for wb in args.bounds:
@@ -66,17 +87,19 @@ def main() -> None:
                             scenario_substeps=args.scenario_substeps, max_rounds=args.max_rounds,
                             gap_tol=args.gap_tol, graph="mx", certify_starts=0,
                             certify_cold_starts="nominal,theta_ub", certify_extra_starts=1, hessian=args.hessian,
-                            certify_ipopt={"hessian_approximation": args.hessian}).build(pr)
+                            certify_ipopt={"hessian_approximation": args.hessian}, max_iter=args.max_iter,
+                            ipopt={"print_level": args.print_level}).build(pr)
         build_s, build_cpu = time.perf_counter() - t0, time.process_time() - c0
         t1, c1 = time.perf_counter(), time.process_time()
-        sol = built.solve(x0, warm_start=prev if args.warm else None)
+        warm = prev if (args.warm or (args.warm_nominal and not rows)) else None
+        sol = built.solve(x0, warm_start=warm)
         solve_s, solve_cpu = time.perf_counter() - t1, time.process_time() - c1
         tm = sol.extras.get("timing", {})
         c = worst(sol.extras["contact"]["conditions"]) if sol.success else {}
         r = {"w_bound_N": wb, "build_s": build_s, "solve_s": solve_s, "build_cpu_s": build_cpu, "solve_cpu_s": solve_cpu, "status": sol.status, "message": sol.message,
              "cost": sol.cost, "worst_case_cost": sol.worst_case_cost, "gap": sol.gap, "defect": sol.defect,
              "rounds": sol.extras.get("rounds"), "timing": tm, "conditions": c,
-             "warm": bool(args.warm and prev is not None),
+             "warm": warm is not None, "iterations": sol.iterations,
              "peak_rss_GB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6}
         rows.append(r)
         print(f"{wb:6g} {build_s:8.1f} {solve_s:8.1f} {tm.get('epigraph_s', np.nan):7.1f} "
@@ -87,7 +110,7 @@ def main() -> None:
             prev = sol
     out = Path(__file__).resolve().parent / "results" / "atlas15_robust.json"
     out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps({"args": vars(args), "rows": rows}, indent=1, default=float))
+    out.write_text(json.dumps({"args": vars(args), "nominal": nominal, "rows": rows}, indent=1, default=float))
     print(f"wrote {out}")
 
 

@@ -347,6 +347,69 @@ def compliant_lambda(contact: ContactModel) -> ca.Function:
     return ca.Function("compliant_lambda", [x], [lam], ["x"], ["lam"])
 
 
+#: RK4's stability limit on the negative real axis: |h·λ| ≤ 2.785 for a real mode λ < 0
+RK4_REAL_LIMIT = 2.785
+
+
+@dataclass
+class CompliantRun:
+    """:func:`compliant_run`'s result: ``states`` (M + 1, nx) at the piece boundaries,
+    ``lam`` (M, 3·npoints) the mean compliant forces per piece (decision units) and
+    ``stiffness`` the largest spectral radius of ∂f/∂x seen along the run (1/s; at the
+    boundaries and the force samples)."""
+
+    states: np.ndarray
+    lam: np.ndarray
+    stiffness: float
+
+    def rk4_step_limit(self) -> float:
+        """The longest RK4 step that is stable for the stiffest mode seen (s)."""
+        return RK4_REAL_LIMIT / self.stiffness
+
+
+def compliant_run(contact: ContactModel, model, x0, u_of_t: Callable, w: np.ndarray, theta: np.ndarray,
+                  breaks: np.ndarray, samples: int = 8, tol: float = 1e-7) -> CompliantRun:
+    """The compliant plant ``model`` (:func:`compliant_model`) from ``x0`` over the pieces
+    [breaks[k], breaks[k+1]] under the control ``u_of_t(t) -> (nu,)`` and piecewise-constant
+    ``w[k]``, ``theta[k]``, by Radau IIA (implicit, adaptive, CasADi's Jacobian).
+
+    Loaded compliant contacts are stiff (the spring, damper and regularised friction on a
+    light body give modes far faster than the motion), so an explicit step sized for the
+    motion is unstable on them; an implicit method is not. ``lam`` is the mean over
+    ``samples`` points per piece of :func:`compliant_lambda` along the run, ``stiffness``
+    says which explicit step would have been stable (:meth:`CompliantRun.rk4_step_limit`).
+    Non-finite states (a failed integration) are returned as NaN from the failing piece on."""
+    from scipy.integrate import solve_ivp
+
+    nx, f = model.nx, model.f
+    x, u, w_, th, t = (ca.SX.sym(nm, f.size1_in(i)) for i, nm in enumerate(("x", "u", "w", "theta", "t")))
+    xdot = f(x, u, w_, th, t)
+    F = ca.Function("f_rhs", [x, u, w_, th, t], [xdot])
+    Jf = ca.Function("f_jac", [x, u, w_, th, t], [ca.jacobian(xdot, x)])
+    lam_f = compliant_lambda(contact)
+    breaks = np.asarray(breaks, float)
+    M = len(breaks) - 1
+    states = np.full((M + 1, nx), np.nan)
+    states[0] = np.asarray(x0, float).ravel()
+    lam = np.full((M, contact.nlam), np.nan)
+    rho = 0.0
+    for k in range(M):
+        a, b = breaks[k], breaks[k + 1]
+        wk, tk = np.asarray(w[k], float), np.asarray(theta[k], float)
+        args = lambda tt: (np.asarray(u_of_t(tt), float).ravel(), wk, tk, tt)  # noqa: E731
+        r = solve_ivp(lambda tt, xx: np.asarray(F(xx, *args(tt))).ravel(), (a, b), states[k], method="Radau",
+                      jac=lambda tt, xx: np.asarray(Jf(xx, *args(tt))), rtol=tol, atol=tol, dense_output=True)
+        if not r.success or not np.all(np.isfinite(r.y[:, -1])):
+            break
+        states[k + 1] = r.y[:, -1]
+        ts = a + (np.arange(samples) + 0.5) / samples * (b - a)
+        xs = r.sol(ts)
+        lam[k] = np.asarray(lam_f.map(samples)(xs)).mean(axis=1)
+        for tt, xx in zip(np.append(ts, [a, b]), np.column_stack([xs, states[k], states[k + 1]]).T):
+            rho = max(rho, float(np.max(np.abs(np.linalg.eigvals(np.asarray(Jf(xx, *args(tt))))))))
+    return CompliantRun(states=states, lam=lam, stiffness=rho)
+
+
 def compliant_model(contact: ContactModel, model):
     """The contact model's ``model`` with its contacts replaced by the compliant ground of
     :func:`compliant_lambda`: ``f(x, u, w, θ, t) = contact.f(x, u, w, θ, t, lam(x))``.

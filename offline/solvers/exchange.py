@@ -52,8 +52,8 @@ from pydantic import Field, field_validator
 from offline.buildcache import build_key, cached_nlpsol
 from offline.certify import Scenario, best_response_for
 from offline.finegrid import FineGrid, auto_graph, fine_models, simulate_cost, stage_controls
-from offline.models.contact import (compliant_lambda, compliant_problem, piece_function, shooting_conditions,
-                                    shooting_rows)
+from offline.models.contact import (RK4_REAL_LIMIT, CompliantRun, compliant_problem, compliant_run, piece_function,
+                                    shooting_conditions, shooting_rows)
 from library_db.trajectory import interpolate
 from offline.problem import RobustProblem
 from offline.simulate import simulate
@@ -147,7 +147,6 @@ class ExchangeSolver:
             self.sfms = fine_models(self.plant, self.sgrid, jit=self.jit)
         # the epigraph's piece function of the contact model: forces λ as an input
         self.cphi = None if self.contact is None else piece_function(problem, self.contact, self.sgrid)
-        self.clam = None if self.contact is None else compliant_lambda(self.contact)
         self.ratio = spec.intervals // mc
         lgl = problem.transcription
         self.t = lgl.times(problem.horizon)
@@ -274,22 +273,57 @@ class ExchangeSolver:
 
     def _guess(self, built, U, tau, scenarios, x0, prev: dict | None = None) -> np.ndarray:
         """Initial point: the previous round's solution where it has the block (same U,
-        so its scenario states stand), a forward simulation for each new scenario."""
+        so its scenario states stand), a forward simulation for each new scenario. The
+        contact model's copy starts from the compliant plant's run (:meth:`_compliant`):
+        its states, its mean forces per piece and the running cost of the epigraph's own
+        piece function along them."""
         vals = dict(prev or {})
         vals.update({"U": U, "tau": np.array([[tau]])})
         ust = vals.setdefault("US", self._stage_controls(U))
+        g_ = self.sgrid
         for s, sc in enumerate(scenarios):
             if f"Z{s}_0" in vals:
                 continue
-            _, states = simulate_cost(self.plant, self.sfms, self.sgrid, x0, ust, sc.w, sc.theta)
-            for a, xs in enumerate(states):
-                vals[f"Z{s}_{a}"] = xs[1:].T
-                _, run = self.sfms[a].mapped(xs[:-1].T, ust, sc.w.T, sc.theta.T, self.sgrid.starts[None, :])
-                vals[f"C{s}_{a}"] = np.cumsum(run.full(), axis=1)
+            for a, fm in enumerate(self.sfms):
                 if self.contact is not None and a == self.contact.model_index:
-                    # forces of the compliant plant along its own trajectory: a consistent start
-                    vals[f"L{s}"] = self.clam.map(xs.shape[0] - 1)(xs[:-1].T).full()
+                    run_c = self._compliant(x0, U, sc, g_)
+                    xs, lam = run_c.states, run_c.lam.T
+                    vals[f"L{s}"] = lam
+                    _, run = self.cphi.map(g_.intervals)(xs[:-1].T, ust, sc.w.T, sc.theta.T, g_.starts[None, :], lam)
+                else:
+                    xa0 = fm.model.lift @ x0
+                    xe, run = fm.accum(xa0, ust, sc.w.T, sc.theta.T, g_.starts[None, :])
+                    xs = np.vstack([xa0[None, :], xe.full().T])
+                vals[f"Z{s}_{a}"] = xs[1:].T
+                vals[f"C{s}_{a}"] = np.cumsum(run.full(), axis=1)
         return np.clip(built["X"].pack(vals), built["X"].lb, built["X"].ub)
+
+    def _compliant(self, x0, U, sc: Scenario, grid: FineGrid) -> CompliantRun:
+        """The compliant plant under the control of node values U and the scenario (on
+        ``grid``'s pieces), integrated implicitly (:func:`offline.models.contact.compliant_run`):
+        its loaded contacts are too stiff for an RK4 step sized for the scenario grid."""
+        a = self.contact.model_index
+        m = self.plant.models[a]
+        lo, hi = self.problem.bounds("u")
+        u_of_t = lambda tt: np.clip(interpolate(self.t, U.T, np.array([tt])), lo, hi).ravel()  # noqa: E731
+        return compliant_run(self.contact, m, m.lift @ x0, u_of_t, sc.w, sc.theta,
+                             np.append(grid.starts, self.problem.horizon))
+
+    def _stiffness_check(self, x0, U, sc: Scenario) -> str | None:
+        """Why the fine grid cannot integrate the compliant plant, or None: its RK4 step
+        must lie within RK4's stability limit for the stiffest mode along the compliant
+        run of ``sc`` (else the best response and the certificate integrate an unstable
+        recursion)."""
+        run = self._compliant(x0, U, sc, self.sgrid)
+        h = self.grid.dt / self.grid.substeps
+        if not np.all(np.isfinite(run.states)):
+            return "contact: the compliant plant's run from x0 is not finite (Radau failed)"
+        if h * run.stiffness <= RK4_REAL_LIMIT:
+            return None
+        need = int(np.ceil(self.grid.dt / run.rk4_step_limit()))
+        return (f"contact: the fine grid's RK4 step {h:.3g} s is beyond RK4's stability limit {run.rk4_step_limit():.3g} s "
+                f"for the compliant ground's stiffest mode ({run.stiffness:.3g} 1/s along the first scenario); "
+                f"substeps must be ≥ {need} with intervals {self.grid.intervals} (or more intervals)")
 
     def _epigraph(self, built, args) -> tuple[dict, dict]:
         t0 = time.perf_counter()
@@ -328,7 +362,11 @@ class ExchangeSolver:
         iters, rounds = 0, 0
         status, message, best = "failed", "", None
         res = args = built = prev = None
+        why = None if self.contact is None else self._stiffness_check(x0, U, scenarios[-1])
         for rounds in range(1, self.spec.max_rounds + 1):
+            if why is not None:
+                message, rounds = why, 0
+                break
             built = self._outer_nlp(len(scenarios))
             pvals = {"x0": x0[:, None]}
             for s, sc in enumerate(scenarios):
@@ -401,9 +439,13 @@ class ExchangeSolver:
 
     def _mismatch(self, x0, U, fine: Scenario) -> float:
         """|J_scenario-grid − J_fine| for the projected worst scenario under the final u:
-        how far τ's discretisation is from the certificate's (0 when the grids agree)."""
+        how far τ's discretisation is from the certificate's (0 when the grids agree; None
+        with contacts, whose scenario copies carry decided forces that no forward
+        simulation reproduces)."""
         if self.sgrid is self.grid:
             return 0.0
+        if self.contact is not None:
+            return None
         sc = self._project(fine)
         j_coarse = self.problem.combine(
             simulate_cost(self.plant, self.sfms, self.sgrid, x0, self._stage_controls(U), sc.w, sc.theta)[0])

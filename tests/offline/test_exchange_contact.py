@@ -8,15 +8,15 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from offline.models.contact import (ContactModel, ContactPoint, compliant_lambda, compliant_problem,
-                                    shooting_conditions)
+from offline.models.contact import (RK4_REAL_LIMIT, ContactModel, ContactPoint, compliant_lambda, compliant_problem,
+                                    compliant_run, shooting_conditions)
 from offline.problem import Model, ProblemSpec, RobustProblem
 from offline.solvers import make_solver
 
 G = 9.81
 
 
-def box_problem(horizon: float = 0.3, push: float = 2.0) -> RobustProblem:
+def box_problem(horizon: float = 0.3, push: float = 2.0, stiffness: float = 2e4) -> RobustProblem:
     """q = (x, y, z) of a 1 kg (+θ) mass, u = force (bounded: |u_z| ≤ 5 N cannot lift it),
     w = a push along x; one contact point at the mass. The cost's target lies 0.1 m along x,
     out of reach (a loaded contact may not slide), so the costs are O(10⁻²) and the small
@@ -36,7 +36,7 @@ def box_problem(horizon: float = 0.3, push: float = 2.0) -> RobustProblem:
     contact = ContactModel(name="box", points=(ContactPoint("c", "box", (0.0, 0.0, 0.0)),), mu=0.7, relax=1e-4,
                            force_scale=scale, nq=3, f=fc, phi=phi, slip=slip,
                            numeric=lambda *a: np.asarray(fc(*a)).ravel(),
-                           ground_stiffness=2e4, ground_damping=200.0, slip_velocity=0.01)
+                           ground_stiffness=stiffness, ground_damping=200.0, slip_velocity=0.01)
     xh = ca.SX.sym("x", 6)
     target = ca.DM([0.1, 0, 0, 0, 0, 0])
     model = Model(name="box", f=f, h=ca.Function("h", [xh], [xh - target]), state_names=("x", "y", "z", "vx", "vy", "vz"),
@@ -130,3 +130,58 @@ def test_contact_piece_function_is_the_fine_grid_piece_plus_the_forces():
     shift = np.tile(10.0 * np.array([0.3, -0.1, 2.0]), grid.n_stage)
     ref = phi(x, us + shift, 0.5, 0.1, 0.0)[0]
     assert np.allclose(np.asarray(moved).ravel(), np.asarray(ref).ravel(), atol=1e-12)
+
+
+def test_compliant_run_integrates_a_ground_too_stiff_for_the_scenario_grids_rk4():
+    """On a stiff ground (ω = 1000 1/s for the unit mass) the scenario grid's RK4 step
+    (15 ms) throws the mass off the ground, while the implicit run settles on the spring's static penetration
+    with the ground carrying the weight, and reports the stiffness that sinks RK4."""
+    from offline.finegrid import FineGrid, fine_models
+
+    pr = box_problem(stiffness=1e6)
+    c = pr.extras["contact"]
+    cp = compliant_problem(pr)
+    grid = FineGrid(pr.horizon, 10, 2)
+    zero = np.zeros((grid.intervals, 1))
+    fm = fine_models(cp, grid)[0]
+    with np.errstate(all="ignore"):
+        xs_rk4 = fm.accum(np.zeros(6), np.zeros((3 * grid.n_stage, grid.intervals)), zero.T, zero.T,
+                          grid.starts[None, :])[0].full()
+    assert not np.all(np.isfinite(xs_rk4)) or np.abs(xs_rk4[2]).max() > 1e-2  # RK4 at 15 ms bounces it off
+    run = compliant_run(c, cp.models[0], np.zeros(6), lambda t: np.zeros(3), zero, zero,
+                        np.append(grid.starts, pr.horizon))
+    assert np.all(np.isfinite(run.states))
+    assert -2 * G / 1e6 < run.states[-1, 2] < 0.0  # at rest on the (smoothed) spring, m g / k deep
+    assert np.max(np.abs(run.states[-1, 3:])) < 1e-4
+    assert 10.0 * run.lam[-1, 0] == pytest.approx(G, rel=1e-2)  # the ground carries m g
+    assert grid.dt / grid.substeps > run.rk4_step_limit()  # which is why the RK4 above diverged
+    assert run.rk4_step_limit() == pytest.approx(RK4_REAL_LIMIT / run.stiffness)
+
+
+def test_exchange_starts_from_a_finite_guess_on_a_stiff_ground():
+    """The scenario grid's RK4 step is beyond the stiff ground's stability limit, the fine
+    grid's (1 ms) is within it. The epigraph's first guess must come from an integration
+    that is stable on that ground (an RK4 run on the scenario grid throws the mass off the
+    ground, and the first epigraph NLP from it is infeasible; on atlas15 the same run
+    overflowed)."""
+    pr = box_problem(stiffness=1e6)
+    built = make_solver("exchange", max_rounds=1, gap_tol=1e-2, scenario_intervals=10, certify_starts=0,
+                        certify_cold_starts="nominal", certify_extra_starts=0).build(pr)
+    sol = built.solve(np.zeros(6))
+    assert sol.status != "failed", sol.message
+    for lam in sol.extras["contact"]["forces"]:  # the epigraph's forces carry the weight
+        assert 0.8 * (G - 5.0) <= 10.0 * lam[:, 0].mean() <= 1.2 * (G + 5.0)
+
+
+def test_exchange_refuses_a_fine_grid_too_coarse_for_the_ground():
+    """Ground stiffness 10⁸ N/m on 1 kg (ω = 10⁴ 1/s) against the fine grid's 1 ms RK4
+    step: the best response would integrate an unstable recursion, so the solve fails
+    at once and names the substeps it needs."""
+    pr = box_problem(stiffness=1e8)
+    built = make_solver("exchange", max_rounds=1, scenario_intervals=10, certify_starts=0,
+                        certify_cold_starts="nominal", certify_extra_starts=0).build(pr)
+    sol = built.solve(np.zeros(6))
+    assert sol.status == "failed"
+    assert "substeps must be ≥" in sol.message and "stability limit" in sol.message
+    need = int(sol.message.split("substeps must be ≥ ")[1].split()[0])
+    assert (pr.horizon / 150 / need) * 1e4 <= RK4_REAL_LIMIT  # that many steps per 2 ms piece are stable for ω = 10⁴
