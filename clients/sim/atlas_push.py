@@ -12,6 +12,9 @@ Controllers, both about the stand x_stand with the feedforward u_eq
   atlas15 problem's); u = u_eq − K (P(q − q_stand), P q̇) with P = (NᵀMN)⁻¹NᵀM the
   M-orthogonal projection onto the tangent space (it drops the sole's fast motion against
   the ground springs, which the rigid model does not have), clipped to the torque limits;
+* ``atlas-lqr-sole`` — the LQR's torque projected onto what the stance foot can transmit
+  (:func:`sole_projection`: the closest torque in the M(q)⁻¹ metric whose stance ground
+  wrench keeps every support row ≥ 20 N at the current state), then clipped;
 * ``atlas-nominal-rhc`` — :mod:`clients.sim.atlas_rhc` (registered there).
 
 Metrics (:func:`push_metrics`, which set the run's verdict): the torso pitch excursion, the
@@ -157,6 +160,65 @@ class BalanceLQR(Controller):
         return np.clip(self.u0 - self.K @ z, self.u_lo, self.u_hi)
 
 
+def sole_projection(p: Atlas15Plant, x, u, margin: float = 0.0, metric: np.ndarray | None = None,
+                    iterations: int = 500) -> np.ndarray:
+    """The torque closest to ``u`` (in the metric H, default M(q)⁻¹: the change of
+    accelerations in the kinetic-energy norm) whose stance ground wrench at the state x is
+    supportable with ``margin`` N to spare: every :meth:`Atlas15Plant.stance_rows` entry
+    ≥ margin (F_z ≥ margin, the friction pyramid, the centre of pressure inside the sole).
+
+    The wrench is affine in u at a given state (q̈ is, and the base wrench of the recursive
+    Newton–Euler pass is affine in q̈), W(u + Δu) = W(u) + G Δu with G from 15 unit
+    torque changes; so the projection is the QP min ½ΔuᵀHΔu s.t. −R G Δu ≤ R W(u) − margin
+    (R the rows' linear map), solved in its 9-dimensional dual by Hildreth's coordinate
+    ascent. ``u`` is returned unchanged when it already meets the rows."""
+    n = p.n
+    x = np.asarray(x, float)
+    u = np.asarray(u, float)
+    W0 = p.stance_wrench(x, u)
+    r0 = p.stance_rows(W0)
+    if r0.min() >= margin:
+        return u
+    G = np.column_stack([p.stance_wrench(x, u + np.eye(n)[i]) - W0 for i in range(n)])
+    R = np.column_stack([p.stance_rows(np.eye(6)[i]) for i in range(6)])
+    A, b = -R @ G, r0 - margin  # A Δu ≤ b
+    if metric is None:
+        m, d = p.model_for((0.0,))
+        Mq = p.pin.crba(m, d, x[:n])
+        Hinv = np.triu(Mq) + np.triu(Mq, 1).T  # H = M⁻¹, so H⁻¹ = M
+    else:
+        Hinv = np.linalg.inv(metric)
+    AH = A @ Hinv
+    P = AH @ A.T
+    lam = np.zeros(len(b))
+    for _ in range(iterations):
+        prev = lam.copy()
+        for i in range(len(b)):
+            if P[i, i] <= 0:
+                continue
+            lam[i] = max(0.0, lam[i] - (P[i] @ lam + b[i]) / P[i, i])
+        if np.max(np.abs(lam - prev)) <= 1e-10 * max(1.0, np.max(np.abs(lam))):
+            break
+    return u - AH.T @ lam
+
+
+class BalanceLQRSole(BalanceLQR):
+    """The double-support LQR with its torque projected onto what the stance foot can
+    transmit (:func:`sole_projection`, margin :attr:`margin` N), then clipped to the
+    torque limits."""
+
+    name = "atlas-lqr-sole"
+    margin = 20.0
+
+    def __init__(self):
+        super().__init__()
+        self.p = plant()
+
+    def control(self, t, x):
+        u = super().control(t, x)
+        return np.clip(sole_projection(self.p, x, u, self.margin), self.u_lo, self.u_hi)
+
+
 # ---------------------------------------------------------------------------- metrics
 def push_metrics(scenario, t: np.ndarray, X: np.ndarray, U: np.ndarray, metrics: dict) -> dict:
     """The push-recovery verdict and measures (module docstring); replaces the runner's verdict."""
@@ -242,5 +304,6 @@ def register(registry) -> None:
     registry.add_plant("atlas15", Atlas15Plant)
     registry.add_controller("atlas-pd", lambda sc, ctx: BalancePD())
     registry.add_controller("atlas-lqr", lambda sc, ctx: BalanceLQR())
+    registry.add_controller("atlas-lqr-sole", lambda sc, ctx: BalanceLQRSole())
     registry.add_metrics("atlas15", push_metrics)
     registry.add_plot("atlas15", "push", plot_push)

@@ -135,3 +135,36 @@ def test_simulate_takes_the_push_as_p_at_t(tmp_path):
     assert rec["metrics"]["com_velocity_change_mps"][0] == pytest.approx(5.0 / 172.5, rel=0.05)
     r = CliRunner().invoke(app, args + ["--push", "5"])
     assert r.exit_code == 2 and "push: expected P@t" in r.output
+
+
+def test_the_sole_projection_is_the_closest_supportable_torque(plant):
+    """Just after a 20 N·s push, the LQR's torque less 300 N·m on the stance ankle's pitch
+    asks the stance foot for a wrench it cannot transmit; the projection meets every support
+    row with its margin and is the QP's minimiser (against SLSQP on the same QP, the
+    wrench evaluated afresh at every trial torque)."""
+    from scipy.optimize import minimize
+
+    from offline.systems import atlas15
+
+    x = plant.impulse(pl.settled_stand(plant), (0.0,), "torso", np.array([20.0, 0.0, 0.0]))
+    u = ap.BalanceLQR().control(0.0, x) - 300.0 * np.eye(plant.n)[atlas15.JOINTS.index("r_leg_aky")]
+    assert plant.stance_margin(x, u) < -10.0
+    margin = 20.0
+    up = ap.sole_projection(plant, x, u, margin)
+    assert plant.stance_margin(x, up) >= margin - 1e-6  # the wrench is affine in u: exact
+    n = plant.n
+    m, d = plant.model_for((0.0,))
+    M = plant.pin.crba(m, d, x[:n])
+    M = np.triu(M) + np.triu(M, 1).T
+    H = np.linalg.inv(M)
+    res = minimize(lambda du: 0.5 * du @ H @ du, np.zeros(n), jac=lambda du: H @ du, method="SLSQP",
+                   constraints=[{"type": "ineq", "fun": lambda du: plant.stance_rows(plant.stance_wrench(x, u + du)) - margin}],
+                   options={"ftol": 1e-14, "maxiter": 500})
+    assert res.success
+    cost = lambda du: 0.5 * du @ H @ du  # noqa: E731
+    assert cost(up - u) == pytest.approx(cost(res.x), rel=1e-4)
+    assert np.allclose(up, u + res.x, atol=1e-3 * np.abs(up - u).max())
+    # a torque that already meets the rows is left alone
+    u_ok = pl.stand_torques(x[:n], plant)
+    if plant.stance_margin(x, u_ok) >= margin:
+        assert np.array_equal(ap.sole_projection(plant, x, u_ok, margin), u_ok)
