@@ -153,6 +153,7 @@ class ExchangeSolver:
         self.L = lgl.interpolation(problem.horizon, self.sgrid.stage_times.ravel())  # (Mc·ns, N)
         self.L_fine = lgl.interpolation(problem.horizon, self.grid.stage_times.ravel())  # (M·ns, N)
         self._outer: dict[int, dict] = {}
+        self._warm = None  # a contact warm start's plan on the scenario grid (:meth:`_warm_contact`)
         self._sym = ca.SX if self.graph == "sx" else ca.MX
         self.build_time_s = time.perf_counter() - t_build
 
@@ -264,6 +265,34 @@ class ExchangeSolver:
         th = np.clip(interpolate(sol.t, sol.theta, mid), *self.problem.bounds("theta"))
         return Scenario(w, th)
 
+    def _initial_scenarios(self, warm_start: Solution | None) -> tuple[list[Scenario], list[Scenario]]:
+        """The first round's scenarios (the nominal one, and a warm start's own unless it is
+        the same: a repeated scenario only repeats its constraint rows) and the best
+        response's extra starts (the warm start's scenario, on the fine grid)."""
+        scenarios, found = [self._nominal_scenario()], []
+        if warm_start is not None and warm_start.success:
+            sc = self._scenario_from_nodes(warm_start)
+            if not (np.array_equal(sc.w, scenarios[0].w) and np.array_equal(sc.theta, scenarios[0].theta)):
+                scenarios.append(sc)
+            found.append(self._refine(sc))
+        return scenarios, found
+
+    def _warm_contact(self, warm_start: Solution | None, x0) -> tuple[Scenario, np.ndarray, np.ndarray] | None:
+        """A contact warm start's own plan on the scenario grid, or None: (its scenario, the
+        contact model's states at the piece boundaries (M + 1 × nx, the first x0's), its
+        forces at the piece midpoints (nlam × M)). A solution with collocated contact forces
+        (``extras["raw"]["LAM"]``, the nominal solver's) has them; others do not."""
+        if self.contact is None or warm_start is None or not warm_start.success:
+            return None
+        lam = warm_start.extras.get("raw", {}).get("LAM")
+        if lam is None:
+            return None
+        a, g_ = self.contact.model_index, self.sgrid
+        xs = interpolate(warm_start.t, warm_start.x[a], np.append(g_.starts, self.problem.horizon))
+        xs[0] = self.problem.models[a].lift @ x0
+        forces = interpolate(warm_start.t, np.asarray(lam).T, g_.starts + g_.dt / 2).T
+        return self._scenario_from_nodes(warm_start), xs, forces
+
     def _stage_controls(self, U: np.ndarray) -> np.ndarray:
         """Scenario-grid stage controls of node values U (m × N), clipped to the bounds."""
         lo, hi = self.problem.bounds("u")
@@ -274,9 +303,10 @@ class ExchangeSolver:
     def _guess(self, built, U, tau, scenarios, x0, prev: dict | None = None) -> np.ndarray:
         """Initial point: the previous round's solution where it has the block (same U,
         so its scenario states stand), a forward simulation for each new scenario. The
-        contact model's copy starts from the compliant plant's run (:meth:`_compliant`):
-        its states, its mean forces per piece and the running cost of the epigraph's own
-        piece function along them."""
+        contact model's copy starts from a contact warm start's own plan for that warm
+        start's scenario (:meth:`_warm_contact`), else from the compliant plant's run
+        (:meth:`_compliant`): its states and mean forces per piece; its running cost is the
+        epigraph's own piece function's along them."""
         vals = dict(prev or {})
         vals.update({"U": U, "tau": np.array([[tau]])})
         ust = vals.setdefault("US", self._stage_controls(U))
@@ -286,8 +316,12 @@ class ExchangeSolver:
                 continue
             for a, fm in enumerate(self.sfms):
                 if self.contact is not None and a == self.contact.model_index:
-                    run_c = self._compliant(x0, U, sc, g_)
-                    xs, lam = run_c.states, run_c.lam.T
+                    warm = self._warm
+                    if warm is not None and np.array_equal(warm[0].w, sc.w) and np.array_equal(warm[0].theta, sc.theta):
+                        xs, lam = warm[1], warm[2]  # the warm start's own rigid-contact plan
+                    else:
+                        run_c = self._compliant(x0, U, sc, g_)
+                        xs, lam = run_c.states, run_c.lam.T
                     vals[f"L{s}"] = lam
                     _, run = self.cphi.map(g_.intervals)(xs[:-1].T, ust, sc.w.T, sc.theta.T, g_.starts[None, :], lam)
                 else:
@@ -350,12 +384,10 @@ class ExchangeSolver:
         t_start = time.perf_counter()
         self._timing = dict.fromkeys(("build_s", "epigraph_s", "epigraph_ipopt_s", "epigraph_fun_s",
                                       "best_response_s", "epigraph_iterations", "best_response_iterations"), 0.0)
-        scenarios = [self._nominal_scenario()]  # on the scenario grid
-        found: list[Scenario] = []  # best responses, on the fine grid (starts for later best responses)
+        scenarios, found = self._initial_scenarios(warm_start)  # on the scenario grid; found: on the fine grid
+        self._warm = self._warm_contact(warm_start, x0)
         if warm_start is not None and warm_start.success:
             U = interpolate(warm_start.t, warm_start.u, self.t).T
-            scenarios.append(self._scenario_from_nodes(warm_start))
-            found.append(self._refine(scenarios[-1]))
         else:
             U = np.zeros((pr.nu, len(self.t)))
         tau = 0.0

@@ -185,3 +185,27 @@ def test_exchange_refuses_a_fine_grid_too_coarse_for_the_ground():
     assert "substeps must be ≥" in sol.message and "stability limit" in sol.message
     need = int(sol.message.split("substeps must be ≥ ")[1].split()[0])
     assert (pr.horizon / 150 / need) * 1e4 <= RK4_REAL_LIMIT  # that many steps per 2 ms piece are stable for ω = 10⁴
+
+
+def test_a_nominal_contact_plan_seeds_the_epigraph_once_with_its_own_states_and_forces():
+    """A nominal solve plays the nominal scenario, so as a warm start it adds no second
+    copy of it (repeated rows), and the contact copy starts from the plan's own states and
+    collocated forces rather than from a compliant-ground run."""
+    from library_db.trajectory import interpolate
+
+    pr = box_problem()
+    x0 = np.zeros(6)
+    nom = make_solver("nominal", certify=False).build(pr).solve(x0)
+    assert nom.success, nom.message
+    built = make_solver("exchange", max_rounds=2, gap_tol=1e-2, scenario_intervals=10, certify_starts=0,
+                        certify_cold_starts="nominal,theta_ub", certify_extra_starts=0).build(pr)
+    scenarios, found = built._initial_scenarios(nom)
+    assert len(scenarios) == 1 and len(found) == 1
+    sc, xs, lam = built._warm_contact(nom, x0)
+    g_ = built.sgrid
+    assert np.array_equal(sc.w, scenarios[0].w)
+    assert np.allclose(xs[1:], interpolate(nom.t, nom.x[0], np.append(g_.starts, pr.horizon))[1:])
+    assert np.allclose(lam.T, interpolate(nom.t, nom.extras["raw"]["LAM"].T, g_.starts + g_.dt / 2))
+    assert 10.0 * lam[0].mean() == pytest.approx(G, rel=0.05)  # the plan's ground carries the weight
+    sol = built.solve(x0, warm_start=nom)
+    assert sol.status == "not_certified" and sol.message.startswith("contact: gap"), sol.message
