@@ -58,8 +58,10 @@ def main() -> None:
     ap.add_argument("--max-iter", type=int, default=500, help="IPOPT iteration cap of each epigraph NLP")
     ap.add_argument("--print-level", type=int, default=0, help="IPOPT print level of the epigraph NLPs")
     ap.add_argument("--hessian", choices=["exact", "limited-memory"], default="limited-memory",
-                    help="of the epigraph NLP and of the best response (exact second derivatives of the "
-                         "150-piece atlas grid need more than 9 GB to build)")
+                    help="of the epigraph NLP (exact second derivatives of the 150-piece atlas grid need more "
+                         "than 9 GB to build; a coarse scenario grid is far smaller)")
+    ap.add_argument("--br-hessian", choices=["exact", "limited-memory"], default="limited-memory",
+                    help="of the best response on the fine grid")
     args = ap.parse_args()
     x0 = impulse_state(args.push)
     rows, prev, nominal = [], None, None
@@ -87,7 +89,7 @@ def main() -> None:
                             scenario_substeps=args.scenario_substeps, max_rounds=args.max_rounds,
                             gap_tol=args.gap_tol, graph="mx", certify_starts=0,
                             certify_cold_starts="nominal,theta_ub", certify_extra_starts=1, hessian=args.hessian,
-                            certify_ipopt={"hessian_approximation": args.hessian}, max_iter=args.max_iter,
+                            certify_ipopt={"hessian_approximation": args.br_hessian}, max_iter=args.max_iter,
                             ipopt={"print_level": args.print_level}).build(pr)
         build_s, build_cpu = time.perf_counter() - t0, time.process_time() - c0
         t1, c1 = time.perf_counter(), time.process_time()
