@@ -38,6 +38,10 @@ take the forces as decisions (the adversary would choose them), so it runs on th
 ground of :func:`offline.models.contact.compliant_problem`, where the forces follow from the
 state. τ then bounds the rigid-contact min-max and the best response is on another plant:
 their gap is no certificate, and such solves end ``not_certified`` even when it closes.
+The compliant ground is stiff (a loaded contact's modes are orders faster than the motion):
+the contact copy's initial guess comes from an implicit run of it (or from a contact warm
+start's own plan), and a solve whose fine-grid RK4 step is beyond RK4's stability limit for
+the stiffest mode along that run fails at once, naming the ``substeps`` it needs.
 """
 
 from __future__ import annotations
