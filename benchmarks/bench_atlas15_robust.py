@@ -38,6 +38,20 @@ def worst(conds: list[dict]) -> dict:
     return {k: (min(c[k] for c in conds) if k.startswith("min") else max(c[k] for c in conds)) for k in keys}
 
 
+def ipopt_extra(pairs: list[str]) -> dict:
+    out = {}
+    for pair in pairs:
+        key, _, val = pair.partition("=")
+        try:
+            out[key] = int(val)
+        except ValueError:
+            try:
+                out[key] = float(val)
+            except ValueError:
+                out[key] = val
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bounds", nargs="+", type=float, default=[50.0, 100.0])
@@ -57,6 +71,8 @@ def main() -> None:
     ap.add_argument("--warm-nominal", action="store_true", help="start the first bound from a nominal solve")
     ap.add_argument("--max-iter", type=int, default=500, help="IPOPT iteration cap of each epigraph NLP")
     ap.add_argument("--print-level", type=int, default=0, help="IPOPT print level of the epigraph NLPs")
+    ap.add_argument("--ipopt", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="further IPOPT options of the epigraph NLPs (numbers are parsed)")
     ap.add_argument("--hessian", choices=["exact", "limited-memory"], default="limited-memory",
                     help="of the epigraph NLP (exact second derivatives of the 150-piece atlas grid need more "
                          "than 9 GB to build; a coarse scenario grid is far smaller)")
@@ -90,7 +106,7 @@ def main() -> None:
                             gap_tol=args.gap_tol, graph="mx", certify_starts=0,
                             certify_cold_starts="nominal,theta_ub", certify_extra_starts=1, hessian=args.hessian,
                             certify_ipopt={"hessian_approximation": args.br_hessian}, max_iter=args.max_iter,
-                            ipopt={"print_level": args.print_level}).build(pr)
+                            ipopt={"print_level": args.print_level, **ipopt_extra(args.ipopt)}).build(pr)
         build_s, build_cpu = time.perf_counter() - t0, time.process_time() - c0
         t1, c1 = time.perf_counter(), time.process_time()
         warm = prev if (args.warm or (args.warm_nominal and not rows)) else None
