@@ -10,8 +10,9 @@ import typer
 #: every name of clients.sim.scenario.CONTROLLERS (a test checks), without importing it here
 CONTROLLER_HELP = (
     "Controller (repeatable): lqr, nominal-rhc, robust-rhc, robust-rhc-cold, mm-theta-rhc, mm-filter-rhc, "
-    "mm-filter-nominal-rhc, feedback-rhc, feedback-nominal-rhc, feedback-mm-filter-rhc, library-rhc, library-rhc-step, library-rhc-solve, "
-    "warm-rhc, value-function (toy2d, biped3), osc (kr5), atlas-pd, atlas-lqr, atlas-nominal-rhc (atlas15)."
+    "mm-filter-nominal-rhc, feedback-rhc, feedback-nominal-rhc, feedback-mm-filter-rhc, library-rhc, library-rhc-step, "
+    "library-rhc-lqr, library-rhc-solve, warm-rhc, value-function (toy2d, biped3), osc (kr5), atlas-pd, atlas-lqr, "
+    "atlas-nominal-rhc (atlas15)."
 )
 
 

@@ -14,6 +14,8 @@ controller settings and the context's problems:
   out of domain they play the served plan and count it; for a feedback min–max library
   (config ``problem.feedback``) ``library-rhc`` plays the served feedforward plus the
   library's K(x − x̄) at every control step (:class:`FeedbackLibraryRHC`);
+  ``library-rhc-lqr`` is ``library-rhc`` that, after a query out of domain, plays the
+  ``lqr`` controller's law until the next replan (``out_of_domain="lqr"``);
   ``library-rhc-solve`` solves online instead, warm started from the nearest stored trajectory
   (:func:`clients.sim.library.library_rhc_solve`);
 * ``value-function`` — the HJI value-function feedback (thesis Ch. 3, Fig. 6.2) for the
@@ -80,15 +82,16 @@ def _with_feedback_spec(spec, feedback: dict):
     return spec.model_copy(update={"feedback": FeedbackSpec(**feedback)})
 
 
-def _library_rhc(name: str, per_step: bool):
+def _library_rhc(name: str, per_step: bool, out_of_domain: str = "nearest"):
     def build(scenario, ctx) -> LibraryRHC:
         _needs_server(name, ctx)
         _warn_if_other_problem(scenario, ctx)
         cs = scenario.controllers
+        fallback = lqr(scenario, ctx) if out_of_domain == "lqr" else None
         return library_controller(ctx.client, ctx.library, ctx.client.library(ctx.library).config,
                                   ctx.problem(scenario).nu, scenario.replan_period, per_step=per_step,
                                   k=cs.library_k, method=cs.library_method, name=name,
-                                  control_period=scenario.control_period)
+                                  control_period=scenario.control_period, out_of_domain=out_of_domain, lqr=fallback)
 
     return build
 
@@ -190,6 +193,7 @@ def register_shared_controllers(registry) -> None:
         ("mm-filter-nominal-rhc", mm_filter_nominal_rhc),
         ("library-rhc", _library_rhc("library-rhc", per_step=False)),
         ("library-rhc-step", _library_rhc("library-rhc-step", per_step=True)),
+        ("library-rhc-lqr", _library_rhc("library-rhc-lqr", per_step=False, out_of_domain="lqr")),
         ("library-rhc-solve", _library_rhc_solve),
         ("warm-rhc", _robust_rhc("warm-rhc", "library")),
         ("feedback-rhc", feedback_rhc),

@@ -15,7 +15,8 @@ thesis's "apply the obtained control inputs for a fixed duration").
 * :class:`FeedbackRHC` — :class:`OnlineRHC` on a feedback min–max problem: plays the
   plan's feedforward plus a fixed gain on the deviation from the plan's nominal states.
 * :class:`LibraryRHC` — asks the library server over HTTP; either replans like
-  the others (plan from the query) or takes the server's ``u`` at every step.
+  the others (plan from the query) or takes the server's ``u`` at every step; out of
+  domain it plays the served plan or, by choice, the LQR.
 * :class:`FeedbackLibraryRHC` — :class:`LibraryRHC` for a library of feedback min–max
   plans: plays the served feedforward plus the library's K(x − x̄) at every step
   (:func:`library_controller` picks it from the served config).
@@ -355,18 +356,35 @@ class FeedbackRHC(OnlineRHC):
         return np.clip(v + self.problem.K @ (x - self._xbar_at(t)), self._u_lo, self._u_hi)
 
 
+#: What :class:`LibraryRHC` plays after a query the server answers out of domain:
+#: ``nearest``, the served plan (of the nearest stored states); ``lqr``, the LQR's law
+#: (an online solve instead is :func:`clients.sim.library.library_rhc_class`).
+LIBRARY_OUT_OF_DOMAIN = ("nearest", "lqr")
+
+
 class LibraryRHC(_Planner):
     """RHC from the trajectory library over HTTP.
 
     ``per_step=True`` queries at every control step and applies the server's ``u``
     (the blended control at the current state); otherwise the query's plan is played
     for a replan period like the online controllers.
+
+    ``out_of_domain`` chooses what a query answered out of domain leads to (every such
+    query is counted in ``stats.out_of_domain``): ``"nearest"`` plays the served plan
+    as an in-domain one; ``"lqr"`` plays ``lqr.control(t, x)`` (an :class:`LQR`: the
+    command u = −K x of the linearisation at the equilibrium, saturated by the actuator
+    as the ``lqr`` controller's is) at every control step until the next query, and
+    counts the query in ``stats.statuses["lqr"]``.
     """
 
     def __init__(self, client, library: str, nu: int, replan_period: float = 0.1, per_step: bool = False,
                  k: int | None = None, method: str | None = None, name: str = "library-rhc",
-                 control_period: float = 0.01):
+                 control_period: float = 0.01, out_of_domain: str = "nearest", lqr: "LQR | None" = None):
         super().__init__(replan_period, control_period)
+        if out_of_domain not in LIBRARY_OUT_OF_DOMAIN:
+            raise ValueError(f"out_of_domain: must be one of {', '.join(LIBRARY_OUT_OF_DOMAIN)}; got {out_of_domain!r}")
+        if out_of_domain == "lqr" and lqr is None:
+            raise ValueError("lqr: out_of_domain 'lqr' needs the LQR controller it plays")
         self.name = name
         self.client = client
         self.library = library
@@ -374,6 +392,21 @@ class LibraryRHC(_Planner):
         self.per_step = per_step
         self.k = k
         self.method = method
+        self.out_of_domain_mode = out_of_domain
+        self.lqr = lqr
+        self._on_lqr = False  # the last query was out of domain and the LQR plays until the next
+
+    def reset(self, t0, x0):
+        super().reset(t0, x0)
+        self._on_lqr = False
+
+    def _lqr_takes_over(self, t: float, q) -> bool:
+        """After the query ``q`` at t: whether the LQR plays until the next query (and if so, counted)."""
+        self._on_lqr = self.out_of_domain_mode == "lqr" and not q.in_domain
+        if self._on_lqr:
+            self._count("lqr")
+            self._attempted(t)
+        return self._on_lqr
 
     def _query(self, x):
         """The server's answer at x, timed and counted (replans, out of domain)."""
@@ -388,10 +421,14 @@ class LibraryRHC(_Planner):
     def control(self, t, x):
         if self.per_step or self._due(t):
             q = self._query(x)
+            if self._lqr_takes_over(t, q):
+                return self.lqr.control(t, x)
             if self.per_step:
                 return q.u_array
             tn, un, _ = q.plan.arrays()
             self._set_plan(t, tn, un)
+        elif self._on_lqr:
+            return self.lqr.control(t, x)
         return self._play(t, self.nu)
 
     def close(self):
@@ -407,14 +444,17 @@ class FeedbackLibraryRHC(LibraryRHC):
         u = clip(v(s) + K (x − x̄(s)), u_lb, u_ub)
 
     at the measured x (s: time since the replan), K the library's gain (its config's
-    ``problem.feedback.K``, :func:`feedback_of_config`).
+    ``problem.feedback.K``, :func:`feedback_of_config`). Out of domain it plays as
+    :class:`LibraryRHC`'s ``out_of_domain`` says (``"nearest"``: the served plan as above;
+    ``"lqr"``: the LQR's command instead, until the next replan).
     """
 
     def __init__(self, client, library: str, K, u_bounds, replan_period: float = 0.1, k: int | None = None,
-                 method: str | None = None, name: str = "library-rhc", control_period: float = 0.01):
+                 method: str | None = None, name: str = "library-rhc", control_period: float = 0.01,
+                 out_of_domain: str = "nearest", lqr: "LQR | None" = None):
         self.K = np.atleast_2d(np.asarray(K, float))
         super().__init__(client, library, self.K.shape[0], replan_period, per_step=False, k=k, method=method,
-                         name=name, control_period=control_period)
+                         name=name, control_period=control_period, out_of_domain=out_of_domain, lqr=lqr)
         lo, hi = (np.asarray(b, float).ravel() for b in u_bounds)
         if lo.shape != (self.nu,) or hi.shape != (self.nu,):
             raise ValueError(f"u_bounds: expected {self.nu} lower and upper bounds (one per control), got {lo.size} and {hi.size}")
@@ -433,6 +473,8 @@ class FeedbackLibraryRHC(LibraryRHC):
             raise ValueError(f"x: expected {n} plant states (the gain's columns), got {x.size}")
         if self._due(t):
             q = self._query(x)
+            if self._lqr_takes_over(t, q):
+                return self.lqr.control(t, x)
             tn, vn, zn = q.plan.arrays()
             zn = np.asarray(zn, float)
             if zn.ndim != 2 or zn.shape[1] != 2 * n:
@@ -440,6 +482,8 @@ class FeedbackLibraryRHC(LibraryRHC):
             self._set_plan(t, tn, vn)
             self._xbar = (np.asarray(tn, float), zn[:, n:])
             self._xbar_table = plan_values(*self._xbar, np.arange(len(self._table)) * self.control_period)
+        elif self._on_lqr:
+            return self.lqr.control(t, x)
         v = self._play(t, self.nu)
         if self._xbar is None:
             return v
