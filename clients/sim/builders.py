@@ -17,7 +17,8 @@ controller settings and the context's problems:
   ``library-rhc-lqr`` is ``library-rhc`` that, after a query out of domain, plays the
   ``lqr`` controller's law until the next replan (``out_of_domain="lqr"``);
   ``library-rhc-solve`` solves online instead, warm started from the nearest stored trajectory
-  (:func:`clients.sim.library.library_rhc_solve`);
+  (for a feedback library, the feedback problem with the library's gain, played as
+  v + K(x − x̄); :func:`clients.sim.library.library_rhc_solve`);
 * ``value-function`` — the HJI value-function feedback (thesis Ch. 3, Fig. 6.2) for the
   systems in :data:`VALUE_FUNCTION_SETTINGS`;
 * ``feedback-rhc`` / ``feedback-nominal-rhc`` — RHC on the feedback min–max problem

@@ -466,6 +466,21 @@ class FeedbackLibraryRHC(LibraryRHC):
         super().reset(t0, x0)
         self._xbar = self._xbar_table = None
 
+    def _adopt(self, t: float, tn, vn, xbar) -> None:
+        """Play the feedforward ``vn`` and nominal states ``xbar`` on the times ``tn`` from t on."""
+        self._set_plan(t, tn, vn)
+        self._xbar = (np.asarray(tn, float), np.asarray(xbar, float))
+        self._xbar_table = plan_values(*self._xbar, np.arange(len(self._table)) * self.control_period)
+
+    def _replan(self, t: float, x: np.ndarray, q) -> None:
+        """Adopt the plan the query ``q`` at the plant state x served."""
+        n = self.K.shape[1]
+        tn, vn, zn = q.plan.arrays()
+        zn = np.asarray(zn, float)
+        if zn.ndim != 2 or zn.shape[1] != 2 * n:
+            raise ValueError(f"plan.x: a feedback library serves (x, x̄) plans of {2 * n} states, got shape {zn.shape}")
+        self._adopt(t, tn, vn, zn[:, n:])
+
     def control(self, t, x):
         x = np.asarray(x, float).ravel()
         n = self.K.shape[1]
@@ -475,13 +490,7 @@ class FeedbackLibraryRHC(LibraryRHC):
             q = self._query(x)
             if self._lqr_takes_over(t, q):
                 return self.lqr.control(t, x)
-            tn, vn, zn = q.plan.arrays()
-            zn = np.asarray(zn, float)
-            if zn.ndim != 2 or zn.shape[1] != 2 * n:
-                raise ValueError(f"plan.x: a feedback library serves (x, x̄) plans of {2 * n} states, got shape {zn.shape}")
-            self._set_plan(t, tn, vn)
-            self._xbar = (np.asarray(tn, float), zn[:, n:])
-            self._xbar_table = plan_values(*self._xbar, np.arange(len(self._table)) * self.control_period)
+            self._replan(t, x, q)
         elif self._on_lqr:
             return self.lqr.control(t, x)
         v = self._play(t, self.nu)

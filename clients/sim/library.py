@@ -1,5 +1,6 @@
 """Build a trajectory library with the real precompute (offline.precompute); check a library's
-problem against a scenario's; library RHC with a choice out of domain (``library-rhc-solve``)."""
+problem against a scenario's; library RHC with a choice out of domain (``library-rhc-solve``),
+for open-loop and feedback libraries."""
 
 from __future__ import annotations
 
@@ -77,8 +78,31 @@ def check_library_problem(library_config: dict, problem_spec, *, strict: bool) -
     return diff
 
 
-#: What library RHC does at a replan whose query is out of domain.
-OUT_OF_DOMAIN = ("serve", "solve")
+#: What ``library-rhc-solve``'s controllers do at a replan whose query is out of domain:
+#: play the served plan (``nearest``) or solve online (``solve``).
+OUT_OF_DOMAIN = ("nearest", "solve")
+
+
+def _check_mode(out_of_domain: str) -> None:
+    if out_of_domain not in OUT_OF_DOMAIN:
+        raise ValueError(f"out_of_domain: must be one of {', '.join(OUT_OF_DOMAIN)}; got {out_of_domain!r}")
+
+
+def _nearest_guess(client, library: str, problem, x0, q):
+    """The nearest stored trajectory of the query ``q`` as a warm start from x0 (its
+    controls, states, w and θ); None when the answer names no neighbour."""
+    import numpy as np
+
+    from offline.solution import Solution
+
+    traj = client.trajectory(library, q.neighbors[0].id) if q.neighbors else None
+    if traj is None:
+        return None
+    t = np.asarray(traj.t, float)
+    return Solution(solver="library", x0=np.asarray(x0, float), t=t, x=[np.asarray(traj.x, float)],
+                    u=np.asarray(traj.u, float), w=np.asarray(traj.w, float).reshape(len(t), problem.nw),
+                    theta=np.asarray(traj.theta, float).reshape(len(t), problem.ntheta),
+                    cost=traj.cost if traj.cost is not None else 0.0)
 
 
 def library_rhc_class():
@@ -92,7 +116,7 @@ def library_rhc_class():
     class LibraryOrSolveRHC(LibraryRHC):
         """Library RHC whose out-of-domain replans are the user's choice.
 
-        ``out_of_domain="serve"``: the server's plan is played and the replan counted in
+        ``out_of_domain="nearest"``: the server's plan is played and the replan counted in
         ``stats.out_of_domain`` (what :class:`LibraryRHC` does). ``"solve"``: an online solve
         of ``problem`` by ``solver`` from the current state, warm started from the nearest
         stored trajectory (its controls, states, w and θ), is played instead; if that solve
@@ -104,26 +128,12 @@ def library_rhc_class():
         def __init__(self, client, library: str, problem, solver, replan_period: float = 0.1,
                      out_of_domain: str = "solve", k=None, method=None, name: str = "library-rhc-solve",
                      control_period: float = 0.01):
-            if out_of_domain not in OUT_OF_DOMAIN:
-                raise ValueError(f"out_of_domain: must be one of {', '.join(OUT_OF_DOMAIN)}; got {out_of_domain!r}")
+            _check_mode(out_of_domain)
             super().__init__(client, library, problem.nu, replan_period, k=k, method=method, name=name,
                              control_period=control_period)
             self.problem = problem
             self.out_of_domain_mode = out_of_domain
             self.built = solver.build(problem) if out_of_domain == "solve" else None
-
-        def _nearest_guess(self, x, q):
-            from offline.solution import Solution
-
-            pr = self.problem
-            traj = self.client.trajectory(self.library, q.neighbors[0].id) if q.neighbors else None
-            if traj is None:
-                return None
-            t = np.asarray(traj.t, float)
-            return Solution(solver="library", x0=np.asarray(x, float), t=t, x=[np.asarray(traj.x, float)],
-                            u=np.asarray(traj.u, float), w=np.asarray(traj.w, float).reshape(len(t), pr.nw),
-                            theta=np.asarray(traj.theta, float).reshape(len(t), pr.ntheta),
-                            cost=traj.cost if traj.cost is not None else 0.0)
 
         def control(self, t, x):
             if not self._due(t):
@@ -135,7 +145,8 @@ def library_rhc_class():
             if not q.in_domain:
                 self.stats.out_of_domain += 1
                 if self.built is not None:
-                    sol = self.built.solve(np.asarray(x, float), warm_start=self._nearest_guess(x, q))
+                    sol = self.built.solve(np.asarray(x, float),
+                                           warm_start=_nearest_guess(self.client, self.library, self.problem, x, q))
                     self._count(f"online_{sol.status}")
                     self.stats.iterations.append(sol.iterations)
                     if sol.success:
@@ -149,15 +160,75 @@ def library_rhc_class():
     return LibraryOrSolveRHC
 
 
+def feedback_library_rhc_class():
+    """:class:`FeedbackLibraryRHC` with a choice out of domain (a function, as :func:`library_rhc_class`)."""
+    import time
+
+    from clients.sim.controllers import FeedbackLibraryRHC
+
+    class FeedbackLibraryOrSolveRHC(FeedbackLibraryRHC):
+        """Feedback-library RHC whose out-of-domain replans are the user's choice.
+
+        ``problem`` is the :class:`~offline.models.feedback.FeedbackProblem` of the library
+        (its gain K and control bounds are the played law's). ``out_of_domain="nearest"``:
+        the served plan is played as :class:`FeedbackLibraryRHC` plays it. ``"solve"``: an
+        online solve of ``problem`` by ``solver`` from the lifted state (x, x), warm started
+        from the nearest stored (lifted) trajectory, gives the feedforward v and the nominal
+        states x̄ played as v + K(x − x̄) until the next replan; a failed solve plays the
+        served plan and is counted in ``stats.failures``. Solve times are added to the
+        replan's ``stats.solve_times`` and statuses counted as ``online_<status>``.
+        """
+
+        def __init__(self, client, library: str, problem, solver, replan_period: float = 0.1,
+                     out_of_domain: str = "solve", k=None, method=None, name: str = "library-rhc-solve",
+                     control_period: float = 0.01):
+            from offline.models.feedback import FeedbackProblem
+
+            _check_mode(out_of_domain)
+            if not isinstance(problem, FeedbackProblem):
+                raise ValueError("problem: a feedback library's online solves need its FeedbackProblem "
+                                 "(offline.models.feedback.with_feedback)")
+            super().__init__(client, library, problem.K, problem.bounds("u"), replan_period, k=k, method=method,
+                             name=name, control_period=control_period)
+            self.problem = problem
+            self.out_of_domain_mode = out_of_domain
+            self.built = solver.build(problem) if out_of_domain == "solve" else None
+
+        def _replan(self, t, x, q):
+            if q.in_domain or self.built is None:
+                return super()._replan(t, x, q)
+            t0 = time.perf_counter()
+            z0 = self.problem.lift_state(x)
+            sol = self.built.solve(z0, warm_start=_nearest_guess(self.client, self.library, self.problem, z0, q))
+            self.stats.solve_times[-1] += time.perf_counter() - t0
+            self._count(f"online_{sol.status}")
+            self.stats.iterations.append(sol.iterations)
+            if sol.success:
+                self._adopt(t, sol.t, sol.u, self.problem.nominal_states(sol.x[0]))
+            else:
+                self.stats.failures += 1
+                super()._replan(t, x, q)
+
+    return FeedbackLibraryOrSolveRHC
+
+
 def library_rhc_solve(scenario, ctx):
     """Controller factory ``library-rhc-solve``: library RHC, and out of domain the scenario's
-    online robust solver on its robust problem, warm started from the nearest stored trajectory."""
+    online robust solver on its robust problem (for a feedback library, that problem with
+    the library's gain, :func:`offline.models.feedback.with_feedback`), warm started from the
+    nearest stored trajectory."""
+    from clients.sim.controllers import feedback_of_config
+    from offline.models.feedback import with_feedback
     from offline.solvers import make_solver
 
     if ctx.client is None or ctx.library is None:
         raise ValueError("controller: 'library-rhc-solve' needs a library server (--server URL --library NAME)")
     cs = scenario.controllers
     solver = make_solver(cs.robust_solver, **{**cs.solver_options, **cs.robust_options})
-    return library_rhc_class()(ctx.client, ctx.library, ctx.problem(scenario, robust=True), solver,
-                               scenario.replan_period, out_of_domain="solve", k=cs.library_k, method=cs.library_method,
-                               control_period=scenario.control_period)
+    problem = ctx.problem(scenario, robust=True)
+    kw = dict(out_of_domain="solve", k=cs.library_k, method=cs.library_method, control_period=scenario.control_period)
+    fb = feedback_of_config(ctx.client.library(ctx.library).config)
+    if fb is None:
+        return library_rhc_class()(ctx.client, ctx.library, problem, solver, scenario.replan_period, **kw)
+    return feedback_library_rhc_class()(ctx.client, ctx.library, with_feedback(problem, K=fb[0]), solver,
+                                        scenario.replan_period, **kw)

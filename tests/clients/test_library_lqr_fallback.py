@@ -1,7 +1,9 @@
-"""Library RHC that plays the LQR out of domain (``library-rhc-lqr``): toy2d libraries built
+"""Library RHC out of domain, the three choices (``library-rhc``: the served plan;
+``library-rhc-lqr``: the LQR; ``library-rhc-solve``: an online solve): toy2d libraries built
 by the real precompute (a feedback one and an open-loop one), served by uvicorn on
-127.0.0.1; far outside the domain the controller plays exactly the ``lqr`` controller's
-law, inside it plays the library's plan (v + K(x − x̄) for the feedback library)."""
+127.0.0.1. Far outside the domain ``library-rhc-lqr`` plays exactly the ``lqr``
+controller's law and ``library-rhc-solve`` on the feedback library plays the online
+feedback plan's v + K(x − x̄); inside, both play the library's plan."""
 
 from __future__ import annotations
 
@@ -40,9 +42,13 @@ def served(db):
         yield client
 
 
-def _controller(client, library: str, name: str):
+def _scenario(client, library: str):
     sc = match_library(get_scenario("toy2d-nodist"), client.library(library))
-    sc = sc.with_(controllers={**sc.controllers.model_dump(), "library_method": "nearest"})
+    return sc.with_(controllers={**sc.controllers.model_dump(), "library_method": "nearest"})
+
+
+def _controller(client, library: str, name: str):
+    sc = _scenario(client, library)
     ctx = Context(client=client, library=library)
     return build_controller(name, sc, ctx), build_controller("lqr", sc, ctx)
 
@@ -117,3 +123,45 @@ def test_the_out_of_domain_choice_is_checked():
         LibraryRHC(None, "x", 1, out_of_domain="lqr")
     with pytest.raises(ValueError, match="out_of_domain: must be one of nearest, lqr; got 'solve'"):
         FeedbackLibraryRHC(None, "x", [[1.0, 2.0]], ([-1.0], [1.0]), out_of_domain="solve")
+
+
+
+@pytest.mark.slow
+def test_feedback_library_solves_online_out_of_domain_and_plays_v_plus_K_deviation(db, served):
+    from clients.sim.library import _nearest_guess
+    from offline.solvers import make_solver
+
+    sc = _scenario(served, FB)
+    ctrl = build_controller("library-rhc-solve", sc, Context(client=served, library=FB))
+    K = np.asarray(served.library(FB).config["problem"]["feedback"]["K"])
+    np.testing.assert_array_equal(ctrl.problem.K, K)  # the online problem plays the library's gain
+    x0 = np.array([0.8, -0.7])  # outside the box
+    q = served.query(FB, x0.tolist(), method="nearest")
+    assert not q.in_domain
+    ctrl.reset(0.0, x0)
+    u0 = ctrl.control(0.0, x0)
+    (status,) = ctrl.stats.statuses
+    assert ctrl.stats.out_of_domain == 1 and status.startswith("online_") and ctrl.stats.failures == 0
+    # the same solve, independently: the scenario's robust solver on the feedback problem
+    # from (x0, x0), warm started from the nearest stored (lifted) trajectory
+    cs = sc.controllers
+    built = make_solver(cs.robust_solver, **{**cs.solver_options, **cs.robust_options}).build(ctrl.problem)
+    z0 = np.concatenate([x0, x0])
+    sol = built.solve(z0, warm_start=_nearest_guess(served, FB, ctrl.problem, z0, q))
+    assert sol.success and f"online_{sol.status}" == status
+    lo, hi = ctrl.problem.bounds("u")
+    np.testing.assert_allclose(u0, np.clip(interpolate(sol.t, sol.u, [0.0])[0], lo, hi), rtol=1e-9, atol=1e-9)
+    x = x0 + np.array([0.05, -0.1])  # the measured state off the plan: the gain acts on the deviation
+    xbar = interpolate(sol.t, sol.x[0][:, 2:], [0.05])[0]
+    want = np.clip(interpolate(sol.t, sol.u, [0.05])[0] + K @ (x - xbar), lo, hi)
+    np.testing.assert_allclose(ctrl.control(0.05, x), want, rtol=1e-9, atol=1e-9)
+    # the served plan (nearest) would have played another control
+    nearest = build_controller("library-rhc", sc, Context(client=served, library=FB))
+    nearest.reset(0.0, x0)
+    assert not np.allclose(nearest.control(0.0, x0), u0)
+    # in domain, the served plan with the gain, as library-rhc plays it
+    inside = np.array([0.5, 0.05])
+    ctrl.reset(0.0, inside)
+    np.testing.assert_allclose(ctrl.control(0.0, inside), _stored_feedback_law(db, inside, inside, 0.0), rtol=1e-9,
+                               atol=1e-9)
+    assert ctrl.stats.out_of_domain == 0 and ctrl.stats.statuses == {}

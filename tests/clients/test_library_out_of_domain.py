@@ -68,13 +68,13 @@ def _first_u(problem, x, mode, status="optimal"):
 
 
 def test_in_domain_both_ways_play_the_served_plan(problem):
-    for mode in ("serve", "solve"):
+    for mode in ("nearest", "solve"):
         ctrl, _, solver, u = _first_u(problem, [0.1, 0.0], mode)
         assert u == pytest.approx([0.1]) and ctrl.stats.out_of_domain == 0 and not solver.warm
 
 
-def test_out_of_domain_serve_plays_the_served_plan_and_counts_it(problem):
-    ctrl, client, solver, u = _first_u(problem, [0.9, 0.0], "serve")
+def test_out_of_domain_nearest_plays_the_served_plan_and_counts_it(problem):
+    ctrl, client, solver, u = _first_u(problem, [0.9, 0.0], "nearest")
     assert u == pytest.approx([0.1]) and ctrl.stats.out_of_domain == 1 and not solver.warm and not client.trajectories
 
 
@@ -95,8 +95,8 @@ def test_a_failed_online_solve_plays_the_served_plan(problem):
 
 
 def test_the_mode_is_checked(problem):
-    with pytest.raises(ValueError, match="out_of_domain: must be one of serve, solve"):
-        library_rhc_class()(_Client(problem), "lib", problem, _Solver(), out_of_domain="nearest")
+    with pytest.raises(ValueError, match="out_of_domain: must be one of nearest, solve; got .lqr."):
+        library_rhc_class()(_Client(problem), "lib", problem, _Solver(), out_of_domain="lqr")
 
 
 def test_the_controller_is_registered():
