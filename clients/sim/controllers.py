@@ -358,7 +358,7 @@ class FeedbackRHC(OnlineRHC):
 
 #: What :class:`LibraryRHC` plays after a query the server answers out of domain:
 #: ``nearest``, the served plan (of the nearest stored states); ``lqr``, the LQR's law
-#: (an online solve instead is :func:`clients.sim.library.library_rhc_class`).
+#: (an online solve instead: ``library-rhc-solve``, :func:`clients.sim.library.library_rhc_solve`).
 LIBRARY_OUT_OF_DOMAIN = ("nearest", "lqr")
 
 
