@@ -110,3 +110,14 @@ def test_certificate_graph_by_size_and_jit():
     assert (graph("kr5", False), graph("kr5", True)) == ("pieces", "pieces")
     pr = get_system("kr5").problem()
     assert certificate_graph(pr, FineGrid(pr.horizon, 150, 2), "mx", True) == "mx"  # named: kept
+
+
+def test_node_pieces_of_models_whose_names_end_in_punctuation():
+    # toy2d's mm_theta models are named like 'toy2d:theta=0.5sin(t+5)', kr5's filter model
+    # 'kr5+lowpass10Hz(gravity held)': the pieces' CasADi names must still be valid
+    from offline.solvers.mcp.pieces import NodePieces
+
+    pr = get_system("toy2d").problem("mm_theta", nodes=6)
+    assert any(not m.name[-1].isalnum() for m in pr.models)
+    names = [NodePieces(pr, m).dyn.jac.name() for m in pr.models]  # CasADi raises on an invalid name
+    assert names[1].startswith("mcp_dyn_toy2d_theta_0_5sin_t_5") and names[1].endswith("_jac"), names

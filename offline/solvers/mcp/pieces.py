@@ -17,6 +17,8 @@ derivatives are assembled from each piece's own (:class:`offline.pieces.PieceGra
 
 from __future__ import annotations
 
+import re
+
 import casadi as ca
 import numpy as np
 
@@ -52,7 +54,10 @@ def comp_piece(rows: int) -> Piece:
 
 
 def _clean(name: str) -> str:
-    return "".join(c if c.isalnum() else "_" for c in name)
+    """``name`` as part of a CasADi function name: runs of other characters become one
+    underscore, none at either end (CasADi refuses consecutive underscores, and the
+    pieces append ``_jac`` and ``_hess``)."""
+    return re.sub(r"[^0-9A-Za-z]+", "_", name).strip("_")
 
 
 def extrapolation_matrix(extrap: np.ndarray, n: int) -> np.ndarray:

@@ -1,0 +1,355 @@
+"""Certified kr5 robust solves from closed-loop states of S1: which formulation does the
+certificate accept (status ``certified``, gap ≤ gap_tol) within the speed budget?
+
+Each *formulation* is the scenario's online robust problem (kr5-s1's problem with
+``controllers.robust_problem`` on top, :func:`clients.sim.context.controller_problem`;
+``variant`` ``mm_filter`` for the two-model design) with a problem update, solved by the
+scenario's robust solver settings (``solver_options`` then ``robust_options``) with the
+certificate on and the formulation's solver options on top. Every solve runs in a fresh
+subprocess (this script with ``--worker``) under an address-space cap (``--mem-gb``) and a
+time limit (``--timeout``), one at a time, with ``nice -n 5``; the driver samples the
+worker's peak RSS (VmHWM) and measures its wall and CPU time (``rusage`` of the child:
+the whole process, builds and compiles included). The worker reports the solve alone too.
+
+The states (``states`` step) are the plant states at the replans of a short closed-loop
+run of kr5-s1 with the scenario's ``robust-rhc`` (the controller as it runs online), written
+to ``--states-json``. Results are appended one row per (formulation, state) to ``--json``;
+a rerun skips rows already there (resumable). Prints a table::
+
+    nice -n 5 .venv/bin/python benchmarks/bench_kr5_certified.py states --duration 2.5
+    nice -n 5 .venv/bin/python benchmarks/bench_kr5_certified.py run --forms const --states 10,0,5,15,20,24
+    .venv/bin/python benchmarks/bench_kr5_certified.py table
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import resource
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+sys.path.insert(0, str(ROOT))
+
+RESULTS = HERE / "results"
+STATES_JSON = RESULTS / "kr5_certified_states.json"
+RUNS_JSON = RESULTS / "kr5_certified.json"
+LOOP_JSON = RESULTS / "kr5_certified_loop.json"
+
+#: certificate settings of every formulation: one RK4 step per fine-grid piece, the compiled
+#: best response, MUMPS without its own scaling (the kr5 settings of bench_targets.py)
+CERT = {"certify": True, "certify_jit": True, "certify_substeps": 1,
+        "certify_ipopt": {"mumps_scaling": 0, "mu_strategy": "adaptive"}}
+
+#: S2's θ(t) = 0.2 sin πt changes at most this fast, /s
+S2_RATE = 0.2 * math.pi
+
+#: formulation → (variant, problem update, solver options on top of the scenario's and CERT)
+FORMS = {
+    # the v4 robust problem as it is, θ(t) on 5 pieces, no rounds (no certificate status)
+    "pieces5": ("single", {"theta_pieces": 5}, {"theta_rounds": 0}),
+    # θ constant over the horizon (one value per replan): rounds fit any mesh
+    "const": ("single", {}, {"theta_class": {"kind": "constant"}, "theta_rounds": 2}),
+    # θ(t) at S2's largest rate, |dθ/dt| ≤ 0.2π /s, on 5 pieces: no rounds on one interval, so a
+    # gap without a certificate status
+    "rate": ("single", {}, {"theta_class": {"kind": "rate", "pieces": 5, "rate": [S2_RATE]}, "theta_rounds": 0}),
+    # the two-model design (nominal + 10 Hz input low-pass) with the same class
+    "mm-const": ("mm_filter", {}, {"theta_class": {"kind": "constant"}, "theta_rounds": 2}),
+}
+
+
+def _scenario():
+    from clients.sim.catalog import get_scenario
+
+    return get_scenario("kr5-s1")
+
+
+def build_problem(form: str):
+    from clients.sim.context import controller_problem
+
+    variant, update, _ = FORMS[form]
+    sc = _scenario()
+    cs = sc.controllers.model_dump()
+    cs["robust_problem"] = {**cs["robust_problem"], **update}
+    return controller_problem(sc.with_(controllers=cs), variant, robust=True)
+
+
+def solver_options(form: str) -> dict:
+    cs = _scenario().controllers
+    return {**cs.solver_options, **cs.robust_options, **CERT, **FORMS[form][2]}
+
+
+# -- the states -------------------------------------------------------------------------
+def make_states(duration: float, path: Path) -> dict:
+    """Plant states at the replans of ``duration`` s of kr5-s1 under the scenario's robust RHC."""
+    import numpy as np
+
+    from clients.sim.context import Context
+    from clients.sim.kr5_runs import build_kr5_controller, run_kr5
+
+    sc = _scenario().with_(duration=duration)
+    ctx = Context()
+    ctrl = build_kr5_controller("robust-rhc", sc, ctx)
+    states, solve = [], ctrl.built.solve
+
+    def logged(x, warm_start=None, **kw):
+        sol = solve(x, warm_start=warm_start, **kw)
+        states.append({"replan": len(states), "t": round(len(states) * sc.replan_period, 6),
+                       "x": np.asarray(x, float).tolist(), "status": sol.status, "solve_s": sol.solve_time_s})
+        print(f"replan {len(states) - 1}: t={states[-1]['t']:.1f} status={sol.status} solve={sol.solve_time_s:.2f}s",
+              flush=True)
+        return sol
+
+    ctrl.built.solve = logged
+    rec = run_kr5(sc, ctrl, ctx)
+    out = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "scenario": sc.key,
+           "controller": "robust-rhc", "duration": duration, "success": rec.metrics.get("success"),
+           "rms_error": rec.metrics.get("rms_error"), "states": states, "load_avg": os.getloadavg()[0]}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=1))
+    return out
+
+
+def closed_loop(form: str, scenario: str, duration: float, certify: bool) -> dict:
+    """``duration`` s of ``scenario`` with robust RHC on formulation ``form`` (a single-model
+    one), certified at every replan (``certify``) or as the scenario runs it (certificate off);
+    every replan's status, gap and times are logged."""
+    import numpy as np
+
+    from clients.sim.catalog import get_scenario
+    from clients.sim.context import Context
+    from clients.sim.kr5_runs import build_kr5_controller, run_kr5
+
+    variant, update, opts = FORMS[form]
+    if variant != "single":
+        raise SystemExit(f"--forms: the closed loop runs single-model formulations, not {form!r} ({variant})")
+    sc = get_scenario(scenario).with_(duration=duration)
+    cs = sc.controllers.model_dump()
+    cs["robust_problem"] = {**cs["robust_problem"], **update}
+    if certify:
+        cs["robust_options"] = {**cs["robust_options"], **CERT, **opts}
+    sc = sc.with_(controllers=cs)
+    ctx = Context()
+    ctrl = build_kr5_controller("robust-rhc", sc, ctx)
+    log, solve = [], ctrl.built.solve
+
+    def logged(x, warm_start=None, **kw):
+        t0, c0 = time.perf_counter(), time.process_time()
+        sol = solve(x, warm_start=warm_start, **kw)
+        log.append({"replan": len(log), "status": sol.status, "cost": sol.cost, "worst_case": sol.worst_case_cost,
+                    "gap": sol.gap, "rounds": len(sol.extras.get("theta_rounds", [])),
+                    "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
+                    "u0": np.asarray(sol.u, float)[:, 0].tolist()})
+        print(f"replan {len(log) - 1}: {sol.status} gap={sol.gap:.3g} wall={log[-1]['wall_s']:.1f}s "
+              f"cpu={log[-1]['cpu_s']:.1f}s", flush=True)
+        return sol
+
+    ctrl.built.solve = logged
+    t0 = time.perf_counter()
+    rec = run_kr5(sc, ctrl, ctx)
+    q = np.asarray(rec.x, float)
+    return {"form": form, "scenario": sc.key, "duration": duration, "certify": certify,
+            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "wall_s": time.perf_counter() - t0,
+            "load_avg_end": os.getloadavg()[0], "success": rec.metrics.get("success"),
+            "reason": rec.metrics.get("reason"), "sse": rec.metrics.get("sse"), "rms_error": rec.metrics.get("rms_error"),
+            "max_abs_q5": float(np.nanmax(np.abs(q[:, 4]))), "replans": log,
+            "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6}
+
+
+# -- the solves (in a fresh process) -------------------------------------------------------
+def worker(form: str, states: list[list[float]]) -> dict:
+    """Build once, then solve from each state cold (from the nominal optimum, the solver's
+    default start), as one online controller or library worker would: the first solve
+    pays the one-off builds (the certificate's compiled pieces, sibling NLPs)."""
+    import numpy as np
+
+    from offline.solvers import make_solver
+
+    t0 = time.perf_counter()
+    problem = build_problem(form)
+    solver = make_solver("mcp", **solver_options(form)).build(problem)
+    build_s = time.perf_counter() - t0
+    rows = []
+    for x0 in states:
+        x = np.asarray(x0, float)
+        if hasattr(problem, "lift_state"):  # a feedback problem solves from (x, x)
+            x = problem.lift_state(x)
+        t1, c1 = time.perf_counter(), time.process_time()
+        sol = solver.solve(x)
+        rounds = sol.extras.get("theta_rounds", [])
+        rows.append({"solve_wall_s": time.perf_counter() - t1, "solve_cpu_s": time.process_time() - c1,
+                     "status": sol.status, "cost": sol.cost, "worst_case": sol.worst_case_cost, "gap": sol.gap,
+                     "iterations": sol.iterations, "message": sol.message[:300],
+                     "rounds": [{k: rd.get(k) for k in ("signals", "claimed", "worst_case", "gap", "iterations",
+                                                        "solve_s", "certify_s")} for rd in rounds],
+                     "certify_s": sol.extras.get("certify_time_s"), "rss_gb": _rss_gb(os.getpid())})
+        print(json.dumps({"progress": len(rows), **rows[-1]}, default=float), file=sys.stderr, flush=True)
+    return {"build_s": build_s, "config_hash": problem.spec.config_hash(), "rows": rows,
+            "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6}
+
+
+def _rss_gb(pid: int) -> float:
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            for line in fh:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1e6
+    except OSError:
+        pass
+    return 0.0
+
+
+def _tree_rss_gb(root: int) -> float:
+    """Resident memory of ``root`` and all its descendants (the certificate's gcc included)."""
+    parent = {}
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as fh:
+                    parent[int(d)] = int(fh.read().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+    tree, todo = {root}, [root]
+    while todo:
+        p = todo.pop()
+        for c, pp in parent.items():
+            if pp == p and c not in tree:
+                tree.add(c)
+                todo.append(c)
+    return sum(_rss_gb(p) for p in tree)
+
+
+def run_chain(form: str, states: list[list[float]], mem_gb: float, timeout: float) -> dict:
+    """One worker process for ``states``: its result, wall and CPU time (children's rusage:
+    the worker and everything it waited for, gcc included), and the sampled peaks of its own
+    resident memory and of its whole process tree's."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+    cmd = ["nice", "-n", "5", sys.executable, str(Path(__file__).resolve()), "--worker", form,
+           "--x0", json.dumps(states)]
+    cap = int(mem_gb * 1e9)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    load0, t0 = os.getloadavg()[0], time.perf_counter()
+    proc = subprocess.Popen(cmd, env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_AS, (cap, cap)))
+    own, tree = [0.0], [0.0]
+
+    def sample() -> None:
+        while proc.poll() is None:
+            own[0] = max(own[0], _rss_gb(proc.pid))
+            tree[0] = max(tree[0], _tree_rss_gb(proc.pid))
+            time.sleep(0.5)
+
+    threading.Thread(target=sample, daemon=True).start()
+    try:
+        stdout, stderr = proc.communicate(timeout=timeout)
+        timed_out = False
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        stdout, stderr = proc.communicate()
+        timed_out = True
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    out = {"process_wall_s": time.perf_counter() - t0,
+           "process_cpu_s": (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime),
+           "peak_rss_sampled_gb": own[0], "peak_tree_rss_sampled_gb": tree[0],
+           "load_avg_start": load0, "load_avg_end": os.getloadavg()[0]}
+    done = [json.loads(line) for line in stderr.splitlines() if line.startswith('{"progress"')]
+    if timed_out or proc.returncode != 0:
+        tail = [line for line in stderr.strip().splitlines() if not line.startswith('{"progress"')] or [""]
+        out.update(failed=True, error=f"stopped after the {timeout:g} s limit" if timed_out else tail[-1][:300],
+                   returncode=proc.returncode, rows=done)
+        return out
+    out.update(json.loads(stdout.strip().splitlines()[-1]))
+    return out
+
+
+# -- the table ----------------------------------------------------------------------------
+def _fmt(v, spec: str) -> str:
+    return "–" if v is None or v != v else format(v, spec)
+
+
+def table(chains: list[dict]) -> str:
+    head = ("| formulation | state (t s) | status | claim | worst case | gap | rounds | solve wall / CPU s | "
+            "RSS GB (process peak, tree peak) | load |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for ch in chains:
+        for i, (k, r) in enumerate(zip(ch["replans"], ch.get("rows") or [])):
+            lines.append(
+                f"| {ch['form']}{' (first: builds)' if i == 0 else ''} | {k} ({ch['t'][i]:.1f}) | {r.get('status')} | "
+                f"{_fmt(r.get('cost'), '.6g')} | {_fmt(r.get('worst_case'), '.6g')} | {_fmt(r.get('gap'), '.3%')} | "
+                f"{len(r.get('rounds') or [])} | {r['solve_wall_s']:.1f} / {r['solve_cpu_s']:.1f} | "
+                f"{max(ch.get('peak_rss_gb') or 0, ch['peak_rss_sampled_gb']):.2f}, {ch['peak_tree_rss_sampled_gb']:.2f} | "
+                f"{ch['load_avg_start']:.1f}–{ch['load_avg_end']:.1f} |")
+        if ch.get("failed"):
+            lines.append(f"| {ch['form']} | (stopped) | failed: {ch.get('error')} | | | | | | | |")
+        lines.append(f"| {ch['form']}: whole process | {len(ch['replans'])} states | build {_fmt(ch.get('build_s'), '.1f')} s "
+                     f"| | | | | {ch['process_wall_s']:.1f} / {ch['process_cpu_s']:.1f} | | |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("step", nargs="?", choices=("states", "run", "loop", "table"), default="table")
+    ap.add_argument("--duration", type=float, default=2.5, help="closed-loop seconds of the states step")
+    ap.add_argument("--forms", default="const", help=f"comma-separated formulations: {', '.join(FORMS)}")
+    ap.add_argument("--states", default="10", help="comma-separated replan numbers of the states file, "
+                    "solved in this order in one process per formulation")
+    ap.add_argument("--scenario", default="kr5-s1", help="scenario of the loop step")
+    ap.add_argument("--no-certify", action="store_true", help="loop step: the certificate off (as the scenario runs)")
+    ap.add_argument("--loop-json", type=Path, default=LOOP_JSON)
+    ap.add_argument("--mem-gb", type=float, default=4.0, help="address-space cap of each worker")
+    ap.add_argument("--timeout", type=float, default=1800.0, help="time limit of each worker, s")
+    ap.add_argument("--states-json", type=Path, default=STATES_JSON)
+    ap.add_argument("--json", type=Path, default=RUNS_JSON)
+    ap.add_argument("--worker", help=argparse.SUPPRESS)
+    ap.add_argument("--x0", help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.worker:
+        print(json.dumps(worker(a.worker, json.loads(a.x0)), default=float))
+        return
+    if a.step == "states":
+        out = make_states(a.duration, a.states_json)
+        print(f"{len(out['states'])} states, success={out['success']}, rms={out['rms_error']} -> {a.states_json}")
+        return
+    if a.step == "loop":
+        loops = json.loads(a.loop_json.read_text()) if a.loop_json.exists() else {"runs": []}
+        res = closed_loop(a.forms.split(",")[0], a.scenario, a.duration, not a.no_certify)
+        loops["runs"].append(res)
+        a.loop_json.parent.mkdir(parents=True, exist_ok=True)
+        a.loop_json.write_text(json.dumps(loops, indent=1, default=float))
+        st = [r["status"] for r in res["replans"]]
+        print(f"{res['scenario']} {res['form']} certify={res['certify']} {res['duration']:g} s: success={res['success']} "
+              f"sse={res['sse']:.4g} rms={res['rms_error']:.4g} max|q5|={res['max_abs_q5']:.3f} "
+              f"statuses={ {s_: st.count(s_) for s_ in set(st)} } max gap={max(r['gap'] for r in res['replans']):.3g} "
+              f"mean replan wall={sum(r['wall_s'] for r in res['replans']) / len(st):.1f}s -> {a.loop_json}")
+        return
+    done = json.loads(a.json.read_text()) if a.json.exists() else {"chains": []}
+    if a.step == "run":
+        states = json.loads(a.states_json.read_text())["states"]
+        picks = [int(s) for s in a.states.split(",")]
+        for form in a.forms.split(","):
+            if form not in FORMS:
+                raise SystemExit(f"--forms: unknown formulation {form!r}; known: {', '.join(FORMS)}")
+            if any(c["form"] == form and c["replans"] == picks and not c.get("failed") for c in done["chains"]):
+                continue  # resumable: this chain ran (a failed one runs again and replaces it)
+            done["chains"] = [c for c in done["chains"] if not (c["form"] == form and c["replans"] == picks)]
+            chain = {"form": form, "replans": picks, "t": [states[k]["t"] for k in picks],
+                     "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "variant": FORMS[form][0],
+                     "problem_update": FORMS[form][1], "options": solver_options(form), "mem_cap_gb": a.mem_gb,
+                     **run_chain(form, [states[k]["x"] for k in picks], a.mem_gb, a.timeout)}
+            done["chains"].append(chain)
+            a.json.parent.mkdir(parents=True, exist_ok=True)
+            a.json.write_text(json.dumps(done, indent=1, default=float))
+            print(f"{form}: wall={chain['process_wall_s']:.1f} cpu={chain['process_cpu_s']:.1f} "
+                  f"{'failed: ' + chain['error'] if chain.get('failed') else ''}", flush=True)
+    print(table(done["chains"]))
+
+
+if __name__ == "__main__":
+    main()
