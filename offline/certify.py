@@ -22,7 +22,7 @@ from library_db.trajectory import interpolate
 from offline.finegrid import (FineGrid, FineModel, auto_graph, fine_models, jit_available, jit_options,
                               simulate_cost, stage_controls)
 from offline.models.uncertainty import ThetaClass
-from offline.pieces import Piece, PieceGraph
+from offline.pieces import Piece, PieceGraph, casadi_name
 from offline.problem import RobustProblem
 from offline.solution import Solution, relative_gap
 
@@ -236,7 +236,7 @@ class BestResponse:
             w, th, t0 = ca.SX.sym("w", pr.nw), ca.SX.sym("theta", pr.ntheta), ca.SX.sym("t0")
             xf, cost = fm.phi(x, us, w, th, t0)
             name = f"{fm.model.name}_{self.grid.intervals}x{self.grid.substeps}"
-            tag = "".join(c if c.isalnum() else "_" for c in name)
+            tag = casadi_name(name)
             opts = jit_options() if self.jit else None  # compiled files are named by function
             piece = Piece.build(f"br_phi_{tag}", ca.vertcat(x, w, th), ca.vertcat(us, t0), ca.vertcat(xf, cost), opts)
             terminal = Piece.build(f"br_terminal_{tag}", x, ca.SX.sym("none", 0),

@@ -29,6 +29,7 @@ import tempfile
 import casadi as ca
 import numpy as np
 
+from offline.pieces import casadi_name
 from offline.problem import Model, RobustProblem
 from offline.simulate import rk4_step
 
@@ -135,8 +136,7 @@ def interval_function(problem: RobustProblem, model: Model, grid: FineGrid, jit:
     if not jit:
         return phi
     # A fresh name per compiled function: CasADi's shell importer names files by function.
-    name = f"phi_{model.name}_{grid.intervals}x{grid.substeps}".replace(":", "_")
-    name = "".join(c if c.isalnum() or c == "_" else "_" for c in name)
+    name = casadi_name(f"phi_{model.name}_{grid.intervals}x{grid.substeps}")
     return ca.Function(name, phi.sx_in(), phi.call(phi.sx_in()), phi.name_in(), phi.name_out(), jit_options())
 
 

@@ -14,10 +14,19 @@ expanding it to SX inlines every node's derivatives (gigabytes for a robot arm's
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+
+
+def casadi_name(text: str) -> str:
+    """``text`` as a valid CasADi function name (a model's name inside a piece's): runs of
+    characters other than letters and digits become one underscore, none at either end
+    (CasADi refuses consecutive underscores, and :meth:`Piece.build` appends ``_jac`` and
+    ``_hess``)."""
+    return re.sub(r"[^0-9A-Za-z]+", "_", text).strip("_")
 
 
 @dataclass

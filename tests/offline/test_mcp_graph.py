@@ -120,4 +120,17 @@ def test_node_pieces_of_models_whose_names_end_in_punctuation():
     pr = get_system("toy2d").problem("mm_theta", nodes=6)
     assert any(not m.name[-1].isalnum() for m in pr.models)
     names = [NodePieces(pr, m).dyn.jac.name() for m in pr.models]  # CasADi raises on an invalid name
-    assert names[1].startswith("mcp_dyn_toy2d_theta_0_5sin_t_5") and names[1].endswith("_jac"), names
+    assert names[1] == "mcp_dyn_toy2d_theta_0_5sin_t_5_jac", names
+    # and the certificate's grid pieces of the same models
+    from offline.certify import BestResponse
+
+    br = BestResponse(pr, graph="pieces", random_starts=0)
+    grid = f"{br.grid.intervals}x{br.grid.substeps}"
+    assert [br._pieces(a)[0].jac.name() for a in range(len(pr.models))][1] == f"br_phi_toy2d_theta_0_5sin_t_5_{grid}_jac"
+
+
+def test_casadi_name():
+    from offline.pieces import casadi_name
+
+    assert casadi_name("kr5+lowpass10Hz(gravity held)_150x1") == "kr5_lowpass10Hz_gravity_held_150x1"
+    assert casadi_name("phi_toy2d") == "phi_toy2d"

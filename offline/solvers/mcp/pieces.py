@@ -17,12 +17,10 @@ derivatives are assembled from each piece's own (:class:`offline.pieces.PieceGra
 
 from __future__ import annotations
 
-import re
-
 import casadi as ca
 import numpy as np
 
-from offline.pieces import Piece
+from offline.pieces import Piece, casadi_name
 from offline.problem import Model, RobustProblem
 
 
@@ -34,7 +32,7 @@ class NodePieces:
         self.sizes = (nx, nu, nw, nq)
         x, u, w = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("w", nw)
         th, t, lam = ca.SX.sym("theta", nq), ca.SX.sym("t"), ca.SX.sym("lam", nx)
-        tag = _clean(model.name)
+        tag = casadi_name(model.name)
         f = ca.SX(model.f(x, u, w, th, t))
         lf = ca.dot(lam, f)
         self.dyn = Piece.build(f"mcp_dyn_{tag}", ca.vertcat(x, u, w, th, lam), t,
@@ -51,13 +49,6 @@ def comp_piece(rows: int) -> Piece:
     mu, v = ca.SX.sym("mu", rows), ca.SX.sym("v", rows)
     b, mask, sign = ca.SX.sym("b", rows), ca.SX.sym("mask", rows), ca.SX.sym("sign")
     return Piece.build(f"mcp_comp_{rows}", ca.vertcat(mu, v), ca.vertcat(b, mask, sign), mu * (sign * (v - b)) * mask)
-
-
-def _clean(name: str) -> str:
-    """``name`` as part of a CasADi function name: runs of other characters become one
-    underscore, none at either end (CasADi refuses consecutive underscores, and the
-    pieces append ``_jac`` and ``_hess``)."""
-    return re.sub(r"[^0-9A-Za-z]+", "_", name).strip("_")
 
 
 def extrapolation_matrix(extrap: np.ndarray, n: int) -> np.ndarray:
