@@ -1,23 +1,31 @@
 """Certified kr5 robust solves from closed-loop states of S1: which formulation does the
 certificate accept (status ``certified``, gap ≤ gap_tol) within the speed budget?
 
-Each *formulation* is the scenario's online robust problem (kr5-s1's problem with
+Each *formulation* (``FORMS``) is the scenario's online robust problem (kr5-s1's problem with
 ``controllers.robust_problem`` on top, :func:`clients.sim.context.controller_problem`;
-``variant`` ``mm_filter`` for the two-model design) with a problem update, solved by the
+variant ``mm_filter`` for the two-model design) with a problem update, solved by the
 scenario's robust solver settings (``solver_options`` then ``robust_options``) with the
-certificate on and the formulation's solver options on top. Every solve runs in a fresh
-subprocess (this script with ``--worker``) under an address-space cap (``--mem-gb``) and a
-time limit (``--timeout``), one at a time, with ``nice -n 5``; the driver samples the
-worker's peak RSS (VmHWM) and measures its wall and CPU time (``rusage`` of the child:
-the whole process, builds and compiles included). The worker reports the solve alone too.
+certificate on (``CERT``) and the formulation's solver options on top.
 
-The states (``states`` step) are the plant states at the replans of a short closed-loop
-run of kr5-s1 with the scenario's ``robust-rhc`` (the controller as it runs online), written
-to ``--states-json``. Results are appended one row per (formulation, state) to ``--json``;
-a rerun skips rows already there (resumable). Prints a table::
+* ``states`` — the plant states at the replans of a short closed-loop run of kr5-s1 with the
+  scenario's ``robust-rhc`` (the controller as it runs online), to ``--states-json``.
+* ``run`` — per formulation, one fresh subprocess (this script with ``--worker``) builds the
+  solver once and solves from each chosen state cold (from the nominal optimum, the solver's
+  default start), as an online controller or a library worker would; the first solve pays
+  the one-off builds. The process runs under an address-space cap (``--mem-gb``) and a time
+  limit (``--timeout``), with ``nice -n 5``. The driver measures its wall and CPU time
+  (children's ``rusage``: gcc included) and samples the peak RSS of the worker and of its
+  whole process tree; the worker reports each solve's wall and CPU time. One chain per
+  (formulation, states) is appended to ``--json``; a rerun skips chains that ran (resumable;
+  a failed chain runs again and keeps the rows it finished).
+* ``loop`` — ``--duration`` s of ``--scenario`` with robust RHC on a single-model formulation,
+  certified at every replan (``--no-certify``: as the scenario runs it), every replan's
+  status, gap and time logged, to ``--loop-json``.
+* ``table`` — prints the ``run`` results::
 
     nice -n 5 .venv/bin/python benchmarks/bench_kr5_certified.py states --duration 2.5
     nice -n 5 .venv/bin/python benchmarks/bench_kr5_certified.py run --forms const --states 10,0,5,15,20,24
+    nice -n 5 .venv/bin/python benchmarks/bench_kr5_certified.py loop --forms const --scenario kr5-s2 --duration 1
     .venv/bin/python benchmarks/bench_kr5_certified.py table
 """
 
@@ -62,7 +70,49 @@ FORMS = {
     "rate": ("single", {}, {"theta_class": {"kind": "rate", "pieces": 5, "rate": [S2_RATE]}, "theta_rounds": 0}),
     # the two-model design (nominal + 10 Hz input low-pass) with the same class
     "mm-const": ("mm_filter", {}, {"theta_class": {"kind": "constant"}, "theta_rounds": 2}),
+    # the same without compiling the certificate's pieces (gcc on the filter model's pieces
+    # does not fit the address-space cap)
+    "mm-const-nojit": ("mm_filter", {}, {"theta_class": {"kind": "constant"}, "theta_rounds": 2,
+                                         "certify_jit": False}),
+    # γ above the two-model game's open-loop gain (11 along the nominal plans of the states; 10 is refused)
+    "mm-const-g15": ("mm_filter", {"gamma": 15.0}, {"theta_class": {"kind": "constant"}, "theta_rounds": 2,
+                                                    "certify_jit": False}),
+    # feedback min–max (u = v + K(x − x̄) inside the game), K the LQR gain at the scenario's x0
+    # posture at rest (see posture_lqr_gain), R × 10; θ constant class
+    "fb-const": ("single", {"feedback": "posture_lqr"}, {"theta_class": {"kind": "constant"}, "theta_rounds": 2,
+                                                          "certify_jit": False}),
 }
+#: R multiplier of the posture LQR gain of the feedback formulations
+FB_R_SCALE = 10.0
+
+
+def posture_lqr_gain(problem, x: "np.ndarray", r_scale: float = FB_R_SCALE) -> "np.ndarray":
+    """K (nu × nx) of the LQR on the nominal model linearised at the posture of ``x`` at rest
+    (speeds 0) under the torque that holds it, with Q_x = CᵀQC and R · ``r_scale``. The clock
+    (last state: its row of A and B is zero while h depends on it, so the Riccati equation of
+    offline.models.feedback.lqr_gain has no finite solution) is left out; K is 0 on it."""
+    import casadi as ca
+    import numpy as np
+    from scipy.linalg import solve_continuous_are
+
+    m = problem.nominal
+    xs, us, ws = ca.SX.sym("x", m.nx), ca.SX.sym("u", problem.nu), ca.SX.sym("w", problem.nw)
+    xd = m.f(xs, us, ws, problem.theta_nominal, 0.0)
+    F = ca.Function("F", [xs, us, ws], [xd, ca.jacobian(xd, xs), ca.jacobian(xd, us), ca.jacobian(m.h(xs), xs)])
+    x = np.array(x, float)
+    x[6:12] = 0.0
+    f0, _, B, _ = (np.asarray(v, float) for v in F(x, np.zeros(problem.nu), np.zeros(problem.nw)))
+    u_hold = np.linalg.lstsq(B[6:12], -f0.ravel()[6:12], rcond=None)[0]
+    _, A, B, C = (np.asarray(v, float) for v in F(x, u_hold, np.zeros(problem.nw)))
+    n = 12
+    A, B, C = A[:n, :n], B[:n], C[:, :n]
+    R = r_scale * problem.R
+    P = solve_continuous_are(A, B, C.T @ problem.Q @ C, R)
+    K = np.zeros((problem.nu, m.nx))
+    K[:, :n] = -np.linalg.solve(R, B.T @ P)
+    if not np.all(np.linalg.eigvals(A + B @ K[:, :n]).real < 0):
+        raise SystemExit("posture_lqr_gain: the gain does not stabilise the linearisation")
+    return K
 
 
 def _scenario():
@@ -77,6 +127,9 @@ def build_problem(form: str):
     variant, update, _ = FORMS[form]
     sc = _scenario()
     cs = sc.controllers.model_dump()
+    if update.get("feedback") == "posture_lqr":
+        open_loop = controller_problem(sc, variant, robust=True)
+        update = {**update, "feedback": {"K": posture_lqr_gain(open_loop, sc.x0).tolist()}}
     cs["robust_problem"] = {**cs["robust_problem"], **update}
     return controller_problem(sc.with_(controllers=cs), variant, robust=True)
 
