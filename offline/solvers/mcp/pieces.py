@@ -20,7 +20,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from offline.pieces import Piece
+from offline.pieces import Piece, casadi_name
 from offline.problem import Model, RobustProblem
 
 
@@ -32,7 +32,7 @@ class NodePieces:
         self.sizes = (nx, nu, nw, nq)
         x, u, w = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("w", nw)
         th, t, lam = ca.SX.sym("theta", nq), ca.SX.sym("t"), ca.SX.sym("lam", nx)
-        tag = _clean(model.name)
+        tag = casadi_name(model.name)
         f = ca.SX(model.f(x, u, w, th, t))
         lf = ca.dot(lam, f)
         self.dyn = Piece.build(f"mcp_dyn_{tag}", ca.vertcat(x, u, w, th, lam), t,
@@ -49,10 +49,6 @@ def comp_piece(rows: int) -> Piece:
     mu, v = ca.SX.sym("mu", rows), ca.SX.sym("v", rows)
     b, mask, sign = ca.SX.sym("b", rows), ca.SX.sym("mask", rows), ca.SX.sym("sign")
     return Piece.build(f"mcp_comp_{rows}", ca.vertcat(mu, v), ca.vertcat(b, mask, sign), mu * (sign * (v - b)) * mask)
-
-
-def _clean(name: str) -> str:
-    return "".join(c if c.isalnum() else "_" for c in name)
 
 
 def extrapolation_matrix(extrap: np.ndarray, n: int) -> np.ndarray:
