@@ -45,6 +45,8 @@ def precompute(
     retry_failed: Annotated[Optional[bool], typer.Option("--retry-failed", help="Queue failed points again.")] = None,
     batch_size: Annotated[Optional[int], typer.Option(help="Points per database commit.")] = None,
     limit: Annotated[Optional[int], typer.Option(help="Stop after this many points.")] = None,
+    point_cpu_budget: Annotated[Optional[float], typer.Option(help="CPU seconds per point (its attempts together); "
+                                                              "a point still unsolved is stored as failed.")] = None,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show the progress bar.")] = True,
 ) -> None:
     """Solve a grid of initial states in parallel and store the trajectories (resumable)."""
@@ -55,7 +57,7 @@ def precompute(
     flags = dict(
         name=name, db=db, grid=grid, workers=workers, backend=backend, scheduler=scheduler, low=parse_floats(low, "low"),
         high=parse_floats(high, "high"), warm_start=warm_start, sensitivity=sensitivity, retry_failed=retry_failed,
-        batch_size=batch_size, limit=limit,
+        batch_size=batch_size, limit=limit, point_cpu_budget_s=point_cpu_budget,
     )
     problem_flags = {"system": system, "variant": variant, "nodes": nodes, "horizon": horizon}
     try:

@@ -10,7 +10,10 @@ Points are handed out from the domain centre outwards, so a point's inner neighb
 are usually solved first and its warm start (thesis §6.5) is close. A failed point is
 retried once with a different initial guess (cold if the first try was warm, otherwise
 the nearest neighbour's or a guess decaying to the origin); if that fails too it is
-stored as ``failed`` with the solver's message and the run goes on.
+stored as ``failed`` with the solver's message and the run goes on. With
+``point_cpu_budget_s`` a point's attempts together get at most that much worker CPU time:
+an attempt stopped by the budget is stored as ``failed`` without a retry, and a retry gets
+what the first attempt left.
 """
 
 from __future__ import annotations
@@ -103,6 +106,9 @@ def run_precompute(problem_spec: ProblemSpec, solver_spec, settings: PrecomputeS
     scale = settings.state_scale
     if scale is not None and problem_spec.feedback is not None:  # given for x (n values): the same for x̄
         scale = list(scale) * 2
+    if settings.point_cpu_budget_s is not None and settings.backend == "dask":
+        raise SpecError("point_cpu_budget_s: only with backend 'local' (the budget's timer signal reaches a "
+                        "process's main thread, and Dask runs tasks in worker threads)")
     engine = init_db(make_engine(settings.db))
     try:
         lib = open_library(
@@ -155,8 +161,10 @@ def _drive(engine, lib_id, problem, problem_spec, solver_spec, settings, pending
     queue = list(pending)
     bar = _progress_bar(report.already_done + len(pending), report.already_done, progress)
     try:
-        def submit(gi, x0, attempt, warm, guess):
-            inflight[backend.submit(solve_task, cfg, Task(gi, x0, attempt, warm, guess))] = (gi, x0)
+        budget = settings.point_cpu_budget_s
+
+        def submit(gi, x0, attempt, warm, guess, cpu_budget_s=budget):
+            inflight[backend.submit(solve_task, cfg, Task(gi, x0, attempt, warm, guess, cpu_budget_s))] = (gi, x0)
 
         while queue or inflight:
             while queue and len(inflight) < capacity:
@@ -172,14 +180,16 @@ def _drive(engine, lib_id, problem, problem_spec, solver_spec, settings, pending
                     res = TaskResult(gi, 1, "cold", None, f"worker lost: {type(exc).__name__}: {exc}", -1, 0.0)
                 _record_result(report, res)
                 sol = res.solution
-                if (sol is None or not sol.success) and res.attempt == 1:
+                left = None if budget is None else budget - res.solve_cpu_s
+                report.budget_spent += res.budget_spent
+                if (sol is None or not sol.success) and res.attempt == 1 and not res.budget_spent and (left is None or left > 0):
                     report.retried += 1
                     if res.guess == "neighbour":
-                        submit(gi, x0, 2, None, "cold")
+                        submit(gi, x0, 2, None, "cold", left)
                     else:
                         alt = neighbours.nearest(x0)
                         guess = alt if alt is not None else decay_guess(x0, t_nodes, problem)
-                        submit(gi, x0, 2, guess, "neighbour" if alt is not None else "decay")
+                        submit(gi, x0, 2, guess, "neighbour" if alt is not None else "decay", left)
                     continue
                 if sol is not None and sol.success:
                     report.done += 1

@@ -9,6 +9,7 @@ A run file (every key optional)::
     backend = "local"          # or "dask" (+ scheduler = "tcp://host:8786")
     # low = [-1.5, -1.5]       # domain override
     # high = [1.5, 1.5]
+    # point_cpu_budget_s = 300 # CPU seconds per point; an unsolved point is then stored failed
 
     [problem]                  # system + variant + any ProblemSpec field override
     system = "toy2d"
@@ -29,7 +30,7 @@ from pathlib import Path
 
 RUN_KEYS = frozenset({
     "name", "db", "grid", "low", "high", "seed", "workers", "backend", "scheduler", "warm_start", "sensitivity",
-    "retry_failed", "batch_size", "commit_interval_s", "in_flight_per_worker", "limit",
+    "retry_failed", "batch_size", "commit_interval_s", "in_flight_per_worker", "limit", "point_cpu_budget_s",
 })
 
 

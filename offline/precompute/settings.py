@@ -32,6 +32,9 @@ class PrecomputeSettings(BaseModel):
     commit_interval_s: float = Field(2.0, gt=0, description="… or after this many seconds, whichever first.")
     in_flight_per_worker: int = Field(2, ge=1, le=64, description="Points queued per worker (more hides latency, fewer keeps warm starts fresh).")
     limit: int | None = Field(None, ge=0, description="Stop after this many points (testing, chunked runs).")
+    point_cpu_budget_s: float | None = Field(
+        None, gt=0, description="CPU seconds a point's solve attempts may use together (local backend); a point "
+        "still unsolved then is stored as failed. None: no limit.")
 
 
 @dataclass
@@ -45,6 +48,7 @@ class PrecomputeReport:
     done: int = 0
     failed: int = 0
     retried: int = 0
+    budget_spent: int = 0  # attempts stopped by point_cpu_budget_s
     warm_started: int = 0
     wall_time_s: float = 0.0
     iterations_warm: list[int] = field(default_factory=list)
@@ -63,7 +67,8 @@ class PrecomputeReport:
         it = self.iterations_warm + self.iterations_cold
         mean = f"{np.mean(it):.1f}" if it else "n/a"
         return (
-            f"library {self.library!r}: {self.done} done, {self.failed} failed ({self.retried} retried) in "
+            f"library {self.library!r}: {self.done} done, {self.failed} failed ({self.retried} retried, "
+            f"{self.budget_spent} out of CPU budget) in "
             f"{self.wall_time_s:.1f} s ({self.rate:.2f} points/s); {self.already_done} were already done; "
             f"{self.warm_started} warm started; mean IPOPT iterations {mean}"
         )

@@ -54,6 +54,7 @@ class Task:
     attempt: int
     warm: Solution | None
     guess: str  # "neighbour", "cold" or "decay" (for the report and the stored message)
+    cpu_budget_s: float | None = None  # CPU seconds this attempt may use (None: no limit)
 
 
 @dataclass
@@ -69,6 +70,8 @@ class TaskResult:
     build_time_s: float
     cpu_time_s: float = 0.0  # worker CPU time of this task …
     wall_time_s: float = 0.0  # … and its wall time: wall ≫ CPU means the cores are shared
+    solve_cpu_s: float = 0.0  # CPU time of the solve alone (what the budget counts)
+    budget_spent: bool = False  # the solve was stopped by its CPU budget
 
 
 _BUILT: dict[str, object] = {}
@@ -87,18 +90,43 @@ def built_solver(cfg: WorkerConfig):
 
 
 def solve_task(cfg: WorkerConfig, task: Task) -> TaskResult:
-    """Solve one grid point; an exception becomes a result carrying its text, never a lost point."""
+    """Solve one grid point; an exception becomes a result carrying its text, never a lost point.
+
+    With ``task.cpu_budget_s`` the solve (not the solver's build) gets that much CPU time
+    (:func:`offline.precompute.budget.cpu_budget`); a solve stopped by it returns no
+    solution, ``budget_spent`` set, and this process builds its solver afresh for the next
+    task (the stopped one may hold half-updated state).
+    """
+    from offline.precompute.budget import BudgetSpent, cpu_budget
+
     limit_blas_threads()  # a Dask worker gets no pool initializer: set it before the first build
     t0, c0 = time.perf_counter(), time.process_time()
     fresh = cfg.key not in _BUILT
+
+    def result(sol, error, build=0.0, c1=c0, spent=False):
+        c = time.process_time()
+        return TaskResult(task.grid_index, task.attempt, task.guess, sol, error, os.getpid(), build, c - c0,
+                          time.perf_counter() - t0, c - c1, spent)
+
     try:
         built = built_solver(cfg)
-        build = time.perf_counter() - t0 if fresh else 0.0
-        sol = built.solve(task.x0, warm_start=task.warm, sensitivity=cfg.sensitivity)
-        return TaskResult(task.grid_index, task.attempt, task.guess, sol, None, os.getpid(), build, time.process_time() - c0, time.perf_counter() - t0)
     except Exception as exc:  # stored as a failed point with this text
-        tb = traceback.format_exception_only(type(exc), exc)[-1].strip()
-        return TaskResult(task.grid_index, task.attempt, task.guess, None, tb, os.getpid(), 0.0, time.process_time() - c0, time.perf_counter() - t0)
+        return result(None, traceback.format_exception_only(type(exc), exc)[-1].strip())
+    build = time.perf_counter() - t0 if fresh else 0.0
+    c1 = time.process_time()
+    budget = None
+    try:
+        with cpu_budget(task.cpu_budget_s) as budget:
+            sol = built.solve(task.x0, warm_start=task.warm, sensitivity=cfg.sensitivity)
+    except BudgetSpent:
+        pass
+    except Exception as exc:  # stored as a failed point with this text
+        if budget is None or not budget.spent:
+            return result(None, traceback.format_exception_only(type(exc), exc)[-1].strip(), build, c1)
+    if budget is not None and budget.spent:
+        _BUILT.pop(cfg.key, None)
+        return result(None, f"CPU budget of {task.cpu_budget_s:g} s spent before the solve finished", build, c1, True)
+    return result(sol, None, build, c1)
 
 
 __all__ = ["SOLVER_ENV", "limit_blas_threads", "WorkerConfig", "Task", "TaskResult", "built_solver", "solve_task"]
