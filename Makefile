@@ -102,3 +102,8 @@ library-biped3-mm: $(STAMP)
 library-biped3-mm-fb: $(STAMP)
 	@mkdir -p build
 	nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-biped3-mm-fb.toml
+
+# A design variant of it: configs/library-biped3-mm-fb-<variant>.toml, e.g. `make library-biped3-mm-fb-4hz`.
+library-biped3-mm-fb-%: $(STAMP)
+	@mkdir -p build
+	nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-biped3-mm-fb-$*.toml
