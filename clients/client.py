@@ -17,6 +17,7 @@ from typing import Any, Literal
 
 import httpx
 import numpy as np
+import orjson
 from pydantic import BaseModel, ConfigDict, Field
 
 QueryMethod = Literal["nearest", "idw", "tangent"]
@@ -219,7 +220,11 @@ class LibraryClient:
                 except (ValueError, AttributeError):
                     detail = response.text
                 raise LibraryRequestError(response.status_code, detail, method, f"{self.base_url}{path}")
-            return response.json()
+            try:
+                return orjson.loads(response.content)
+            except orjson.JSONDecodeError as exc:
+                raise LibraryRequestError(response.status_code, f"the answer is not JSON ({exc})", method,
+                                          f"{self.base_url}{path}") from exc
         raise AssertionError("unreachable")  # pragma: no cover
 
     @staticmethod

@@ -163,3 +163,30 @@ def test_client_argument_checks():
         LibraryClient("http://127.0.0.1:1", retries=-1)
     with pytest.raises(ValueError, match="timeout"):
         LibraryClient("http://127.0.0.1:1", timeout=0)
+
+
+class _NotJson(BaseHTTPRequestHandler):
+    def do_GET(self):  # noqa: N802 - http.server API
+        body = b"<html>a proxy's page</html>"
+        self.send_response(200)
+        self.send_header("Content-Type", "text/html")
+        self.send_header("Content-Length", str(len(body)))
+        self.end_headers()
+        self.wfile.write(body)
+
+    def log_message(self, *args):
+        pass
+
+
+def test_an_answer_that_is_not_json_is_a_request_error():
+    """A 200 whose body is not JSON (e.g. a proxy's page) is refused with the URL, not a decoder traceback."""
+    httpd = HTTPServer(("127.0.0.1", free_port()), _NotJson)
+    th = threading.Thread(target=httpd.serve_forever, daemon=True)
+    th.start()
+    try:
+        with LibraryClient(f"http://127.0.0.1:{httpd.server_port}", retries=0) as c:
+            with pytest.raises(LibraryRequestError, match="not JSON") as info:
+                c.libraries()
+        assert info.value.status_code == 200 and "/libraries" in str(info.value)
+    finally:
+        httpd.shutdown()
