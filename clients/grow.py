@@ -11,7 +11,8 @@ the round budget is used up.
 
 A feedback min–max library (``feedback`` in the problem overrides) has its points,
 domain and distance scale in the plant state x; its rounds play it with
-:class:`~clients.sim.controllers.FeedbackLibraryRHC` and check quality from (x, x).
+:class:`~clients.sim.controllers.FeedbackLibraryRHC`, and the quality check certifies a
+served plan from (x, x̄₀), x̄₀ its own nominal start, against a fresh solve from (x, x).
 
 The solving goes through :mod:`offline.precompute.grow` (the precompute coordinator);
 this module owns only the rollouts, which need :mod:`clients.sim`.
@@ -138,17 +139,18 @@ def draw(family: FamilySettings, problem, low, high, base_x0, duration: float, r
 
 class RecordingIndexClient:
     """The library client's ``query`` answered by an in-process :class:`server.index.LibraryIndex`;
-    every query's state, in-domain flag and plan are kept."""
+    every query's state, in-domain flag and plan (times, controls, states) are kept."""
 
     def __init__(self, index) -> None:
         self.index = index
-        self.queries: list[tuple[np.ndarray, bool, np.ndarray, np.ndarray]] = []
+        self.queries: list[tuple[np.ndarray, bool, np.ndarray, np.ndarray, np.ndarray]] = []
 
     def query(self, library, state, k=None, method=None):
         from clients.client import QueryResult
 
         r = self.index.query(np.asarray(state, float), k=k, method=method)
-        self.queries.append((np.array(state, float), bool(r.in_domain), np.array(r.plan_t), np.array(r.plan_u)))
+        self.queries.append((np.array(state, float), bool(r.in_domain), np.array(r.plan_t), np.array(r.plan_u),
+                             np.array(r.plan_x)))
         return QueryResult.model_validate(r.to_dict())
 
     def close(self) -> None:
@@ -234,19 +236,17 @@ def library_problem(family: FamilySettings, scenarios, ctx, overrides: dict | No
     return first
 
 
-def _quality(check, result: RoundResult, sample: int, rng, nearest, lift=None) -> list[dict]:
-    """Quality checks of ``sample`` in-domain queries; ``lift`` maps a queried plant state to
-    the library problem's initial state (a feedback problem's (x, x)), None: the same."""
+def _quality(check, result: RoundResult, sample: int, rng, nearest) -> list[dict]:
+    """Quality checks of ``sample`` in-domain queries, each served plan certified as it was
+    played (a feedback plan around its own nominal path, :meth:`QualityCheck.served_state`)."""
     inside = [q for q in result.queries if q[1]]
     if not inside or not sample:
         return []
     pick = rng.choice(len(inside), size=min(sample, len(inside)), replace=False)
-    lift = lift or (lambda x: x)
     out = []
     for j in pick:
-        x = inside[j][0]
-        q = check.ratio(lift(x), inside[j][2], inside[j][3], warm=nearest(x))
-        out.append({**q, "x0": np.asarray(x, float).tolist()})
+        x, _, t, u, plan_x = inside[j]
+        out.append(check.ratio(x, t, u, plan_x, warm=nearest(x)))
     return out
 
 
@@ -271,7 +271,6 @@ def grow(family: FamilySettings, settings, problem_spec_overrides: dict | None, 
     # a feedback library's points, domain and scale are of the plant state x (stored as (x, x))
     plant = getattr(problem, "plant", None) or problem
     n = plant.nominal.nx
-    lift = getattr(problem, "lift_state", None)
     low = plant.domain_low if settings.low is None else np.asarray(settings.low, float)
     high = plant.domain_high if settings.high is None else np.asarray(settings.high, float)
     scale = og.scale_of(settings, low, high)
@@ -321,7 +320,7 @@ def grow(family: FamilySettings, settings, problem_spec_overrides: dict | None, 
                     finally:
                         eng.dispose()
                 quality = _quality(check, result, settings.quality_sample, np.random.default_rng([settings.seed, r, 99]),
-                                   nearest, lift)
+                                   nearest)
             poor = np.asarray([q["x0"] for q in quality if np.isfinite(q["ratio"]) and q["ratio"] > settings.quality_ratio])
             in_frac = float(inside.mean()) if inside.size else float("nan")
         else:

@@ -122,6 +122,21 @@ class FeedbackProblem(RobustProblem):
             raise SpecError(f"x: expected {self.n_plant} plant states, got {x.size}")
         return np.concatenate([x, x])
 
+    def played_state(self, x, plan_z0) -> np.ndarray:
+        """The augmented initial state (x, x̄₀) at which a stored plan is played from plant
+        state x: x̄₀ the plan's own nominal start, the second half of its z(0) ``plan_z0``
+        (2n values). A plan solved from x has x̄₀ = x (:meth:`lift_state`); a neighbour's
+        plan served at x has x̄₀ = that neighbour's x₀, and u = v + K(x − x̄) then pulls the
+        plant onto the neighbour's nominal path, as the library controller plays it."""
+        x = np.asarray(x, float).ravel()
+        z0 = np.asarray(plan_z0, float).ravel()
+        n = self.n_plant
+        if x.size != n:
+            raise SpecError(f"x: expected {n} plant states, got {x.size}")
+        if z0.size != 2 * n:
+            raise SpecError(f"plan_z0: expected {2 * n} values (x, x̄) of a stored plan's first node, got {z0.size}")
+        return np.concatenate([x, z0[n:]])
+
     def nominal_states(self, z: np.ndarray, model: Model | None = None) -> np.ndarray:
         """x̄ of augmented states z (..., nᵢ + n) of ``model`` (None: the nominal model)."""
         n = self.n_plant

@@ -182,9 +182,14 @@ def write_summary(settings: GrowSettings, round_no: int, summary: dict) -> None:
 class QualityCheck:
     """Served plan against a fresh solve, both certified with the library solver's certificate.
 
-    ``ratio(x0, t, u)`` = worst case of the plan ``(t, u)`` from ``x0`` over the worst case of
-    a fresh certified solve from ``x0`` (the fresh solve cold, else from ``warm``); NaN when
-    the fresh solve fails or is not certified.
+    ``ratio(x, t, u, plan_x)`` = worst case of the served plan ``(t, u)`` played from the
+    plant state ``x`` over the worst case of a fresh certified solve from ``x`` (the fresh
+    solve cold, else from ``warm``); NaN when the fresh solve fails or is not certified.
+
+    On a feedback problem (:mod:`offline.models.feedback`) the two start from different
+    augmented states: the fresh plan from (x, x), the served plan from (x, x̄₀) with x̄₀ its
+    own nominal start (:meth:`served_state`), so what is certified is the policy the
+    library controller plays, u = v + K(x − x̄), x̄ the served plan's nominal path.
     """
 
     def __init__(self, problem, solver_spec) -> None:
@@ -194,15 +199,39 @@ class QualityCheck:
         self.solver = solver_spec.model_copy(update={"certify": True}).build(problem)
         self.br = best_response_for(problem, **solver_spec.certificate())
 
-    def served_worst_case(self, x0, t, u) -> float:
-        return float(self.br.solve(np.asarray(x0, float), np.asarray(t, float), np.asarray(u, float)).cost)
+    def fresh_state(self, x) -> np.ndarray:
+        """The initial state a fresh solve from plant state ``x`` starts at ((x, x) on a feedback problem)."""
+        lift = getattr(self.problem, "lift_state", None)
+        return np.asarray(x, float) if lift is None else lift(x)
 
-    def fresh(self, x0, warm=None):
+    def served_state(self, x, plan_x=None) -> np.ndarray:
+        """The initial state a served plan is certified from at plant state ``x``: ``x`` on an
+        open-loop problem; on a feedback problem (x, x̄₀), x̄₀ the nominal half of the
+        served state plan's first row ``plan_x[0]`` (required there)."""
+        played = getattr(self.problem, "played_state", None)
+        if played is None:
+            return np.asarray(x, float)
+        if plan_x is None:
+            raise ValueError("plan_x: a feedback problem's served plan is played around its own nominal path; "
+                             "give the served state plan (its first row holds x̄₀)")
+        return played(x, np.asarray(plan_x, float)[0])
+
+    def served(self, x, t, u, plan_x=None):
+        """The certificate's best response (:class:`offline.certify.BestResponseResult`) to the
+        served plan played from plant state ``x``."""
+        return self.br.solve(self.served_state(x, plan_x), np.asarray(t, float), np.asarray(u, float))
+
+    def served_worst_case(self, x, t, u, plan_x=None) -> float:
+        return float(self.served(x, t, u, plan_x).cost)
+
+    def fresh(self, x, warm=None):
+        """A fresh certified solve from plant state ``x``."""
         from offline.solvers.continuation import solve_by_continuation
 
-        sol = self.solver.solve(np.asarray(x0, float))
+        z0 = self.fresh_state(x)
+        sol = self.solver.solve(z0)
         if not sol.success and warm is not None:
-            sol = solve_by_continuation(self.solver, x0, warm)
+            sol = solve_by_continuation(self.solver, z0, warm)
         return sol
 
     @staticmethod
@@ -211,11 +240,11 @@ class QualityCheck:
         claim and its certificate disagree, so it is no reference for the served plan)."""
         return float(sol.worst_case_cost) if sol.status in SERVED_STATUSES else float("nan")
 
-    def ratio(self, x0, t, u, warm=None) -> dict:
-        served = self.served_worst_case(x0, t, u)
-        sol = self.fresh(x0, warm)
+    def ratio(self, x, t, u, plan_x=None, warm=None) -> dict:
+        served = self.served_worst_case(x, t, u, plan_x)
+        sol = self.fresh(x, warm)
         fresh = self.reference(sol)
-        return {"x0": np.asarray(x0, float).tolist(), "served_worst_case": served, "fresh_worst_case": fresh,
+        return {"x0": np.asarray(x, float).tolist(), "served_worst_case": served, "fresh_worst_case": fresh,
                 "fresh_status": sol.status, "ratio": served / fresh if np.isfinite(fresh) and fresh > 0 else float("nan")}
 
 

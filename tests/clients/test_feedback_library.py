@@ -205,3 +205,37 @@ def test_grow_a_feedback_library_in_plant_coordinates(tmp_path):
     assert second["controller"] == "library-rhc" and second["queries"] == 2 * 10
     (check,) = second["quality"]["checks"]
     assert len(check["x0"]) == 2 and check["served_worst_case"] > 0
+
+
+def test_quality_check_certifies_a_served_plan_around_its_own_nominal_path(fb_db):
+    """The served plan's certificate plays u = v + K(x − x̄) with x̄ the served plan's nominal
+    path (from the neighbour's x₀), as FeedbackLibraryRHC does, not a path re-anchored at x."""
+    from offline.precompute.grow import QualityCheck
+    from offline.solvers import make_solver
+
+    lib = load_library(init_db(make_engine(fb_db)), LIB)
+    problem = get_system("toy2d").problem("single", **PROBLEM)
+    check = QualityCheck(problem, make_solver("nominal", certify_cold_starts="nominal"))
+    x = lib.x0[4, :2] + np.array([0.2, -0.15])  # between stored points
+    q = LibraryIndex.from_library(lib).query(x, method="nearest")
+    nb = lib.x0[int(np.flatnonzero(lib.ids == q.ids[0])[0]), :2]
+    assert np.linalg.norm(nb - x) > 0.2
+    np.testing.assert_array_equal(check.served_state(x, q.plan_x), np.concatenate([x, nb]))
+    np.testing.assert_array_equal(check.fresh_state(x), np.concatenate([x, x]))
+    res = check.served(x, q.plan_t, q.plan_u, q.plan_x)
+    g = check.br.grid
+    tt = np.arange(g.intervals + 1) * g.dt
+    z = res.states[0]
+    np.testing.assert_array_equal(z[0], np.concatenate([x, nb]))
+    # the certificate's nominal path is the served plan's x̄ (up to its collocation error) ...
+    xbar_plan = interpolate(q.plan_t, q.plan_x[:, 2:], tt)
+    played = np.max(np.abs(z[:, 2:] - xbar_plan))
+    # ... whereas re-anchored at (x, x) it would be another path, the plant pulled onto it
+    reanchored = check.br.solve(check.fresh_state(x), q.plan_t, q.plan_u)
+    other = np.max(np.abs(reanchored.states[0][:, 2:] - xbar_plan))
+    assert played < 1e-3 < other, (played, other)
+    assert res.cost == pytest.approx(check.served_worst_case(x, q.plan_t, q.plan_u, q.plan_x), rel=1e-9)
+    with pytest.raises(ValueError, match="plan_x: a feedback problem"):
+        check.served_state(x)
+    with pytest.raises(SpecError, match=r"plan_z0: expected 4 values"):
+        problem.played_state(x, q.plan_x[0, :2])
