@@ -333,6 +333,7 @@ def main(argv=None) -> int:
                   flush=True)
 
     # ---------------------------------------------------------------- the tables
+    stored_wc = {int(i): float(c) for i, c in zip(lib.ids, lib.worst_case_cost)}
     rows = []
     for i, j in enumerate(pick):
         x = xs_all[j]
@@ -352,6 +353,7 @@ def main(argv=None) -> int:
             f = fr["worst_case"]
             ok = np.isfinite(f) and f > 0
             row["served"][tag] = {**{k: v for k, v in sv.items() if k != "key"},
+                                  "neighbour_worst_case": stored_wc.get(sv["neighbours"][0], float("nan")),
                                   "ratio": sv["worst_case"] / f if ok else float("nan"),
                                   "excess": sv["worst_case"] - f if np.isfinite(f) else float("nan")}
         rows.append(row)
@@ -380,7 +382,8 @@ def main(argv=None) -> int:
             fb = [r["fresh_worst_case"] for r in rows if tag in r["served"] and r["band"] == b]
             by_band.append({"method": m, "size": s, "mode": mode, "band": name, "ratio": stats([v["ratio"] for v in bv]),
                             "excess": stats([v["excess"] for v in bv]), "fresh": stats(fb),
-                            "served": stats([v["worst_case"] for v in bv])})
+                            "served": stats([v["worst_case"] for v in bv]),
+                            "neighbour": stats([v["neighbour_worst_case"] for v in bv])})
     # the size curve on the states that have every size (paired)
     curve_rows = []
     for m in [m for m in methods if m in curve and not any(t.startswith(f"{m}@") for t in refused)]:
@@ -408,13 +411,13 @@ def main(argv=None) -> int:
         print(f"{tag}: refused ({msg})")
     print(f"\nby band of ‖x / scale‖ (scale {scale.tolist()}):")
     print(f"{'method':8} {'size':>4} {'mode':10} {'band':10} {'n':>3} {'ratio med':>9} {'ratio p90':>9} "
-          f"{'excess med':>10} {'fresh med':>9} {'served med':>10}")
+          f"{'excess med':>10} {'fresh med':>9} {'served med':>10} {'nb J med':>9}")
     for t in by_band:
         if not t["ratio"].get("n"):
             continue
         print(f"{t['method']:8} {t['size']:4d} {t['mode']:10} {t['band']:10} {t['ratio'].get('n', 0):3d} "
               f"{fmt(t['ratio'], 'median')} {fmt(t['ratio'], 'p90')} {fmt(t['excess'], 'median'):>10} "
-              f"{fmt(t['fresh'], 'median')} {fmt(t['served'], 'median'):>10}")
+              f"{fmt(t['fresh'], 'median')} {fmt(t['served'], 'median'):>10} {fmt(t['neighbour'], 'median')}")
     if curve_rows:
         print("\nsize curve, paired (the states with every size):")
         print(f"{'method':8} {'size':>4} {'n':>3} {'median':>9} {'p90':>9} {'excess med':>10} "
