@@ -206,9 +206,12 @@ def main(argv=None) -> int:
     ap.add_argument("--sizes", default="0.25,0.5,1", help="Library fractions of the size curve.")
     ap.add_argument("--curve-methods", default="tangent,idw,nearest", help="Methods run at every size (the others at full size only).")
     ap.add_argument("--reanchored", action="store_true", help="Also certify a feedback plan re-anchored at (x, x) (full size).")
+    ap.add_argument("--lqr", action="store_true", help="Also certify the gain alone, u = K x (v ≡ 0 around x̄ ≡ 0), "
+                    "from each state of a feedback library (with the re-anchored pass).")
     ap.add_argument("--max-states", type=int, default=None, help="Evaluate only the first this many held-out states.")
     ap.add_argument("--extra-states", type=int, default=None, help="Run the re-anchored and curve passes on only the "
                     "first this many held-out states (a stratified prefix); default: all.")
+    ap.add_argument("--report-only", action="store_true", help="Solve nothing: tabulate what the caches hold.")
     ap.add_argument("--json", default=str(ROOT / "benchmarks" / "results" / "bench_served_quality.json"))
     a = ap.parse_args(argv)
 
@@ -274,6 +277,8 @@ def main(argv=None) -> int:
     def fresh_of(x):
         k = f"{lib_key}:{state_key(x)}"
         row = fresh_cache.get(k)
+        if row is None and a.report_only:
+            return None
         if row is None:
             t0 = time.perf_counter()
             c = get_check()
@@ -288,10 +293,20 @@ def main(argv=None) -> int:
         row = served_cache.get(k)
         if row is not None:
             return row
+        if mode == "lqr":  # the gain alone: v ≡ 0 around x̄ ≡ 0 (the upright equilibrium), u = K x
+            if a.report_only:
+                return {"key": k, "missing": True}
+            t0 = time.perf_counter()
+            c = get_check()
+            res = c.br.solve(np.concatenate([x, np.zeros(n)]), lib.t - lib.t[0], np.zeros_like(lib.u[0]))
+            return served_cache.put({"key": k, "worst_case": float(res.cost), "neighbours": [],
+                                     "time_s": time.perf_counter() - t0})
         try:
             q = index.query(np.asarray(x, float), method=method)
         except QueryError as exc:
             return {"key": k, "refused": str(exc)}
+        if a.report_only:
+            return {"key": k, "missing": True}
         t0 = time.perf_counter()
         c = get_check()
         z0 = c.served_state(x, q.plan_x) if mode == "played" else c.fresh_state(x)
@@ -311,14 +326,13 @@ def main(argv=None) -> int:
 
     # passes: (1) fresh + full library as played, (2) re-anchored, (3) the curve
     jobs = [(m, full, "played") for m in methods]
-    if a.reanchored and feedback:
-        jobs2 = [(m, full, "reanchored") for m in methods]
-    else:
-        jobs2 = []
+    jobs2 = [(m, full, "reanchored") for m in methods] if a.reanchored and feedback else []
+    if a.lqr and feedback:
+        jobs2.append(("lqr", full, "lqr"))
     jobs3 = [(m, s, "played") for m in methods if m in curve for s in sorted(indexes) if s != full]
     xs = xs_all[pick]
     for pas, js in enumerate((jobs, jobs2, jobs3), 1):
-        if not js:
+        if not js or a.report_only:
             continue
         for i, x in enumerate(xs if pas == 1 or a.extra_states is None else xs[: a.extra_states]):
             t0 = time.perf_counter()
@@ -338,6 +352,8 @@ def main(argv=None) -> int:
     for i, j in enumerate(pick):
         x = xs_all[j]
         fr = fresh_of(x)
+        if fr is None:
+            continue
         row = {"x0": x.tolist(), "band": int(band_all[j]), "scaled_norm": float(r_all[j]),
                "library_distance": float(dist_all[j]), "in_domain": bool(inside_all[j]), "fresh_status": fr["status"],
                "fresh_worst_case": fr["worst_case"], "fresh_claim": fr["claim"], "fresh_time_s": fr["time_s"], "served": {}}
@@ -347,13 +363,16 @@ def main(argv=None) -> int:
                     continue
             sv = served_of(x, m, s, mode)
             tag = f"{m}@{s}" + ("" if mode == "played" else f"/{mode}")
+            if sv.get("missing"):
+                continue
             if "refused" in sv:
                 row["served"][tag] = {"refused": sv["refused"]}
                 continue
             f = fr["worst_case"]
             ok = np.isfinite(f) and f > 0
             row["served"][tag] = {**{k: v for k, v in sv.items() if k != "key"},
-                                  "neighbour_worst_case": stored_wc.get(sv["neighbours"][0], float("nan")),
+                                  "neighbour_worst_case": stored_wc.get(sv["neighbours"][0], float("nan"))
+                                  if sv["neighbours"] else float("nan"),
                                   "ratio": sv["worst_case"] / f if ok else float("nan"),
                                   "excess": sv["worst_case"] - f if np.isfinite(f) else float("nan")}
         rows.append(row)
@@ -375,7 +394,7 @@ def main(argv=None) -> int:
              "below_1": int(np.sum(np.asarray(ratio) < 1)),
              "within_1.02": int(np.sum(np.asarray(ratio) <= 1.02)), "within_1.10": int(np.sum(np.asarray(ratio) <= 1.10))}
         if feedback:
-            e["xbar_deviation"] = stats([v["xbar_deviation"] for v in vals])
+            e["xbar_deviation"] = stats([v.get("xbar_deviation", np.nan) for v in vals])
         table.append(e)
         for b, name in enumerate(band_names):
             bv = [r["served"][tag] for r in rows if tag in r["served"] and r["band"] == b]
@@ -403,6 +422,8 @@ def main(argv=None) -> int:
     print(f"{'method':8} {'size':>4} {'mode':10} {'n':>3} {'median':>9} {'p90':>9} {'max':>9} {'min':>9} {'≤1.02':>5} "
           f"{'≤1.10':>5} {'excess med':>10} {'excess p90':>10}" + (f" {'x̄ dev med':>9} {'x̄ dev max':>9}" if feedback else ""))
     for t in table:
+        if not t["ratio"].get("n"):
+            continue
         print(f"{t['method']:8} {t['size']:4d} {t['mode']:10} {t['ratio'].get('n', 0):3d} {fmt(t['ratio'], 'median')} "
               f"{fmt(t['ratio'], 'p90')} {fmt(t['ratio'], 'max')} {fmt(t['ratio'], 'min')} {t['within_1.02']:5d} "
               f"{t['within_1.10']:5d} {fmt(t['excess'], 'median'):>10} {fmt(t['excess'], 'p90'):>10}"
@@ -423,6 +444,8 @@ def main(argv=None) -> int:
         print(f"{'method':8} {'size':>4} {'n':>3} {'median':>9} {'p90':>9} {'excess med':>10} "
               + " ".join(f"{'med ' + nm:>14}" for nm in band_names))
         for c in curve_rows:
+            if not c["ratio"].get("n"):
+                continue
             print(f"{c['method']:8} {c['size']:4d} {c['ratio'].get('n', 0):3d} {fmt(c['ratio'], 'median')} "
                   f"{fmt(c['ratio'], 'p90')} {fmt(c['excess'], 'median'):>10} "
                   + " ".join(f"{fmt(bb, 'median'):>14}" for bb in c["by_band"]))
