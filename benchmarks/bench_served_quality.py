@@ -15,7 +15,8 @@
    For a feedback library that is u = v + K(x − x̄) with x̄ the served plan's own nominal
    path from x̄₀ = the neighbour's x₀, i.e. the certificate from (x, x̄₀) (what library RHC
    plays); ``--reanchored`` also certifies the served v re-anchored at (x, x) (the nominal
-   path re-simulated from x), the evaluation earlier versions of this benchmark used.
+   path re-simulated from x), the evaluation earlier versions of this benchmark used, and
+   ``--lqr`` the gain alone (v ≡ 0 around x̄ ≡ 0, u = K x) from the same state.
 3. ratio = served worst case / fresh worst case, and excess = served − fresh; the table
    gives their median and 90th percentile per method and size, and per band.
 
