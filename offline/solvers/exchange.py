@@ -158,6 +158,7 @@ class ExchangeSolver:
         self.L_fine = lgl.interpolation(problem.horizon, self.grid.stage_times.ravel())  # (M·ns, N)
         self._outer: dict[int, dict] = {}
         self._warm = None  # a contact warm start's plan on the scenario grid (:meth:`_warm_contact`)
+        self._last_run: tuple | None = None  # (key, CompliantRun) of the last :meth:`_compliant` call
         self._sym = ca.SX if self.graph == "sx" else ca.MX
         self.build_time_s = time.perf_counter() - t_build
 
@@ -339,13 +340,20 @@ class ExchangeSolver:
     def _compliant(self, x0, U, sc: Scenario, grid: FineGrid) -> CompliantRun:
         """The compliant plant under the control of node values U and the scenario (on
         ``grid``'s pieces), integrated implicitly (:func:`offline.models.contact.compliant_run`):
-        its loaded contacts are too stiff for an RK4 step sized for the scenario grid."""
+        its loaded contacts are too stiff for an RK4 step sized for the scenario grid. The
+        last run is kept: the stiffness check and the first round's guess ask for the same one."""
+        key = (np.asarray(x0, float).tobytes(), np.asarray(U, float).tobytes(), np.asarray(sc.w).tobytes(),
+               np.asarray(sc.theta).tobytes(), grid.starts.tobytes(), grid.dt)
+        if self._last_run is not None and self._last_run[0] == key:
+            return self._last_run[1]
         a = self.contact.model_index
         m = self.plant.models[a]
         lo, hi = self.problem.bounds("u")
         u_of_t = lambda tt: np.clip(interpolate(self.t, U.T, np.array([tt])), lo, hi).ravel()  # noqa: E731
-        return compliant_run(self.contact, m, m.lift @ x0, u_of_t, sc.w, sc.theta,
-                             np.append(grid.starts, self.problem.horizon))
+        run = compliant_run(self.contact, m, m.lift @ x0, u_of_t, sc.w, sc.theta,
+                            np.append(grid.starts, self.problem.horizon))
+        self._last_run = (key, run)
+        return run
 
     def _stiffness_check(self, x0, U, sc: Scenario) -> str | None:
         """Why the fine grid cannot integrate the compliant plant, or None: its RK4 step
