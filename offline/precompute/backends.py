@@ -63,10 +63,20 @@ class LocalBackend:
                 forkserver.ensure_running()
         else:  # pragma: no cover - spawned workers inherit the environment at start
             ctx = mp.get_context("spawn")
-        self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=limit_blas_threads)
+        self._new_pool = lambda: ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=limit_blas_threads)
+        self.pool = self._new_pool()
 
     def submit(self, fn, *args):
-        return self.pool.submit(fn, *args)
+        """Submit to the pool; a pool broken by a dead worker is replaced first (its pending
+        futures already carry the error)."""
+        from concurrent.futures.process import BrokenProcessPool
+
+        try:
+            return self.pool.submit(fn, *args)
+        except BrokenProcessPool:
+            self.pool.shutdown(wait=False, cancel_futures=True)
+            self.pool = self._new_pool()
+            return self.pool.submit(fn, *args)
 
     def wait(self, futures, timeout: float):
         from concurrent.futures import FIRST_COMPLETED, wait

@@ -13,7 +13,8 @@ the nearest neighbour's or a guess decaying to the origin); if that fails too it
 stored as ``failed`` with the solver's message and the run goes on. With
 ``point_cpu_budget_s`` a point's attempts together get at most that much worker CPU time:
 an attempt stopped by the budget is stored as ``failed`` without a retry, and a retry gets
-what the first attempt left.
+what the first attempt left. A worker process that dies (killed, out of memory, a crash in
+the solver) costs every point it held one attempt; the pool is replaced and the run goes on.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from offline.precompute.backends import make_backend
 from offline.precompute.neighbours import Neighbours, decay_guess, solution_from_record
 from offline.precompute.rows import BatchWriter
 from offline.precompute.settings import PrecomputeReport, PrecomputeSettings
-from offline.precompute.worker import Task, TaskResult, WorkerConfig, solve_task
+from offline.precompute.worker import Task, TaskResult, WorkerConfig, lost_worker_result, solve_task
 from offline.problem import ProblemSpec, SpecError
 
 
@@ -164,7 +165,8 @@ def _drive(engine, lib_id, problem, problem_spec, solver_spec, settings, pending
         budget = settings.point_cpu_budget_s
 
         def submit(gi, x0, attempt, warm, guess, cpu_budget_s=budget):
-            inflight[backend.submit(solve_task, cfg, Task(gi, x0, attempt, warm, guess, cpu_budget_s))] = (gi, x0)
+            task = Task(gi, x0, attempt, warm, guess, cpu_budget_s)
+            inflight[backend.submit(solve_task, cfg, task)] = task
 
         while queue or inflight:
             while queue and len(inflight) < capacity:
@@ -173,11 +175,12 @@ def _drive(engine, lib_id, problem, problem_spec, solver_spec, settings, pending
                 submit(gi, x0, 1, warm, "neighbour" if warm is not None else "cold")
                 writer.started(gi)
             for fut in backend.wait(list(inflight), timeout=0.25):
-                gi, x0 = inflight.pop(fut)
+                task = inflight.pop(fut)
+                gi, x0 = task.grid_index, task.x0
                 try:
                     res = fut.result()
                 except Exception as exc:  # the worker process itself died (segfault, OOM, killed)
-                    res = TaskResult(gi, 1, "cold", None, f"worker lost: {type(exc).__name__}: {exc}", -1, 0.0)
+                    res = lost_worker_result(task, exc)
                 _record_result(report, res)
                 sol = res.solution
                 left = None if budget is None else budget - res.solve_cpu_s

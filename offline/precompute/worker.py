@@ -89,6 +89,14 @@ def built_solver(cfg: WorkerConfig):
     return _BUILT[cfg.key]
 
 
+def lost_worker_result(task: Task, exc: BaseException) -> TaskResult:
+    """The result of ``task`` when its worker process died under it (killed, out of memory,
+    a crash inside the solver): no solution, the attempt it was, and what the pool said."""
+    reason = f"{type(exc).__name__}: {exc}".strip()
+    return TaskResult(task.grid_index, task.attempt, task.guess, None,
+                      f"worker lost (the worker process died: killed, out of memory or crashed): {reason}", -1, 0.0)
+
+
 def solve_task(cfg: WorkerConfig, task: Task) -> TaskResult:
     """Solve one grid point; an exception becomes a result carrying its text, never a lost point.
 
@@ -129,4 +137,4 @@ def solve_task(cfg: WorkerConfig, task: Task) -> TaskResult:
     return result(sol, None, build, c1)
 
 
-__all__ = ["SOLVER_ENV", "limit_blas_threads", "WorkerConfig", "Task", "TaskResult", "built_solver", "solve_task"]
+__all__ = ["SOLVER_ENV", "limit_blas_threads", "WorkerConfig", "Task", "TaskResult", "built_solver", "lost_worker_result", "solve_task"]

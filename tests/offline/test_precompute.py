@@ -296,6 +296,48 @@ def test_kill_9_mid_run_then_rerun_stores_every_point_exactly_once(tmp_path):
     assert_each_point_once(db, "tensor:4")
 
 
+def _kill_pool_workers(proc) -> int:
+    """SIGKILL the pool's worker processes under ``proc`` (the forkserver's children), not
+    the forkserver or ``proc`` itself; returns how many were killed."""
+    import psutil
+
+    killed = 0
+    for child in psutil.Process(proc.pid).children():
+        for worker in child.children():
+            worker.kill()
+            killed += 1
+    return killed
+
+
+@pytest.mark.slow
+def test_a_killed_worker_costs_its_points_an_attempt_and_the_run_goes_on(tmp_path):
+    db = str(tmp_path / "w.sqlite")
+    args = [*ARGS, "--workers", "1", "--grid", "tensor:6", "--db", db, "--name", "lib"]
+    proc = _start(args, tmp_path)
+    log = tmp_path / "precompute.log"
+    try:
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline and proc.poll() is None:
+            try:
+                if os.path.exists(db) and job_states(db).get("done", 0) >= 3:
+                    break
+            except DatabaseError:
+                pass
+            time.sleep(0.2)
+        assert proc.poll() is None, "precompute finished before its worker could be killed: " + log.read_text()
+        assert _kill_pool_workers(proc) == 1
+        assert proc.wait(timeout=240) == 0, log.read_text()
+    finally:
+        _reap(proc)
+    assert_each_point_once(db, "tensor:6")
+    eng = make_engine(db)
+    with Session(eng) as s:
+        attempts = [a for (a,) in s.execute(select(Trajectory.attempts))]
+    eng.dispose()
+    assert max(attempts) == 2  # the points the dead worker held were solved again
+    assert "36 done, 0 failed" in log.read_text()
+
+
 @pytest.mark.slow
 def test_reading_while_a_precompute_writes_never_hits_a_lock(tmp_path):
     db = str(tmp_path / "wal.sqlite")
