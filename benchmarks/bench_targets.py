@@ -333,7 +333,10 @@ def main(argv=None) -> None:
     for case, res in out["cases"].items():
         what, target = TARGETS[case]
         old, new = (measured(case, res["summary"].get(v, {"failed": True})) for v in ("old", "new"))
-        verdict = ("failed: " + res["summary"]["new"].get("error", "")[:60] if new != new
+        sn = res["summary"].get("new", {})
+        unsolved = [st for st in sn.get("statuses", [sn.get("status")]) if st not in (None, "optimal", "certified")]
+        verdict = ("failed: " + sn.get("error", "")[:60] if new != new
+                   else f"not met: status {unsolved[0]}" if unsolved
                    else "no target" if target is None else "met" if new <= target
                    else f"missed by {new / target:.1f}x ({new - target:+.2f} s)")
         res["target_s"], res["verdict"] = target, verdict
