@@ -19,6 +19,28 @@ def _impulses(text: str) -> tuple[float, ...]:
     return vals
 
 
+def _joint_weights(text: str) -> tuple[tuple[str, float], ...]:
+    from offline.systems.atlas15 import JOINTS
+
+    if not text:
+        return ()
+    out = []
+    for item in text.split(","):
+        name, sep, val = item.partition("=")
+        try:
+            out.append((name.strip(), float(val)))
+        except ValueError:
+            raise typer.BadParameter(f"expected joint=weight pairs like back_bky=1,r_leg_hpy=1, got {text!r}",
+                                     param_hint="--joint-weights") from None
+        if not sep:
+            raise typer.BadParameter(f"expected joint=weight pairs like back_bky=1, got {item!r}",
+                                     param_hint="--joint-weights")
+        if name.strip() not in JOINTS:
+            raise typer.BadParameter(f"unknown joint {name.strip()!r}; atlas15's joints: {', '.join(JOINTS)}",
+                                     param_hint="--joint-weights")
+    return tuple(out)
+
+
 def atlas_strategies(
     out: Annotated[Path, typer.Option(help="Output directory (pictures, solutions, summary.json); reruns resume.")],
     impulses: Annotated[str, typer.Option(help="Push sizes, N·s, forward on the torso at t = 0.")] = "10,25,40,55,70",
@@ -28,6 +50,10 @@ def atlas_strategies(
     max_iter: Annotated[int, typer.Option(min=10, help="IPOPT iteration cap per solve.")] = 400,
     cold_check: Annotated[bool, typer.Option(help="Also solve each push cold (measures the warm start).")] = False,
     torque_weight: Annotated[float, typer.Option(min=0.0, help="R on every joint torque; 0: atlas15's default.")] = 0.0,
+    joint_weights: Annotated[str, typer.Option(help="Q on single joint angles, e.g. back_bky=1,r_leg_hpy=1 "
+                                               "(atlas15's default: 100 on every angle).")] = "",
+    step_guess: Annotated[float, typer.Option(min=0.0, max=0.5, help="Step length, m: start pushes from a stepping "
+                                              "guess (swing foot lifted and placed this far ahead); 0: none.")] = 0.0,
 ) -> None:
     """Sweep the push size on the nominal contact solver (push = an initial impulse; the
     robust sweep with w bounded is the documented next step) and write per push a keyframe
@@ -37,7 +63,8 @@ def atlas_strategies(
     from clients.sim.atlas_strategies import SweepSettings, sweep, table
 
     settings = SweepSettings(impulses=_impulses(impulses), horizon=horizon, nodes=nodes, intervals=intervals,
-                             max_iter=max_iter, cold_check=cold_check, torque_weight=torque_weight)
+                             max_iter=max_iter, cold_check=cold_check, torque_weight=torque_weight,
+                             joint_weights=_joint_weights(joint_weights), step_guess=step_guess)
     typer.echo("building the atlas15 contact NLP (one to a few minutes) …")
     rows = sweep(out, settings, progress=lambda xs: tqdm(xs, desc="pushes", unit="push"))
     text = table(rows)

@@ -25,7 +25,8 @@ import numpy as np
 from offline.solution import Solution
 
 #: step: swing-foot travel (m); falling: final forward CoM velocity as a fraction of the
-#: initial one (the push is not absorbed within the horizon); hip: torso pitch excursion (rad)
+#: initial one (the push is not absorbed within the horizon); hip: excursion (rad) of the torso
+#: pitch relative to the stance leg's ankle → hip line (a bend at the hip, not a whole-body lean)
 LABEL_THRESHOLDS = {"step": 0.03, "falling": 0.5, "hip": 0.15}
 #: thesis §6.4, Fig. 6.15 (CoM forward shift, m; torso pitch, rad)
 THESIS = {"ankle": {"com_shift_m": 0.05, "torso_pitch_rad": 0.0},
@@ -42,6 +43,31 @@ class SweepSettings:
     max_iter: int = 400
     cold_check: bool = False  # also solve each push cold, to measure what the warm start saves
     torque_weight: float = 0.0  # R on every joint torque; 0: the system's default
+    #: Q on single joint angles, (joint name, weight) pairs, replacing atlas15's 100
+    joint_weights: tuple[tuple[str, float], ...] = ()
+    #: > 0: pushes start from a stepping guess of this step length (m,
+    #: :mod:`clients.sim.atlas_step_guess`) unless the previous push stepped
+    step_guess: float = 0.0
+
+
+def problem_overrides(settings: SweepSettings) -> dict:
+    """ProblemSpec overrides of the sweep: R on every torque, Q on the named joint angles."""
+    from offline.problem import SpecError
+    from offline.systems import atlas15
+
+    out = {}
+    if settings.torque_weight:
+        out["R"] = [settings.torque_weight] * atlas15.N
+    if settings.joint_weights:
+        Q = list(atlas15.default_spec("contact").Q)
+        for name, weight in settings.joint_weights:
+            if name not in atlas15.JOINTS:
+                raise SpecError(f"joint_weights: unknown joint {name!r}; atlas15's joints are {', '.join(atlas15.JOINTS)}")
+            if not weight >= 0:
+                raise SpecError(f"joint_weights: the weight of {name} must be ≥ 0, got {weight}")
+            Q[atlas15.JOINTS.index(name)] = float(weight)
+        out["Q"] = Q
+    return out
 
 
 def impulse_state(P: float, direction: tuple[float, float] = (1.0, 0.0)) -> np.ndarray:
@@ -108,6 +134,10 @@ def metrics(sol: Solution, kin: Kinematics, samples: int = 101) -> dict:
     pitch = np.array([f["pitch"] for f in fr])
     sole = np.array([f["l_sole"] for f in fr])  # (T, 3, 4)
     dp = pitch - pitch[0]
+    # the stance leg's line (ankle → hip) pitch: the torso's rotation relative to it is the hip bend
+    leg = np.array([f["pos"]["r_leg_hpy"] - f["pos"]["r_leg_aky"] for f in fr])
+    lean = np.arctan2(leg[:, 0], leg[:, 2])
+    bend = dp - (lean - lean[0])
     foot_x = sole[:, 0, :].mean(axis=1)
     com = kin.a.com_function()
     v0, v1 = (float(np.asarray(com(xk, th)[1]).ravel()[0]) for xk, th in ((sol.x[0][0], sol.theta[0]),
@@ -116,6 +146,7 @@ def metrics(sol: Solution, kin: Kinematics, samples: int = 101) -> dict:
         "com_shift_m": float(np.max(cx - cx[0])), "com_final_m": float(cx[-1] - cx[0]),
         "com_velocity_start_mps": v0, "com_velocity_end_mps": v1,
         "torso_pitch_rad": float(dp[np.argmax(np.abs(dp))]),
+        "hip_bend_rad": float(bend[np.argmax(np.abs(bend))]),
         "step_length_m": float(foot_x[-1] - foot_x[0]),
         "foot_lift_m": float(np.max(sole[:, 2, :].min(axis=1))),
         "com_x": (cx - cx[0]).tolist(), "pitch": dp.tolist(), "t": t.tolist(),
@@ -130,7 +161,7 @@ def label(m: dict) -> str:
     v0, v1 = m.get("com_velocity_start_mps", 0.0), m.get("com_velocity_end_mps", 0.0)
     if v0 > 0.05 and v1 >= LABEL_THRESHOLDS["falling"] * v0:
         return "falling"
-    if abs(m["torso_pitch_rad"]) >= LABEL_THRESHOLDS["hip"]:
+    if abs(m.get("hip_bend_rad", m["torso_pitch_rad"])) >= LABEL_THRESHOLDS["hip"]:
         return "hip"
     return "ankle"
 
@@ -253,15 +284,20 @@ def sweep(out: Path, settings: SweepSettings, progress=None) -> list[dict]:
     out.mkdir(parents=True, exist_ok=True)
     (out / "solutions").mkdir(exist_ok=True)
     t0 = time.perf_counter()
-    extra = {"R": [settings.torque_weight] * atlas15.N} if settings.torque_weight else {}
+    extra = problem_overrides(settings)
     pr = atlas15.SYSTEM.problem("contact", horizon=settings.horizon, nodes=settings.nodes,
                                 intervals=settings.intervals, **extra)
     impulses = sorted(settings.impulses)
     todo = [P for P in impulses if not (out / "solutions" / f"P{P:g}.npz").exists()]
+    stepping = None
+    if settings.step_guess and todo:
+        from clients.sim.atlas_step_guess import StepShape, step_guess
+
+        stepping = step_guess(pr, StepShape(length=settings.step_guess))
     built = make_solver("nominal", certify=False, max_iter=settings.max_iter).build(pr) if todo else None
     build_s = time.perf_counter() - t0
     kin = Kinematics()
-    rows, prev = [], None
+    rows, prev, prev_strategy = [], None, None
     it = progress(impulses) if progress else impulses
     for P in it:
         f = out / "solutions" / f"P{P:g}.npz"
@@ -278,8 +314,11 @@ def sweep(out: Path, settings: SweepSettings, progress=None) -> list[dict]:
                     if r["impulse_Ns"] == P:
                         row.update({k: r[k] for k in ("warm_start", "cold") if k in r})
         else:
-            sol = built.solve(x0, warm_start=prev)
-            row["warm_start"] = None if prev is None else "neighbouring push"
+            stepped = prev is not None and prev_strategy == "step"
+            guess = stepping if stepping is not None and not stepped else prev
+            sol = built.solve(x0, warm_start=guess)
+            row["warm_start"] = ("stepping guess" if guess is stepping and guess is not None
+                                 else None if guess is None else "neighbouring push")
             if settings.cold_check and prev is not None:
                 cold = built.solve(x0)
                 row["cold"] = {"status": cold.status, "ipopt_s": cold.solve_time_s, "iterations": cold.iterations,
@@ -292,11 +331,12 @@ def sweep(out: Path, settings: SweepSettings, progress=None) -> list[dict]:
             lam = sol.extras["raw"]["LAM"]
             row["swing_load_min_N"] = float((pr.extras["contact"].force_scale * lam[0::3].sum(axis=0)).min())
             row["metrics"] = metrics(sol, kin)
+            row["contact"] = pr.extras["contact"].conditions(sol.x[0], lam.T)
             name = f"P{P:g}_{row['metrics']['strategy']}"
             title = f"push {P:g} N·s → {row['metrics']['strategy']}"
             keyframes_png(sol, kin, out / f"{name}.png", title)
             animation_gif(sol, kin, out / f"{name}.gif", title)
-            prev = sol
+            prev, prev_strategy = sol, row["metrics"]["strategy"]
         rows.append(row)
     curves_png(rows, out / "com_and_torso.png")
     summary = {"settings": settings.__dict__, "build_s": build_s, "thesis": THESIS, "rows": rows,
@@ -307,15 +347,19 @@ def sweep(out: Path, settings: SweepSettings, progress=None) -> list[dict]:
 
 def table(rows: list[dict]) -> str:
     """The per-push table beside the thesis's numbers (markdown)."""
-    lines = ["| push N·s | CoM vel m/s start → end | status | IPOPT s | it | CoM shift m | torso pitch rad | step m | "
-             "lift m | strategy | thesis CoM shift / pitch |", "|" + "---|" * 11]
+    lines = ["| push N·s | guess | CoM vel m/s start → end | status | IPOPT s | it | cost | CoM shift m | torso pitch rad | "
+             "hip bend rad | step m | lift m | min gap m | max φ·λn | strategy | thesis CoM shift / pitch |",
+             "|" + "---|" * 16]
     for r in rows:
-        m = r.get("metrics", {})
+        m, c = r.get("metrics", {}), r.get("contact", {})
         th = THESIS.get(m.get("strategy", ""), {})
         lines.append(
-            f"| {r['impulse_Ns']:g} | {r['com_velocity_mps']:.3f} → {m.get('com_velocity_end_mps', np.nan):.3f} | "
-            f"{r['status']} | {r['ipopt_s']:.1f} | "
-            f"{r['iterations']} | {m.get('com_shift_m', np.nan):.3f} | {m.get('torso_pitch_rad', np.nan):.3f} | "
-            f"{m.get('step_length_m', np.nan):.3f} | {m.get('foot_lift_m', np.nan):.3f} | {m.get('strategy', '—')} | "
+            f"| {r['impulse_Ns']:g} | {r.get('warm_start') or 'cold'} | "
+            f"{r['com_velocity_mps']:.3f} → {m.get('com_velocity_end_mps', np.nan):.3f} | "
+            f"{r['status']} | {r['ipopt_s']:.1f} | {r['iterations']} | {r['cost']:.4g} | "
+            f"{m.get('com_shift_m', np.nan):.3f} | {m.get('torso_pitch_rad', np.nan):.3f} | "
+            f"{m.get('hip_bend_rad', np.nan):.3f} | "
+            f"{m.get('step_length_m', np.nan):.3f} | {m.get('foot_lift_m', np.nan):.3f} | "
+            f"{c.get('min_gap', np.nan):.1e} | {c.get('max_gap_force', np.nan):.1e} | {m.get('strategy', '—')} | "
             + (f"{th['com_shift_m']:.2f} / {th['torso_pitch_rad']:.1f} |" if th else "— |"))
     return "\n".join(lines)

@@ -157,3 +157,71 @@ def test_the_command_names_a_bad_impulse_list():
 
     res = CliRunner().invoke(app, ["atlas-strategies", "--out", "unused", "--impulses", "10,x"])
     assert res.exit_code == 2 and "--impulses" in res.output
+
+
+def test_a_lean_at_the_stance_ankle_is_no_hip_bend(kin):
+    m = A.metrics(_motion(_dq(r_leg_aky=0.2)), kin)  # the whole body turns about the stance ankle
+    assert abs(m["torso_pitch_rad"]) > 0.15  # the torso pitches with it …
+    assert abs(m["hip_bend_rad"]) < 1e-9  # … but does not bend relative to the stance leg
+    assert m["strategy"] == "ankle"
+    # a bend at both hips (the pelvis turns with the torso, the swing leg stays put)
+    bend = A.metrics(_motion(_dq(r_leg_hpy=-0.3, l_leg_hpy=-0.3)), kin)
+    assert bend["hip_bend_rad"] == pytest.approx(0.3, abs=1e-6) and abs(bend["step_length_m"]) < 1e-9
+    assert bend["strategy"] == "hip"
+
+
+def test_joint_weights_replace_single_entries_of_q_and_unknown_joints_are_named():
+    from offline.problem import SpecError
+
+    over = A.problem_overrides(A.SweepSettings(torque_weight=1e-6, joint_weights=(("back_bky", 1.0),)))
+    Q0 = atlas15.default_spec("contact").Q
+    k = atlas15.JOINTS.index("back_bky")
+    assert over["R"] == [1e-6] * atlas15.N and over["Q"][k] == 1.0
+    assert [q for i, q in enumerate(over["Q"]) if i != k] == [q for i, q in enumerate(Q0) if i != k]
+    with pytest.raises(SpecError, match="back_bkq"):
+        A.problem_overrides(A.SweepSettings(joint_weights=(("back_bkq", 1.0),)))
+
+
+def test_the_command_names_an_unknown_joint_weight():
+    from typer.testing import CliRunner
+
+    from clients.cli.app import app
+
+    res = CliRunner().invoke(app, ["atlas-strategies", "--out", "unused", "--joint-weights", "hip=1"])
+    assert res.exit_code == 2 and "--joint-weights" in res.output and "back_bky" in res.output
+
+
+# ------------------------------------------------------------ the stepping guess
+def test_the_stepping_guess_lifts_the_flat_swing_foot_and_places_it_ahead(kin):
+    from clients.sim.atlas_step_guess import StepShape, step_guess
+
+    pr = atlas15.SYSTEM.problem("contact", horizon=0.5, nodes=6, intervals=5)
+    shape = StepShape(length=0.2, height=0.05, t_lift=0.05, t_land=0.35)
+    g = step_guess(pr, shape)
+    t = pr.transcription.times(0.5)
+    assert np.array_equal(g.t, t) and g.x[0].shape == (len(t), 2 * atlas15.N)
+    q0 = atlas15.stand_state()[: atlas15.N]
+    _, c0 = _pin_points(q0)
+    others = [i for i, j in enumerate(atlas15.JOINTS) if not j.startswith("l_leg")]
+    for tk, xk, gap in zip(t, g.x[0], g.extras["raw"]["GAP"].T):
+        _, c = _pin_points(xk[: atlas15.N])
+        assert np.allclose(c - c0, shape.offset(tk), atol=1e-7)  # every corner: the foot stays flat
+        assert np.allclose(gap, c[:, 2], atol=1e-7)  # the gap slacks are the corner heights
+        assert np.allclose(xk[others], q0[others])  # only the swing leg moves
+    assert np.all(g.extras["raw"]["LAM"] == 0.0)
+    m = A.metrics(g, kin)
+    assert m["step_length_m"] == pytest.approx(0.2, abs=1e-6) and m["foot_lift_m"] == pytest.approx(0.05, abs=1e-4)
+    # the torques are the inverse dynamics of the motion with the foot in the air
+    k = len(t) // 2
+    acc = atlas15.PinAtlas()(g.x[0][k], g.u[k], np.zeros(2), np.zeros(1))[atlas15.N:]
+    fd = np.gradient(g.x[0][:, atlas15.N:], t, axis=0)[k]
+    assert np.allclose(acc, fd, rtol=0.05, atol=0.5)
+
+
+def test_a_step_that_lands_after_the_horizon_is_refused():
+    from clients.sim.atlas_step_guess import StepShape, step_guess
+    from offline.problem import SpecError
+
+    pr = atlas15.SYSTEM.problem("contact", horizon=0.3, nodes=4, intervals=2)
+    with pytest.raises(SpecError, match="t_land"):
+        step_guess(pr, StepShape(t_land=0.35))
