@@ -54,6 +54,8 @@ def atlas_strategies(
                                                "(atlas15's default: 100 on every angle).")] = "",
     step_guess: Annotated[float, typer.Option(min=0.0, max=0.5, help="Step length, m: start pushes from a stepping "
                                               "guess (swing foot lifted and placed this far ahead); 0: none.")] = 0.0,
+    hold_swing: Annotated[bool, typer.Option(help="With --step-guess: hold the swing foot's forces at 0 inside the "
+                                             "guess's swing window (a fixed contact sequence).")] = False,
 ) -> None:
     """Sweep the push size on the nominal contact solver (push = an initial impulse; the
     robust sweep with w bounded is the documented next step) and write per push a keyframe
@@ -64,7 +66,8 @@ def atlas_strategies(
 
     settings = SweepSettings(impulses=_impulses(impulses), horizon=horizon, nodes=nodes, intervals=intervals,
                              max_iter=max_iter, cold_check=cold_check, torque_weight=torque_weight,
-                             joint_weights=_joint_weights(joint_weights), step_guess=step_guess)
+                             joint_weights=_joint_weights(joint_weights), step_guess=step_guess,
+                             hold_swing=hold_swing)
     typer.echo("building the atlas15 contact NLP (one to a few minutes) …")
     rows = sweep(out, settings, progress=lambda xs: tqdm(xs, desc="pushes", unit="push"))
     text = table(rows)

@@ -48,6 +48,21 @@ class SweepSettings:
     #: > 0: pushes start from a stepping guess of this step length (m,
     #: :mod:`clients.sim.atlas_step_guess`) unless the previous push stepped
     step_guess: float = 0.0
+    #: with step_guess: hold the swing foot's contact forces at 0 on the nodes inside the
+    #: guess's swing window (a fixed contact sequence: the foot must leave the ground)
+    hold_swing: bool = False
+
+
+def swing_bounds(problem, shape) -> dict:
+    """``LAM`` bounds that hold every swing-foot force at 0 on the nodes strictly inside
+    (t_lift, t_land); elsewhere λn ≥ 0 and the tangential forces free."""
+    t = problem.transcription.times(problem.horizon)
+    nlam = problem.extras["contact"].nlam
+    lo = np.tile(np.array([0.0, -np.inf, -np.inf]), nlam // 3)[:, None] * np.ones((1, len(t)))
+    hi = np.full((nlam, len(t)), np.inf)
+    air = (t > shape.t_lift) & (t < shape.t_land)
+    lo[:, air], hi[:, air] = 0.0, 0.0
+    return {"LAM": (lo, hi)}
 
 
 def problem_overrides(settings: SweepSettings) -> dict:
@@ -289,11 +304,17 @@ def sweep(out: Path, settings: SweepSettings, progress=None) -> list[dict]:
                                 intervals=settings.intervals, **extra)
     impulses = sorted(settings.impulses)
     todo = [P for P in impulses if not (out / "solutions" / f"P{P:g}.npz").exists()]
-    stepping = None
+    stepping, bounds = None, None
+    if settings.hold_swing and not settings.step_guess:
+        from offline.problem import SpecError
+
+        raise SpecError("hold_swing: needs step_guess > 0 (the swing window is the stepping guess's)")
     if settings.step_guess and todo:
         from clients.sim.atlas_step_guess import StepShape, step_guess
 
-        stepping = step_guess(pr, StepShape(length=settings.step_guess))
+        shape = StepShape(length=settings.step_guess)
+        stepping = step_guess(pr, shape)
+        bounds = swing_bounds(pr, shape) if settings.hold_swing else None
     built = make_solver("nominal", certify=False, max_iter=settings.max_iter).build(pr) if todo else None
     build_s = time.perf_counter() - t0
     kin = Kinematics()
@@ -316,7 +337,7 @@ def sweep(out: Path, settings: SweepSettings, progress=None) -> list[dict]:
         else:
             stepped = prev is not None and prev_strategy == "step"
             guess = stepping if stepping is not None and not stepped else prev
-            sol = built.solve(x0, warm_start=guess)
+            sol = built.solve(x0, warm_start=guess, bounds=bounds)
             row["warm_start"] = ("stepping guess" if guess is stepping and guess is not None
                                  else None if guess is None else "neighbouring push")
             if settings.cold_check and prev is not None:

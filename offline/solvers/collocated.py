@@ -125,10 +125,19 @@ class CollocatedSolver:
 
     # Solve ---------------------------------------------------------------------------
     def solve(self, x0, warm_start: Solution | None = None, sensitivity: bool = False,
-              with_certificate: bool | None = None) -> Solution:
-        """``with_certificate``: run the certificate (None: as ``spec.certify`` says)."""
+              with_certificate: bool | None = None, bounds: dict | None = None) -> Solution:
+        """``with_certificate``: run the certificate (None: as ``spec.certify`` says).
+        ``bounds``: {block name: (lb, ub)}, arrays of the block's shape replacing its
+        bounds for this solve (e.g. ``LAM`` held at 0 on some nodes: a fixed contact mode)."""
         x0 = self.problem.check_x0(x0)
-        return self._run(x0, self._guess(warm_start, x0), self.x.lb, self.x.ub, sensitivity, with_certificate)
+        lbx, ubx = self.x.lb, self.x.ub
+        for name, (lo, hi) in (bounds or {}).items():
+            if name not in self.x.blocks:
+                raise KeyError(f"bounds: no decision block {name!r}; blocks: {', '.join(self.x.blocks)}")
+            o, r, c = self.x.blocks[name]
+            lbx[o : o + r * c] = np.broadcast_to(np.asarray(lo, float), (r, c)).ravel(order="F")
+            ubx[o : o + r * c] = np.broadcast_to(np.asarray(hi, float), (r, c)).ravel(order="F")
+        return self._run(x0, self._guess(warm_start, x0), lbx, ubx, sensitivity, with_certificate)
 
     def _run(self, x0: np.ndarray, guess: dict, lbx: np.ndarray, ubx: np.ndarray, sensitivity: bool,
              with_certificate: bool | None) -> Solution:

@@ -225,3 +225,24 @@ def test_a_step_that_lands_after_the_horizon_is_refused():
     pr = atlas15.SYSTEM.problem("contact", horizon=0.3, nodes=4, intervals=2)
     with pytest.raises(SpecError, match="t_land"):
         step_guess(pr, StepShape(t_land=0.35))
+
+
+def test_swing_bounds_hold_the_forces_at_zero_inside_the_window_only():
+    from clients.sim.atlas_step_guess import StepShape
+
+    pr = atlas15.SYSTEM.problem("contact", horizon=0.5, nodes=6, intervals=5)
+    shape = StepShape(t_lift=0.05, t_land=0.35)
+    lo, hi = A.swing_bounds(pr, shape)["LAM"]
+    t = pr.transcription.times(0.5)
+    air = (t > 0.05) & (t < 0.35)
+    assert lo.shape == hi.shape == (12, len(t)) and 0 < air.sum() < len(t)
+    assert np.all(lo[:, air] == 0.0) and np.all(hi[:, air] == 0.0)
+    assert np.all(lo[0::3, ~air] == 0.0) and np.all(np.isinf(hi[:, ~air]))  # λn ≥ 0 on the ground
+    assert np.all(np.isneginf(lo[1::3, ~air])) and np.all(np.isneginf(lo[2::3, ~air]))  # friction free
+
+
+def test_holding_the_swing_needs_a_stepping_guess(tmp_path):
+    from offline.problem import SpecError
+
+    with pytest.raises(SpecError, match="hold_swing"):
+        A.sweep(tmp_path, A.SweepSettings(impulses=(1.0,), hold_swing=True))

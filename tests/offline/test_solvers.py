@@ -287,3 +287,18 @@ def test_each_spec_accepts_only_its_own_options():
     assert make_solver("exchange", substeps=1).certificate()["substeps"] == 1
     assert make_solver("mcp", certify_substeps=3).certificate()["substeps"] == 3
     assert make_solver("mcp", theta_rounds=2).without_certificate().theta_rounds == 0
+
+
+def test_bounds_replace_a_blocks_bounds_for_one_solve(toy, solved):
+    built = make_solver("nominal").build(toy)
+    n = len(solved["nominal"].t)
+    lo, hi = toy.bounds("u")
+    ub = np.full((toy.nu, n), hi[0])
+    ub[:, : n // 2] = -0.2  # the first half of the control held at or below −0.2
+    held = built.solve(X0, bounds={"U": (np.full((toy.nu, n), lo[0]), ub)})
+    assert held.status in ("optimal", "certified")
+    assert np.all(held.u[: n // 2] <= -0.2 + 1e-8) and held.cost > solved["nominal"].cost
+    free = built.solve(X0)  # the next solve has its own bounds again
+    assert free.cost == pytest.approx(solved["nominal"].cost, rel=1e-6)
+    with pytest.raises(KeyError, match="UU"):
+        built.solve(X0, bounds={"UU": (0.0, 0.0)})
