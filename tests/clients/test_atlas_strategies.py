@@ -246,3 +246,55 @@ def test_holding_the_swing_needs_a_stepping_guess(tmp_path):
 
     with pytest.raises(SpecError, match="hold_swing"):
         A.sweep(tmp_path, A.SweepSettings(impulses=(1.0,), hold_swing=True))
+
+
+class _FakeBuilt:
+    """Stands in for the built nominal solver: records each solve's warm start and bounds and
+    answers with scripted motions (no NLP is built)."""
+
+    def __init__(self, answers):
+        self.answers, self.calls = list(answers), []
+
+    def solve(self, x0, warm_start=None, bounds=None):
+        self.calls.append({"x0": x0, "warm_start": warm_start, "bounds": bounds})
+        return self.answers.pop(0)(warm_start)
+
+
+@pytest.mark.parametrize("hold", [False, True])
+def test_the_sweep_starts_from_the_stepping_guess_unless_the_previous_push_stepped(tmp_path, monkeypatch, hold):
+    import dataclasses
+
+    import offline.solvers
+    from clients.sim.atlas_step_guess import StepShape, step_guess
+
+    horizon, nodes, intervals = 0.4, 4, 2
+    pr = atlas15.SYSTEM.problem("contact", horizon=horizon, nodes=nodes, intervals=intervals)
+    still = _motion(_dq(), n=len(pr.transcription.times(horizon)), T=horizon)  # no step: ankle
+    built = _FakeBuilt([dataclasses.replace, lambda g: still, lambda g: still])  # 1st push: steps as guessed
+
+    class Spec:
+        def build(self, problem):
+            return built
+
+    monkeypatch.setattr(offline.solvers, "make_solver", lambda name, **kw: Spec())
+    monkeypatch.setattr(A, "animation_gif", lambda *a, **k: None)
+    settings = A.SweepSettings(impulses=(30.0, 10.0, 20.0), horizon=horizon, nodes=nodes, intervals=intervals,
+                               step_guess=0.2, hold_swing=hold)
+    rows = A.sweep(tmp_path, settings)
+    guess = step_guess(pr, StepShape(length=0.2))
+    first, second, third = built.calls
+    assert np.allclose(first["warm_start"].x[0], guess.x[0])  # the smallest push: from the stepping guess
+    assert rows[0]["metrics"]["strategy"] == "step"
+    # the second push starts from the first's (stepping) solution, the third (after a push
+    # that did not step) from the stepping guess again
+    assert second["warm_start"] is not first["warm_start"] and np.allclose(second["warm_start"].x[0], guess.x[0])
+    assert third["warm_start"] is first["warm_start"]
+    assert [r["warm_start"] for r in rows] == ["stepping guess", "neighbouring push", "stepping guess"]
+    assert np.allclose(first["x0"], A.impulse_state(10.0))
+    for call in built.calls:
+        if not hold:
+            assert call["bounds"] is None
+        else:
+            lo, hi = call["bounds"]["LAM"]
+            ref_lo, ref_hi = A.swing_bounds(pr, StepShape(length=0.2))["LAM"]
+            assert np.array_equal(lo, ref_lo) and np.array_equal(hi, ref_hi) and np.any(hi == 0.0)
