@@ -24,10 +24,11 @@ import numpy as np
 
 from offline.solution import Solution
 
-#: step: swing-foot travel (m); falling: final forward CoM velocity as a fraction of the
+#: step: swing-foot travel (m), with lift: the height (m) all four sole corners must reach
+#: at some time (a foot sliding or tilting on the ground, unloaded or not, is no step); falling: final forward CoM velocity as a fraction of the
 #: initial one (the push is not absorbed within the horizon); hip: excursion (rad) of the torso
 #: pitch relative to the stance leg's ankle → hip line (a bend at the hip, not a whole-body lean)
-LABEL_THRESHOLDS = {"step": 0.03, "falling": 0.5, "hip": 0.15}
+LABEL_THRESHOLDS = {"step": 0.03, "lift": 0.01, "falling": 0.5, "hip": 0.15}
 #: thesis §6.4, Fig. 6.15 (CoM forward shift, m; torso pitch, rad)
 THESIS = {"ankle": {"com_shift_m": 0.05, "torso_pitch_rad": 0.0},
           "hip": {"com_shift_m": 0.08, "torso_pitch_rad": 0.4},
@@ -171,7 +172,7 @@ def metrics(sol: Solution, kin: Kinematics, samples: int = 101) -> dict:
 
 
 def label(m: dict) -> str:
-    if abs(m["step_length_m"]) >= LABEL_THRESHOLDS["step"]:
+    if abs(m["step_length_m"]) >= LABEL_THRESHOLDS["step"] and m["foot_lift_m"] >= LABEL_THRESHOLDS["lift"]:
         return "step"
     v0, v1 = m.get("com_velocity_start_mps", 0.0), m.get("com_velocity_end_mps", 0.0)
     if v0 > 0.05 and v1 >= LABEL_THRESHOLDS["falling"] * v0:

@@ -31,10 +31,12 @@ def test_impulse_keeps_the_swing_foot_still_and_moves_the_com_forward():
 
 
 def test_labels_follow_the_thresholds():
-    base = {"step_length_m": 0.0, "torso_pitch_rad": 0.0}
+    base = {"step_length_m": 0.0, "foot_lift_m": 0.0, "torso_pitch_rad": 0.0}
     assert A.label(base) == "ankle"
     assert A.label({**base, "torso_pitch_rad": -0.3}) == "hip"
-    assert A.label({**base, "torso_pitch_rad": 0.3, "step_length_m": 0.1}) == "step"
+    assert A.label({**base, "torso_pitch_rad": 0.3, "step_length_m": 0.1, "foot_lift_m": 0.02}) == "step"
+    # a foot that travels without leaving the ground (slides or tilts on a corner) is no step
+    assert A.label({**base, "torso_pitch_rad": 0.3, "step_length_m": -0.1, "foot_lift_m": 0.005}) == "hip"
     # a push not absorbed within the horizon: the CoM still moves forward as fast as it started
     moving = {**base, "torso_pitch_rad": 0.3, "com_velocity_start_mps": 0.3, "com_velocity_end_mps": 0.4}
     assert A.label(moving) == "falling"
