@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench clean venv library-biped3 library-biped3-mm library-biped3-fb library-biped3-mm-fb
+.PHONY: demo test bench clean venv library-biped3 library-biped3-mm library-biped3-fb library-biped3-mm-fb library-kr5-robust
 
 venv: $(STAMP)
 
@@ -107,3 +107,15 @@ library-biped3-mm-fb: $(STAMP)
 library-biped3-mm-fb-%: $(STAMP)
 	@mkdir -p build
 	nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-biped3-mm-fb-$*.toml
+
+# The certified robust kr5 library of the circle-tracking task (configs/library-kr5-robust.toml):
+# its points are the replan states of the scenarios' online robust RHC in S1, S3 and S2 (15 s
+# each, clock wrapped to one period; recorded once into build/), then precomputed (resumable).
+KR5_POINTS := build/kr5-robust-points.npy
+$(KR5_POINTS): | $(STAMP)
+	@mkdir -p build
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 nice -n 5 $(PY) -m clients.sim.kr5_library \
+	    --scenarios kr5-s1,kr5-s3,kr5-s2 --controller robust-rhc --out $@
+
+library-kr5-robust: $(KR5_POINTS)
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-kr5-robust.toml

@@ -54,6 +54,15 @@ def plan_values(t_nodes: np.ndarray, values: np.ndarray, t) -> np.ndarray:
     return np.stack([np.interp(tt, t_nodes, values[:, j]) for j in range(values.shape[1])], axis=1)
 
 
+def wrap_periodic(x, periodic: dict | None) -> np.ndarray:
+    """A copy of ``x`` (one state or rows of states) with each state ``i`` of ``periodic``
+    (index → period p) replaced by x[i] mod p, in [0, p)."""
+    x = np.array(x, float)
+    for i, p in (periodic or {}).items():
+        x[..., int(i)] = np.mod(x[..., int(i)], float(p))
+    return x
+
+
 @dataclass
 class ControllerStats:
     """Bookkeeping a controller exposes for the metrics."""
@@ -375,12 +384,17 @@ class LibraryRHC(_Planner):
     command u = −K x of the linearisation at the equilibrium, saturated by the actuator
     as the ``lqr`` controller's is) at every control step until the next query, and
     counts the query in ``stats.statuses["lqr"]``.
+
+    ``periodic`` (state index → period, the system's ``periodic_states``) maps every query
+    state into one period (:func:`wrap_periodic`), for a library keyed that way.
     """
 
     def __init__(self, client, library: str, nu: int, replan_period: float = 0.1, per_step: bool = False,
                  k: int | None = None, method: str | None = None, name: str = "library-rhc",
-                 control_period: float = 0.01, out_of_domain: str = "nearest", lqr: "LQR | None" = None):
+                 control_period: float = 0.01, out_of_domain: str = "nearest", lqr: "LQR | None" = None,
+                 periodic: dict | None = None):
         super().__init__(replan_period, control_period)
+        self.periodic = dict(periodic or {})
         if out_of_domain not in LIBRARY_OUT_OF_DOMAIN:
             raise ValueError(f"out_of_domain: must be one of {', '.join(LIBRARY_OUT_OF_DOMAIN)}; got {out_of_domain!r}")
         if out_of_domain == "lqr" and lqr is None:
@@ -409,9 +423,10 @@ class LibraryRHC(_Planner):
         return self._on_lqr
 
     def _query(self, x):
-        """The server's answer at x, timed and counted (replans, out of domain)."""
+        """The server's answer at x (mapped by ``periodic``), timed and counted (replans, out of domain)."""
         t0 = time.perf_counter()
-        q = self.client.query(self.library, x, k=self.k, method=self.method)
+        q = self.client.query(self.library, wrap_periodic(x, self.periodic) if self.periodic else x,
+                              k=self.k, method=self.method)
         self.stats.solve_times.append(time.perf_counter() - t0)
         self.stats.replans += 1
         if not q.in_domain:
@@ -451,10 +466,12 @@ class FeedbackLibraryRHC(LibraryRHC):
 
     def __init__(self, client, library: str, K, u_bounds, replan_period: float = 0.1, k: int | None = None,
                  method: str | None = None, name: str = "library-rhc", control_period: float = 0.01,
-                 out_of_domain: str = "nearest", lqr: "LQR | None" = None):
+                 out_of_domain: str = "nearest", lqr: "LQR | None" = None, periodic: dict | None = None):
         self.K = np.atleast_2d(np.asarray(K, float))
         super().__init__(client, library, self.K.shape[0], replan_period, per_step=False, k=k, method=method,
-                         name=name, control_period=control_period, out_of_domain=out_of_domain, lqr=lqr)
+                         name=name, control_period=control_period, out_of_domain=out_of_domain, lqr=lqr,
+                         periodic=periodic)
+        self._shift = 0.0  # wrap_periodic(x) − x at the last replan: x̄ is in the query's coordinates
         lo, hi = (np.asarray(b, float).ravel() for b in u_bounds)
         if lo.shape != (self.nu,) or hi.shape != (self.nu,):
             raise ValueError(f"u_bounds: expected {self.nu} lower and upper bounds (one per control), got {lo.size} and {hi.size}")
@@ -487,6 +504,7 @@ class FeedbackLibraryRHC(LibraryRHC):
         if x.size != n:
             raise ValueError(f"x: expected {n} plant states (the gain's columns), got {x.size}")
         if self._due(t):
+            self._shift = wrap_periodic(x, self.periodic) - x if self.periodic else 0.0
             q = self._query(x)
             if self._lqr_takes_over(t, q):
                 return self.lqr.control(t, x)
@@ -502,7 +520,20 @@ class FeedbackLibraryRHC(LibraryRHC):
             xbar = self._xbar_table[j]
         else:
             xbar = plan_values(*self._xbar, [s])[0]
-        return np.clip(v + self.K @ (x - xbar), self._u_lo, self._u_hi)
+        return np.clip(v + self.K @ (x + self._shift - xbar), self._u_lo, self._u_hi)
+
+
+def periodic_states_of_config(config: dict) -> dict:
+    """The ``periodic_states`` of the system a library's ``config`` was solved for
+    (``problem.system``; empty for a system not registered or without periodic states)."""
+    from offline.problem import SpecError
+    from offline.systems import get_system
+
+    system = ((config or {}).get("problem", config or {}) or {}).get("system")
+    try:
+        return dict(get_system(system).periodic_states) if system else {}
+    except SpecError:  # a system this client does not know: no wrapping
+        return {}
 
 
 def feedback_of_config(config: dict) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]] | None:
@@ -522,7 +553,10 @@ def feedback_of_config(config: dict) -> tuple[np.ndarray, tuple[np.ndarray, np.n
 
 def library_controller(client, library: str, config: dict, nu: int, replan_period: float = 0.1, **kwargs) -> LibraryRHC:
     """The library RHC for a library of ``config``: :class:`FeedbackLibraryRHC` for a
-    feedback library (:func:`feedback_of_config`), else :class:`LibraryRHC`."""
+    feedback library (:func:`feedback_of_config`), else :class:`LibraryRHC`; its queries
+    wrapped by the system's ``periodic_states`` (:func:`periodic_states_of_config`) unless
+    ``periodic`` is given."""
+    kwargs.setdefault("periodic", periodic_states_of_config(config))
     fb = feedback_of_config(config)
     if fb is None:
         return LibraryRHC(client, library, nu, replan_period, **kwargs)

@@ -111,7 +111,7 @@ def library_rhc_class():
 
     import numpy as np
 
-    from clients.sim.controllers import LibraryRHC
+    from clients.sim.controllers import LibraryRHC, wrap_periodic
 
     class LibraryOrSolveRHC(LibraryRHC):
         """Library RHC whose out-of-domain replans are the user's choice.
@@ -127,10 +127,10 @@ def library_rhc_class():
 
         def __init__(self, client, library: str, problem, solver, replan_period: float = 0.1,
                      out_of_domain: str = "solve", k=None, method=None, name: str = "library-rhc-solve",
-                     control_period: float = 0.01):
+                     control_period: float = 0.01, periodic: dict | None = None):
             _check_mode(out_of_domain)
             super().__init__(client, library, problem.nu, replan_period, k=k, method=method, name=name,
-                             control_period=control_period)
+                             control_period=control_period, periodic=periodic)
             self.problem = problem
             self.out_of_domain_mode = out_of_domain
             self.built = solver.build(problem) if out_of_domain == "solve" else None
@@ -139,7 +139,8 @@ def library_rhc_class():
             if not self._due(t):
                 return self._play(t, self.nu)
             t0 = time.perf_counter()
-            q = self.client.query(self.library, x, k=self.k, method=self.method)
+            q = self.client.query(self.library, wrap_periodic(x, self.periodic) if self.periodic else x,
+                                  k=self.k, method=self.method)
             self.stats.replans += 1
             tn, un, _ = q.plan.arrays()
             if not q.in_domain:
@@ -181,7 +182,7 @@ def feedback_library_rhc_class():
 
         def __init__(self, client, library: str, problem, solver, replan_period: float = 0.1,
                      out_of_domain: str = "solve", k=None, method=None, name: str = "library-rhc-solve",
-                     control_period: float = 0.01):
+                     control_period: float = 0.01, periodic: dict | None = None):
             from offline.models.feedback import FeedbackProblem
 
             _check_mode(out_of_domain)
@@ -189,7 +190,7 @@ def feedback_library_rhc_class():
                 raise ValueError("problem: a feedback library's online solves need its FeedbackProblem "
                                  "(offline.models.feedback.with_feedback)")
             super().__init__(client, library, problem.K, problem.bounds("u"), replan_period, k=k, method=method,
-                             name=name, control_period=control_period)
+                             name=name, control_period=control_period, periodic=periodic)
             self.problem = problem
             self.out_of_domain_mode = out_of_domain
             self.built = solver.build(problem) if out_of_domain == "solve" else None
@@ -198,7 +199,7 @@ def feedback_library_rhc_class():
             if q.in_domain or self.built is None:
                 return super()._replan(t, x, q)
             t0 = time.perf_counter()
-            z0 = self.problem.lift_state(x)
+            z0 = self.problem.lift_state(x + self._shift)  # in the query's coordinates, as the served x̄
             sol = self.built.solve(z0, warm_start=_nearest_guess(self.client, self.library, self.problem, z0, q))
             self.stats.solve_times[-1] += time.perf_counter() - t0
             self._count(f"online_{sol.status}")
@@ -217,7 +218,7 @@ def library_rhc_solve(scenario, ctx):
     online robust solver on its robust problem (for a feedback library, that problem with
     the library's gain, :func:`offline.models.feedback.with_feedback`), warm started from the
     nearest stored trajectory."""
-    from clients.sim.controllers import feedback_of_config
+    from clients.sim.controllers import feedback_of_config, periodic_states_of_config
     from offline.models.feedback import with_feedback
     from offline.solvers import make_solver
 
@@ -226,8 +227,10 @@ def library_rhc_solve(scenario, ctx):
     cs = scenario.controllers
     solver = make_solver(cs.robust_solver, **{**cs.solver_options, **cs.robust_options})
     problem = ctx.problem(scenario, robust=True)
-    kw = dict(out_of_domain="solve", k=cs.library_k, method=cs.library_method, control_period=scenario.control_period)
-    fb = feedback_of_config(ctx.client.library(ctx.library).config)
+    config = ctx.client.library(ctx.library).config
+    kw = dict(out_of_domain="solve", k=cs.library_k, method=cs.library_method, control_period=scenario.control_period,
+              periodic=periodic_states_of_config(config))
+    fb = feedback_of_config(config)
     if fb is None:
         return library_rhc_class()(ctx.client, ctx.library, problem, solver, scenario.replan_period, **kw)
     return feedback_library_rhc_class()(ctx.client, ctx.library, with_feedback(problem, K=fb[0]), solver,

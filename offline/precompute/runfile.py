@@ -31,6 +31,7 @@ from pathlib import Path
 RUN_KEYS = frozenset({
     "name", "db", "grid", "low", "high", "seed", "workers", "backend", "scheduler", "warm_start", "sensitivity",
     "retry_failed", "batch_size", "commit_interval_s", "in_flight_per_worker", "limit", "point_cpu_budget_s",
+    "state_scale",
 })
 
 

@@ -19,6 +19,11 @@ class System:
     default_spec: Callable[..., ProblemSpec]
     builder: Callable[[ProblemSpec], RobustProblem]
     extras: dict = field(default_factory=dict)
+    #: index in the (nominal model's) plant state → period: states along which the problem repeats, so that the plan from x
+    #: is the plan from x with any of these states shifted by whole periods (a clock that
+    #: is the phase of a periodic reference); a library keyed by them modulo the period serves
+    #: every repetition
+    periodic_states: dict = field(default_factory=dict)
 
     def build(self, spec: ProblemSpec) -> RobustProblem:
         """The problem ``builder`` makes of ``spec``, its models checked as a multi-model set;

@@ -79,6 +79,8 @@ Q_LOW = np.array([-170, -190, -119, -190, -120, -358]) * DEG
 Q_HIGH = np.array([170, 45, 165, 190, 120, 358]) * DEG
 V_MAX = np.array([375, 300, 375, 410, 410, 660]) * DEG
 TORQUE_MAX = np.array([300.0, 400.0, 200.0, 50.0, 50.0, 30.0])
+#: the reference's period in the clock τ (state 12): f, h and q_ref(τ) are 2π-periodic in τ
+CLOCK_PERIOD = 2 * np.pi
 DEFAULT_OPTIONS = {"ref_scale": 0.25, "ref_cx": 0.45, "ref_cy": 0.0, "ref_cz": 0.45, "kp": 5.0,
                    "cutoff_hz": 10.0, "zeta": 1.0, "filter_hold": 1.0}
 Q_SEED = np.array([0.0, -1.2, 1.2, 0.0, 0.0, 0.0])
@@ -263,4 +265,5 @@ SYSTEM = System(
     variants=("single", "attractor", "mm_filter", "gravity"),
     default_spec=default_spec,
     builder=build,
+    periodic_states={12: CLOCK_PERIOD},
 )

@@ -96,6 +96,16 @@ def test_local_pool_fills_the_grid_with_certified_gaps(tmp_path):
     assert_each_point_once(st.db, "tensor:3")
 
 
+def test_run_file_records_a_distance_scale(tmp_path):
+    from offline.precompute.runfile import load_run_file, resolve
+
+    run = tmp_path / "run.toml"
+    run.write_text('name = "scaled"\ndb = "x.sqlite"\ngrid = "tensor:3"\nstate_scale = [0.5, 0.25]\n'
+                   '[problem]\nsystem = "toy2d"\n[solver]\nname = "nominal"\n')
+    _, _, st = resolve(load_run_file(run), {}, {}, None, False)
+    assert st.state_scale == [0.5, 0.25]
+
+
 @pytest.mark.slow
 def test_dask_local_cluster_backend(tmp_path):
     st = settings(tmp_path, backend="dask")

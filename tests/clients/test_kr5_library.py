@@ -1,0 +1,106 @@
+"""A kr5 library keyed by the clock modulo the reference's period: its points from the
+replans of a closed-loop run (clients.sim.kr5_library), built by the real precompute (nominal
+solver, two points), served by uvicorn on 127.0.0.1; library RHC wraps its queries' clock
+(the system's periodic_states), so a state one revolution later is served the same plan."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from clients.client import LibraryClient
+from clients.sim.catalog import get_scenario
+from clients.sim.controllers import LibraryRHC, library_controller, periodic_states_of_config, wrap_periodic
+from clients.sim.kr5_library import points_box, replan_states, wrap_clock, write_points
+from clients.sim.library import build_library
+from clients.sim.serverproc import ServerProcess
+from offline.systems import kr5
+
+NAME = "kr5-wrap-test"
+TAUS = (0.3, 3.0)
+
+
+def _problem() -> dict:
+    p = dict(get_scenario("kr5-s1").problem)  # the scenarios' nominal RHC problem (8 nodes, 0.5 s)
+    return p
+
+
+@pytest.fixture(scope="module")
+def db(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("kr5lib")
+    states = np.stack([kr5.reference_state(t, _problem().get("options")) for t in TAUS])
+    info = write_points(d / "points.npy", states)
+    rep = build_library(d / "lib.sqlite", NAME, system="kr5", solver="nominal",
+                        solver_options={"certify": False, "max_iter": 200}, problem=_problem(),
+                        grid=f"points:{d / 'points.npy'}", workers=1, sensitivity=False, progress=False,
+                        low=info["low"], high=info["high"])
+    assert rep.done == 2 and rep.failed == 0
+    return d / "lib.sqlite"
+
+
+@pytest.fixture(scope="module")
+def client(db):
+    with ServerProcess(db, settings={"reload_interval_s": 0}) as srv, LibraryClient(srv.url) as c:
+        yield c
+
+
+def test_wrap_periodic_maps_only_the_named_states_into_one_period():
+    x = np.array([[7.0, -1.0, 2 * np.pi + 0.25], [1.0, 2.0, -0.5]])
+    y = wrap_periodic(x, {2: 2 * np.pi})
+    np.testing.assert_allclose(y[:, 2], [0.25, 2 * np.pi - 0.5])
+    np.testing.assert_array_equal(y[:, :2], x[:, :2])
+    np.testing.assert_array_equal(x[0, 2], 2 * np.pi + 0.25)  # a copy
+    np.testing.assert_array_equal(wrap_periodic(x, {}), x)
+
+
+def test_kr5_declares_its_clock_periodic_and_a_library_config_carries_it():
+    assert kr5.SYSTEM.periodic_states == {12: 2 * np.pi}
+    assert periodic_states_of_config({"problem": {"system": "kr5"}}) == {12: 2 * np.pi}
+    assert periodic_states_of_config({"problem": {"system": "toy2d"}}) == {}
+    assert periodic_states_of_config({"problem": {"system": "no-such-system"}}) == {}
+    with pytest.raises(ValueError, match="13 values"):
+        wrap_clock(np.zeros(12))
+
+
+def test_points_are_written_with_the_clock_wrapped_inside_their_box(tmp_path):
+    x = np.stack([kr5.reference_state(t) for t in (0.1, 2 * np.pi + 0.2, 4 * np.pi + 1.0)])
+    info = write_points(tmp_path / "p.npy", x)
+    pts = np.load(tmp_path / "p.npy")
+    np.testing.assert_allclose(pts[:, 12], [0.1, 0.2, 1.0], atol=1e-12)
+    np.testing.assert_array_equal(pts[:, :12], x[:, :12])
+    lo, hi = np.array(info["low"]), np.array(info["high"])
+    assert info["points"] == 3 and np.all(pts >= lo) and np.all(pts <= hi)
+    assert lo[12] == 0.0 and hi[12] == pytest.approx(2 * np.pi)
+    np.testing.assert_allclose(points_box(pts)[0], lo)
+
+
+def test_replan_states_are_the_states_the_controller_replanned_from():
+    sc = get_scenario("kr5-s1").with_(duration=0.25)
+    states, metrics = replan_states(sc, "nominal-rhc")
+    assert states.shape == (3, 13)  # replans at t = 0, 0.1, 0.2
+    np.testing.assert_allclose(states[:, 12], [0.0, 0.1, 0.2], atol=1e-9)
+    np.testing.assert_allclose(states[0], sc.x0)
+    assert not np.allclose(states[1, :12], states[0, :12])  # the arm moved
+    assert metrics["success"]
+
+
+def test_library_rhc_serves_the_same_plan_one_revolution_later(client):
+    config = client.library(NAME).config
+    ctrl = library_controller(client, NAME, config, 6, 0.1, control_period=0.005, method="nearest")
+    assert isinstance(ctrl, LibraryRHC) and ctrl.periodic == {12: 2 * np.pi}
+    x = kr5.reference_state(TAUS[0], _problem().get("options"))
+    later = x.copy()
+    later[12] += 2 * np.pi  # the same arm state a revolution later
+    direct = client.query(NAME, x.tolist(), method="nearest")
+    assert direct.in_domain
+    ctrl.reset(0.0, later)
+    u = ctrl.control(0.0, later)
+    assert ctrl.stats.replans == 1 and ctrl.stats.out_of_domain == 0
+    np.testing.assert_allclose(u, direct.plan.arrays()[1][0], rtol=1e-9, atol=1e-9)
+    # unwrapped, the clock lies outside the library's box: out of domain
+    plain = library_controller(client, NAME, config, 6, 0.1, control_period=0.005, method="nearest", periodic={})
+    plain.reset(0.0, later)
+    plain.control(0.0, later)
+    assert plain.stats.out_of_domain == 1
