@@ -1,4 +1,4 @@
-"""Library RHC on biped3 S1–S4 over HTTP, beside nominal RHC and saturated LQR.
+"""Library RHC on biped3 S1–S4 (or kr5 S1–S3) over HTTP, beside nominal RHC and saturated LQR.
 
 Serves the library with the real server (a subprocess on a free loopback port) and runs
 each scenario with ``library-rhc`` (and the controllers of ``--controllers``) through the
@@ -8,7 +8,9 @@ signals and controllers; the library was solved for their online robust RHC prob
 
 Per run: success (did not fall; S1 also ends upright), cost J, the replan wall times
 (the controller calls at replan instants: one HTTP query each for library RHC) p50 / p99,
-and the in-domain fraction of the library's queries. Writes JSON.
+and the in-domain fraction of the library's queries; for kr5 scenarios (run on the kr5 plant
+by :func:`clients.sim.kr5_runs.run_kr5`) the end-effector SSE, RMS and largest error too.
+Writes JSON.
 
     python benchmarks/bench_library_rhc.py --db build/biped3.sqlite --library biped3-robust
 """
@@ -49,6 +51,7 @@ def main(argv=None) -> int:
     from clients.client import LibraryClient
     from clients.sim.catalog import get_scenario
     from clients.sim.context import Context
+    from clients.sim.kr5_runs import run_kr5
     from clients.sim.runner import build_controller, simulate
     from clients.sim.serverproc import ServerProcess
 
@@ -67,20 +70,26 @@ def main(argv=None) -> int:
             for ctrl in a.controllers.split(","):
                 t0 = time.perf_counter()
                 kw = {} if a.wall_budget is None else {"wall_budget_s": a.wall_budget}
-                rec = simulate(sc, build_controller(ctrl, sc, ctx), ctx, **kw)
+                if sc.system == "kr5":  # the tracking metrics (SSE) on the kr5 plant
+                    rec = run_kr5(sc, build_controller(ctrl, sc, ctx), ctx)
+                else:
+                    rec = simulate(sc, build_controller(ctrl, sc, ctx), ctx, **kw)
                 rec.save(out / name / f"{ctrl}.json")
                 rt = replan_times(rec) * 1e3
                 st = rec.controller_stats
                 q = st.get("replans", 0)
                 row = {"scenario": name, "controller": ctrl, "success": bool(rec.metrics["success"]),
-                       "reason": rec.metrics["reason"], "cost": rec.metrics["cost"],
-                       "max_dev": rec.metrics["max_deviation"], "t_end": float(rec.t[-1]),
+                       "reason": rec.metrics["reason"], "cost": rec.metrics.get("cost", float("nan")),
+                       "max_dev": rec.metrics.get("max_deviation", float("nan")), "t_end": float(rec.t[-1]),
+                       **{k: rec.metrics[k] for k in ("sse", "rms_error", "max_error") if k in rec.metrics},
                        "replan_p50_ms": float(np.percentile(rt, 50)), "replan_p99_ms": float(np.percentile(rt, 99)),
                        "replans": q, "out_of_domain": st.get("out_of_domain", 0), "statuses": st.get("statuses", {}),
                        "in_domain": (1 - st.get("out_of_domain", 0) / q) if q and ctrl.startswith("library") else None,
                        "wall_s": time.perf_counter() - t0}
                 rows.append(row)
                 ind = "" if row["in_domain"] is None else f" in-domain {row['in_domain']:.3f}"
+                if "sse" in row:
+                    ind += f" SSE={row['sse']:.4g} m² RMS={row['rms_error']:.3g} m max={row['max_error']:.3g} m"
                 print(f"{name} {ctrl}: success={row['success']} J={row['cost']:.4g} max|x|={row['max_dev']:.3f} "
                       f"t_end={row['t_end']:.2f} replan p50/p99 {row['replan_p50_ms']:.2f}/{row['replan_p99_ms']:.2f} ms"
                       f"{ind} {row['reason']}", flush=True)

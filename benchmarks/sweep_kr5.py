@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/sweep_kr5.py sweep [--kinds delay,mass,assumed_gravity,true_gravity]
         [--controllers osc,nominal-rhc] [--runs 20] [--rhc-runs 1] [--values-<kind> a,b,c]
-        [--duration 6.283] [--json out.json] [--png out.png] [--resume]
+        [--duration 6.283] [--json out.json] [--png out.png] [--resume] [--db lib.sqlite --library NAME]
     .venv/bin/python benchmarks/sweep_kr5.py table [--controllers osc,nominal-rhc,mm-filter-nominal-rhc]
         [--duration 15] [--rhc-duration 15] [--out docs/results] [--json out.json]
 
@@ -18,6 +18,7 @@ the end-effector path plots ``kr5-sN_ee.png`` (every run of the scenario in one 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import time
@@ -51,10 +52,34 @@ def cmd_sweep(a) -> None:
     points = []
     for k in kinds:
         values = _floats(getattr(a, f"values_{k}")) if getattr(a, f"values_{k}") else DEFAULT_VALUES[k]
-        cs = [c for c in ctrls if not (c == "mm-filter-nominal-rhc" and k in ("assumed_gravity", "true_gravity"))]
+        cs = [c for c in ctrls if not (c == "mm-filter-nominal-rhc" and k in ("assumed_gravity", "true_gravity"))
+              and not (c == "library-rhc" and k == "assumed_gravity")]
         points += [(k, c, v) for c in cs for v in values]
     results = _resumed(a, settings) if a.resume else []
     cache: dict = {}
+    with contextlib.ExitStack() as stack:
+        if "library-rhc" in ctrls:
+            cache["_ctx"] = _library_context(a, stack)
+        _sweep_points(a, settings, points, n_for, results, cache)
+
+
+def _library_context(a, stack):
+    """A run context with the library server of ``--db`` (a subprocess on a loopback port) and ``--library``."""
+    from clients.client import LibraryClient
+    from clients.sim.context import Context
+    from clients.sim.serverproc import ServerProcess
+
+    if not (a.db and a.library):
+        raise SystemExit("error: --controllers library-rhc needs --db and --library")
+    log = Path(a.json or "build/sweep_kr5").with_suffix(".server.log")
+    srv = stack.enter_context(ServerProcess(a.db, log=log, settings={"reload_interval_s": 0}))
+    client = stack.enter_context(LibraryClient(srv.url))
+    info = client.library(a.library)
+    print(f"library {a.library!r}: {info.n_trajectories} served trajectories, server {srv.url}", flush=True)
+    return Context(client=client, library=a.library)
+
+
+def _sweep_points(a, settings, points, n_for, results, cache) -> None:
     t0 = time.perf_counter()
     # run i of every point before run i + 1 of any: a sweep cut short keeps batches of equal size
     for n in range(1, max(n_for.values(), default=0) + 1):
@@ -156,6 +181,8 @@ def main(argv=None) -> None:
     s.add_argument("--json", default="")
     s.add_argument("--png", default="")
     s.add_argument("--resume", action="store_true", help="keep the points and runs already in --json, run the rest")
+    s.add_argument("--db", default="", help="library-rhc: the library database the sweep serves")
+    s.add_argument("--library", default="", help="library-rhc: the library's name")
     t = sub.add_parser("table", help="kr5-s1..s3 with each controller")
     t.add_argument("--controllers", default="osc,nominal-rhc,mm-filter-nominal-rhc")
     t.add_argument("--duration", type=float, default=15.0, help="run length for osc (thesis: 15 s) [s]")

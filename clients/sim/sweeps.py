@@ -22,6 +22,9 @@ low-pass on every joint — solved by the nominal solver, i.e. without the w/θ 
 because a robust exchange solve of kr5 takes minutes; not run in the gravity sweeps, the
 mm_filter variant's θ is the mass scale). ``robust-rhc`` is the scenario's online robust RHC
 (its ``controllers.robust_problem`` and robust solver, as in the S1–S3 table).
+``library-rhc`` plays a library served over HTTP (the registry's library RHC, its queries'
+clock wrapped to one period); its server and library are those of the run context, which
+the caller puts in ``cache["_ctx"]`` (:func:`run_point`).
 """
 
 from __future__ import annotations
@@ -47,7 +50,7 @@ DEFAULT_VALUES: dict[str, list[float]] = {
     "assumed_gravity": [1.0, 1.5, 2.0, 2.5, 3.0],
     "true_gravity": [1.0, 1.5, 2.0, 2.5, 3.0],
 }
-SWEEP_CONTROLLERS = ("osc", "nominal-rhc", "mm-filter-nominal-rhc", "robust-rhc")
+SWEEP_CONTROLLERS = ("osc", "nominal-rhc", "mm-filter-nominal-rhc", "robust-rhc", "library-rhc")
 AXIS_LABEL = {"delay": "input delay [ms]", "mass": "mass-matrix variation amplitude",
               "assumed_gravity": "assumed gravity [g] (true 1 g)", "true_gravity": "true gravity [g] (assumed 1 g)"}
 
@@ -157,6 +160,12 @@ def _controller(name: str, kind: str, value: float, sc: Scenario, ctx):
         # the scenario's robust problem and solver (v4: MCP on the cost with the posture term)
         return OnlineRHC(name, ctx.problem(sc, variant, robust=True), _robust_solver(sc), sc.replan_period,
                          control_period=sc.control_period)
+    if name == "library-rhc":
+        if kind == "assumed_gravity":
+            raise ValueError(f"controller: {name} is not defined for the {kind} sweep (its library was solved "
+                             "for the 1 g model)")
+        # the run context's library server (run_point's cache["_ctx"]): the registry's library RHC
+        return build_kr5_controller(name, sc, ctx)
     raise ValueError(f"controller: unknown sweep controller {name!r}; known: {', '.join(SWEEP_CONTROLLERS)}")
 
 
@@ -188,6 +197,7 @@ def run_point(kind: str, value: float, controller: str, settings: SweepSettings 
                      "rms_error": m["rms_error"], "max_error": m["max_error"], "t_end": m["t_end"],
                      "replans": rec.controller_stats.get("replans", 0),
                      "solve_failures": rec.controller_stats.get("failures", 0),
+                     "out_of_domain": rec.controller_stats.get("out_of_domain", 0),
                      "solve_time_mean_s": rec.controller_stats.get("solve_time_mean_s")})
     return summarise_point(kind, value, controller, rows, settings.duration, time.perf_counter() - t0)
 

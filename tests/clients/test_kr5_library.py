@@ -104,3 +104,16 @@ def test_library_rhc_serves_the_same_plan_one_revolution_later(client):
     plain.reset(0.0, later)
     plain.control(0.0, later)
     assert plain.stats.out_of_domain == 1
+
+
+def test_the_sweeps_run_library_rhc_on_the_context_server_and_refuse_it_for_assumed_gravity(client):
+    from clients.sim.context import Context
+    from clients.sim.sweeps import SweepSettings, run_point
+
+    cache = {"_ctx": Context(client=client, library=NAME)}
+    r = run_point("delay", 0.0, "library-rhc", SweepSettings(runs=1, duration=0.25), cache=cache)
+    (row,) = r["per_run"]
+    assert r["controller"] == "library-rhc" and row["replans"] == 3 and "out_of_domain" in row
+    assert row["solve_time_mean_s"] is not None  # the queries' round trips
+    with pytest.raises(ValueError, match="assumed_gravity"):
+        run_point("assumed_gravity", 2.0, "library-rhc", SweepSettings(runs=1, duration=0.25), cache=cache)
