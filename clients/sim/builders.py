@@ -19,6 +19,8 @@ controller settings and the context's problems:
   ``library-rhc-solve`` solves online instead, warm started from the nearest stored trajectory
   (for a feedback library, the feedback problem with the library's gain, played as
   v + K(x − x̄); :func:`clients.sim.library.library_rhc_solve`);
+  ``library-rhc-track`` plays an open-loop library's plan with a fixed gain around the plan's
+  own states, u + K(x − x̄) (:class:`~clients.sim.controllers.TrackingLibraryRHC`);
 * ``value-function`` — the HJI value-function feedback (thesis Ch. 3, Fig. 6.2) for the
   systems in :data:`VALUE_FUNCTION_SETTINGS`;
 * ``feedback-rhc`` / ``feedback-nominal-rhc`` — RHC on the feedback min–max problem
@@ -95,6 +97,34 @@ def _library_rhc(name: str, per_step: bool, out_of_domain: str = "nearest"):
                                   control_period=scenario.control_period, out_of_domain=out_of_domain, lqr=fallback)
 
     return build
+
+
+#: R multiplier of ``library-rhc-track``'s gain (a softer gain than the LQR of the cost's R)
+TRACK_R_SCALE = 10.0
+
+
+def _library_rhc_track(scenario, ctx):
+    """``library-rhc-track``: :class:`TrackingLibraryRHC` on an open-loop library, K the LQR
+    gain of the scenarios' robust problem linearised at x0 under
+    :func:`offline.models.feedback.holding_control` (R × :data:`TRACK_R_SCALE`; a clock state
+    gets no gain), :func:`offline.models.feedback.lqr_gain`."""
+    import numpy as np
+
+    from clients.sim.controllers import TrackingLibraryRHC, feedback_of_config, periodic_states_of_config
+    from offline.models.feedback import lqr_gain
+
+    _needs_server("library-rhc-track", ctx)
+    _warn_if_other_problem(scenario, ctx)
+    config = ctx.client.library(ctx.library).config
+    if feedback_of_config(config) is not None:
+        raise ValueError(f"controller: 'library-rhc-track' plays an open-loop library; {ctx.library!r} is a "
+                         "feedback library (use library-rhc)")
+    problem = ctx.problem(scenario, robust=True)
+    K = lqr_gain(problem, r_scale=TRACK_R_SCALE, x=np.asarray(scenario.x0, float))
+    cs = scenario.controllers
+    return TrackingLibraryRHC(ctx.client, ctx.library, K, problem.bounds("u"), scenario.replan_period,
+                              k=cs.library_k, method=cs.library_method, name="library-rhc-track",
+                              control_period=scenario.control_period, periodic=periodic_states_of_config(config))
 
 
 def _library_rhc_solve(scenario, ctx):
@@ -196,6 +226,7 @@ def register_shared_controllers(registry) -> None:
         ("library-rhc-step", _library_rhc("library-rhc-step", per_step=True)),
         ("library-rhc-lqr", _library_rhc("library-rhc-lqr", per_step=False, out_of_domain="lqr")),
         ("library-rhc-solve", _library_rhc_solve),
+        ("library-rhc-track", _library_rhc_track),
         ("warm-rhc", _robust_rhc("warm-rhc", "library")),
         ("feedback-rhc", feedback_rhc),
         ("feedback-nominal-rhc", feedback_nominal_rhc),

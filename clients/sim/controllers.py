@@ -20,6 +20,8 @@ thesis's "apply the obtained control inputs for a fixed duration").
 * :class:`FeedbackLibraryRHC` — :class:`LibraryRHC` for a library of feedback min–max
   plans: plays the served feedforward plus the library's K(x − x̄) at every step
   (:func:`library_controller` picks it from the served config).
+* :class:`TrackingLibraryRHC` — :class:`LibraryRHC` for an open-loop library with a fixed
+  gain around the served plan's own states: u(s) + K(x − x̄(s)).
 * :class:`ValueFunctionFeedback` — the HJI value function's feedback u*(x) of thesis
   eq. 3.19 (Galerkin, :mod:`offline.value_function`), clipped to the control bounds.
 """
@@ -521,6 +523,29 @@ class FeedbackLibraryRHC(LibraryRHC):
         else:
             xbar = plan_values(*self._xbar, [s])[0]
         return np.clip(v + self.K @ (x + self._shift - xbar), self._u_lo, self._u_hi)
+
+
+class TrackingLibraryRHC(FeedbackLibraryRHC):
+    """Library RHC from an open-loop library with a fixed tracking gain around the served
+    plan: every replan takes the served controls u(s) and the plan's own states x̄(s)
+    (``plan.x``, the trajectory the solver reported with the plan), and every control step
+    plays
+
+        u = clip(u(s) + K (x − x̄(s)), u_lb, u_ub).
+
+    The plan is the library's; K is not part of the problem it was solved for, so the
+    played law is not the one the plan's certificate covers. Otherwise as
+    :class:`FeedbackLibraryRHC` (``periodic``, out of domain).
+    """
+
+    def _replan(self, t: float, x: np.ndarray, q) -> None:
+        n = self.K.shape[1]
+        tn, un, xn = q.plan.arrays()
+        xn = np.asarray(xn, float)
+        if xn.ndim != 2 or xn.shape[1] != n:
+            raise ValueError(f"plan.x: an open-loop library serves plans of {n} states (the gain's columns), "
+                             f"got shape {xn.shape}")
+        self._adopt(t, tn, un, xn)
 
 
 def periodic_states_of_config(config: dict) -> dict:

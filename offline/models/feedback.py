@@ -47,27 +47,55 @@ from offline.models.robot import RobotModel
 from offline.problem import Model, RobustProblem, SpecError
 
 
-def linearise(problem: RobustProblem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(A, B, C) of the nominal model at x = 0, u = 0, w = 0, θ nominal; C = ∂h/∂x."""
+def linearise(problem: RobustProblem, x=None, u=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(A, B, C) of the nominal model at x (default 0), u (default 0), w = 0, θ nominal; C = ∂h/∂x."""
     m = problem.nominal
-    x, u, w = ca.SX.sym("x", m.nx), ca.SX.sym("u", problem.nu), ca.SX.sym("w", problem.nw)
-    xd = m.f(x, u, w, problem.theta_nominal, 0.0)
-    jac = ca.Function("linearise", [x, u, w], [ca.jacobian(xd, x), ca.jacobian(xd, u), ca.jacobian(m.h(x), x)])
-    A, B, C = (np.asarray(v, float) for v in jac(np.zeros(m.nx), np.zeros(problem.nu), np.zeros(problem.nw)))
+    xs, us, ws = ca.SX.sym("x", m.nx), ca.SX.sym("u", problem.nu), ca.SX.sym("w", problem.nw)
+    xd = m.f(xs, us, ws, problem.theta_nominal, 0.0)
+    jac = ca.Function("linearise", [xs, us, ws], [ca.jacobian(xd, xs), ca.jacobian(xd, us), ca.jacobian(m.h(xs), xs)])
+    x = np.zeros(m.nx) if x is None else np.asarray(x, float)
+    u = np.zeros(problem.nu) if u is None else np.asarray(u, float)
+    A, B, C = (np.asarray(v, float) for v in jac(x, u, np.zeros(problem.nw)))
     return A, B, C
 
 
-def lqr_gain(problem: RobustProblem, r_scale: float = 1.0) -> np.ndarray:
+def holding_control(problem: RobustProblem, x) -> np.ndarray:
+    """The control u that makes the nominal model's ẋ at x (w = 0, θ nominal) smallest in
+    least squares: ẋ = f(x, 0) + B u solved for ẋ = 0 (exact for input-affine models; for a
+    robot at rest, the torque that holds it)."""
+    m = problem.nominal
+    xs, us = ca.SX.sym("x", m.nx), ca.SX.sym("u", problem.nu)
+    xd = m.f(xs, us, np.zeros(problem.nw), problem.theta_nominal, 0.0)
+    F = ca.Function("f_B", [xs, us], [xd, ca.jacobian(xd, us)])
+    f0, B = (np.asarray(v, float) for v in F(np.asarray(x, float), np.zeros(problem.nu)))
+    return np.linalg.lstsq(B, -f0.ravel(), rcond=None)[0]
+
+
+def clock_states(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Indices of the states with no dynamics of their own: zero rows of A and B and a zero
+    column of A (a clock τ̇ = 1 that only the output reads). No gain can move them, and
+    weighted through the output they leave the Riccati equation without a stabilising
+    solution."""
+    return np.flatnonzero(~A.any(axis=1) & ~B.any(axis=1) & ~A.any(axis=0))
+
+
+def lqr_gain(problem: RobustProblem, r_scale: float = 1.0, x=None) -> np.ndarray:
     """K (nu × nx) of the infinite-horizon LQR on :func:`linearise`, in the sign of
     u = v + K(x − x̄): K = −R⁻¹BᵀP with Q_x = CᵀQC and R = ``r_scale`` · R (a larger
-    ``r_scale``: a softer gain). Raises unless A + BK is stable."""
+    ``r_scale``: a softer gain). Linearised at x = 0, u = 0, or with ``x`` at that state
+    under :func:`holding_control`. The states :func:`clock_states` finds are left out of the
+    Riccati equation and K is zero on them. Raises unless A + BK is stable on the other states."""
     if not r_scale > 0:
         raise SpecError(f"r_scale: must be > 0, got {r_scale}")
-    A, B, C = linearise(problem)
+    u = None if x is None else holding_control(problem, x)
+    A, B, C = linearise(problem, x, u)
+    keep = np.setdiff1d(np.arange(A.shape[0]), clock_states(A, B))
+    A, B, C = A[np.ix_(keep, keep)], B[keep], C[:, keep]
     R = r_scale * problem.R
     P = solve_continuous_are(A, B, C.T @ problem.Q @ C, R)
-    K = -np.linalg.solve(R, B.T @ P)
-    eig = np.linalg.eigvals(A + B @ K)
+    K = np.zeros((problem.nu, problem.nominal.nx))
+    K[:, keep] = -np.linalg.solve(R, B.T @ P)
+    eig = np.linalg.eigvals(A + B @ K[:, keep])
     if not np.all(eig.real < 0):
         raise SpecError(f"problem: the LQR gain does not stabilise the linearisation (eigenvalues {eig})")
     return K

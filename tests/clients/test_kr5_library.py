@@ -117,3 +117,27 @@ def test_the_sweeps_run_library_rhc_on_the_context_server_and_refuse_it_for_assu
     assert row["solve_time_mean_s"] is not None  # the queries' round trips
     with pytest.raises(ValueError, match="assumed_gravity"):
         run_point("assumed_gravity", 2.0, "library-rhc", SweepSettings(runs=1, duration=0.25), cache=cache)
+
+
+def test_tracking_library_rhc_plays_the_plan_plus_the_gain_around_its_own_states(client):
+    from clients.sim.controllers import TrackingLibraryRHC, plan_values
+
+    rng = np.random.default_rng(0)
+    K = rng.normal(0, 50.0, (6, 13))
+    lo, hi = -kr5.TORQUE_MAX, kr5.TORQUE_MAX
+    ctrl = TrackingLibraryRHC(client, NAME, K, (lo, hi), 0.1, control_period=0.005, method="nearest",
+                              periodic={12: 2 * np.pi})
+    x = kr5.reference_state(TAUS[1], _problem().get("options"))
+    x[:6] += 0.01
+    x[12] += 4 * np.pi  # two revolutions on
+    tn, un, xn = client.query(NAME, wrap_clock(x).tolist(), method="nearest").plan.arrays()
+    ctrl.reset(0.0, x)
+    shift = wrap_clock(x) - x
+    for t in (0.0, 0.05):
+        y = x + rng.normal(0, 0.01, 13) * (t > 0)
+        y[12] = x[12] + t
+        u = ctrl.control(t, y)
+        xbar = plan_values(np.asarray(tn), np.asarray(xn), [t])[0]
+        expect = np.clip(plan_values(np.asarray(tn), np.asarray(un), [t])[0] + K @ (y + shift - xbar), lo, hi)
+        np.testing.assert_allclose(u, expect, rtol=1e-9, atol=1e-8)
+    assert ctrl.stats.replans == 1 and ctrl.stats.out_of_domain == 0

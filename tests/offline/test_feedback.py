@@ -232,3 +232,36 @@ def test_robot_twin_of_the_filtered_feedback_model_matches_its_casadi_dynamics()
     v, w, th = 30.0 * rng.normal(size=3), 5.0 * rng.normal(size=3), np.array([4.0])
     np.testing.assert_allclose(m.numeric(z, v, w, th, 0.2), np.asarray(m.f(z, v, w, th, 0.2)).ravel(),
                                rtol=1e-9, atol=1e-9)
+
+
+def test_lqr_gain_leaves_a_clock_out_and_is_zero_on_it():
+    """kr5's state ends in a clock (τ̇ = 1, read only by h): the Riccati equation of the full
+    state has no stabilising solution; the gain is the LQR of the arm's 12 states."""
+    from scipy.linalg import solve_continuous_are
+
+    from offline.models.feedback import clock_states, holding_control, linearise
+    from offline.systems import get_system
+    from offline.systems.kr5 import reference_state
+
+    # the scenarios' robust problem: h = (p_ee − p_ref, q̇, q − q_ref) weighs every joint (the
+    # flange position alone leaves a6 undetectable)
+    kr5 = get_system("kr5").problem("single", nodes=8, horizon=0.5, Q=[1e4] * 3 + [0.1] * 6 + [10.0] * 6,
+                                    options={"joint_speed_output": 1.0, "posture_output": 1.0})
+    A, B, C = linearise(kr5)
+    assert clock_states(A, B).tolist() == [12]
+    with pytest.raises(Exception):
+        solve_continuous_are(A, B, C.T @ kr5.Q @ C, kr5.R)
+    x = reference_state(0.0)
+    x[6:12] = 0.0
+    for at in (None, x):
+        K = lqr_gain(kr5, r_scale=10.0, x=at)
+        assert K.shape == (6, 13) and np.all(np.isfinite(K))
+        np.testing.assert_array_equal(K[:, 12], 0.0)
+        A, B, _ = linearise(kr5, at, None if at is None else holding_control(kr5, at))
+        assert np.all(np.linalg.eigvals(A[:12, :12] + B[:12] @ K[:, :12]).real < 0)
+    # at rest under the holding torque the arm's accelerations vanish
+    A0 = np.asarray(kr5.nominal.f(x, holding_control(kr5, x), np.zeros(6), kr5.theta_nominal, 0.0), float).ravel()
+    np.testing.assert_allclose(A0[6:12], 0.0, atol=1e-8)
+    # a system without a clock keeps every state: the toy's gain is unchanged by the reduction
+    toy = get_system("toy2d").problem("single", nodes=8)
+    assert clock_states(*linearise(toy)[:2]).size == 0
