@@ -109,13 +109,13 @@ library-biped3-mm-fb-%: $(STAMP)
 	nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-biped3-mm-fb-$*.toml
 
 # The certified robust kr5 library of the circle-tracking task (configs/library-kr5-robust.toml):
-# its points are the replan states of the scenarios' online robust RHC in S1, S3 and S2 (15 s
-# each, clock wrapped to one period; recorded once into build/), then precomputed (resumable).
+# its points are the 63 replan states of one revolution (t = 0–6.2 s) of the scenarios' online
+# robust RHC in S1 (recorded once into build/), then precomputed (resumable).
 KR5_POINTS := build/kr5-robust-points.npy
 $(KR5_POINTS): | $(STAMP)
 	@mkdir -p build
 	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 nice -n 5 $(PY) -m clients.sim.kr5_library \
-	    --scenarios kr5-s1,kr5-s3,kr5-s2 --controller robust-rhc --out $@
+	    --scenarios kr5-s1 --duration 6.3 --controller robust-rhc --out $@
 
 library-kr5-robust: $(KR5_POINTS)
 	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-kr5-robust.toml

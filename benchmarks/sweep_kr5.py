@@ -53,12 +53,12 @@ def cmd_sweep(a) -> None:
     for k in kinds:
         values = _floats(getattr(a, f"values_{k}")) if getattr(a, f"values_{k}") else DEFAULT_VALUES[k]
         cs = [c for c in ctrls if not (c == "mm-filter-nominal-rhc" and k in ("assumed_gravity", "true_gravity"))
-              and not (c == "library-rhc" and k == "assumed_gravity")]
+              and not (c.startswith("library-rhc") and k == "assumed_gravity")]
         points += [(k, c, v) for c in cs for v in values]
     results = _resumed(a, settings) if a.resume else []
     cache: dict = {}
     with contextlib.ExitStack() as stack:
-        if "library-rhc" in ctrls:
+        if any(c.startswith("library-rhc") for c in ctrls):
             cache["_ctx"] = _library_context(a, stack)
         _sweep_points(a, settings, points, n_for, results, cache)
 
@@ -70,7 +70,7 @@ def _library_context(a, stack):
     from clients.sim.serverproc import ServerProcess
 
     if not (a.db and a.library):
-        raise SystemExit("error: --controllers library-rhc needs --db and --library")
+        raise SystemExit("error: --controllers library-rhc/library-rhc-track need --db and --library")
     log = Path(a.json or "build/sweep_kr5").with_suffix(".server.log")
     srv = stack.enter_context(ServerProcess(a.db, log=log, settings={"reload_interval_s": 0}))
     client = stack.enter_context(LibraryClient(srv.url))

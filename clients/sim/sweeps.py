@@ -23,8 +23,9 @@ because a robust exchange solve of kr5 takes minutes; not run in the gravity swe
 mm_filter variant's θ is the mass scale). ``robust-rhc`` is the scenario's online robust RHC
 (its ``controllers.robust_problem`` and robust solver, as in the S1–S3 table).
 ``library-rhc`` plays a library served over HTTP (the registry's library RHC, its queries'
-clock wrapped to one period); its server and library are those of the run context, which
-the caller puts in ``cache["_ctx"]`` (:func:`run_point`).
+clock wrapped to one period), ``library-rhc-track`` its plans with a fixed gain around the
+plans' states; their server and library are those of the run context, which the caller puts
+in ``cache["_ctx"]`` (:func:`run_point`).
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ DEFAULT_VALUES: dict[str, list[float]] = {
     "assumed_gravity": [1.0, 1.5, 2.0, 2.5, 3.0],
     "true_gravity": [1.0, 1.5, 2.0, 2.5, 3.0],
 }
-SWEEP_CONTROLLERS = ("osc", "nominal-rhc", "mm-filter-nominal-rhc", "robust-rhc", "library-rhc")
+SWEEP_CONTROLLERS = ("osc", "nominal-rhc", "mm-filter-nominal-rhc", "robust-rhc", "library-rhc", "library-rhc-track")
 AXIS_LABEL = {"delay": "input delay [ms]", "mass": "mass-matrix variation amplitude",
               "assumed_gravity": "assumed gravity [g] (true 1 g)", "true_gravity": "true gravity [g] (assumed 1 g)"}
 
@@ -160,7 +161,7 @@ def _controller(name: str, kind: str, value: float, sc: Scenario, ctx):
         # the scenario's robust problem and solver (v4: MCP on the cost with the posture term)
         return OnlineRHC(name, ctx.problem(sc, variant, robust=True), _robust_solver(sc), sc.replan_period,
                          control_period=sc.control_period)
-    if name == "library-rhc":
+    if name in ("library-rhc", "library-rhc-track"):
         if kind == "assumed_gravity":
             raise ValueError(f"controller: {name} is not defined for the {kind} sweep (its library was solved "
                              "for the 1 g model)")
