@@ -4,7 +4,7 @@
         [--controllers osc,nominal-rhc] [--runs 20] [--rhc-runs 1] [--values-<kind> a,b,c]
         [--duration 6.283] [--json out.json] [--png out.png] [--resume] [--db lib.sqlite --library NAME]
     .venv/bin/python benchmarks/sweep_kr5.py table [--controllers osc,nominal-rhc,mm-filter-nominal-rhc]
-        [--duration 15] [--rhc-duration 15] [--out docs/results] [--json out.json]
+        [--duration 15] [--rhc-duration 15] [--out docs/results] [--json out.json] [--db lib.sqlite --library NAME]
 
 ``sweep`` prints one row per (sweep, value, controller) — mean/std of the end-effector SSE
 over the completed runs, the success rate — and writes JSON and a Fig. 6.11-like PNG after
@@ -122,15 +122,22 @@ def _write(a, settings, results, wall) -> None:
 
 
 def cmd_table(a) -> None:
-    from clients.sim.catalog import get_scenario
     from clients.sim.context import Context
+
+    ctrls = [c for c in a.controllers.split(",") if c]
+    with contextlib.ExitStack() as stack:
+        # library-rhc / library-rhc-track: served by a loopback server of --db (as in the sweeps)
+        ctx = _library_context(a, stack) if any(c.startswith("library-rhc") for c in ctrls) else Context()
+        _table_runs(a, ctrls, ctx)
+
+
+def _table_runs(a, ctrls, ctx) -> None:
+    from clients.sim.catalog import get_scenario
     from clients.sim.kr5_runs import run_kr5
     from clients.sim.kr5_tracking import plot_ee_path
 
-    ctrls = [c for c in a.controllers.split(",") if c]
     out = Path(a.out)
     rows, recs_all = [], {}
-    ctx = Context()
     for name in ("kr5-s1", "kr5-s2", "kr5-s3"):
         recs = []
         # osc also runs for the RHCs' shorter time, so every controller has a row on equal terms
@@ -145,10 +152,11 @@ def cmd_table(a) -> None:
                    "solve_failures": s.get("failures", 0), "solve_time_mean_s": s.get("solve_time_mean_s"),
                    "iterations_mean": s.get("iterations_mean"), "statuses": s.get("statuses", {}),
                    "max_abs_q": np.nanmax(np.abs(np.asarray(rec.x, float)[:, :6]), axis=0).tolist(),
-                   "wall_s": rec.wall_time_s}
+                   "out_of_domain": s.get("out_of_domain", 0), **_replan_ms(rec, sc), "wall_s": rec.wall_time_s}
             print(f"  {sc.key} {c:22s} {dur:5.1f} s  {'ok  ' if m['success'] else 'FAIL'} SSE={m['sse']:.4g} "
                   f"rms={m['rms_error']:.3g} m max={m['max_error']:.3g} m max|q5|={row['max_abs_q'][4]:.3f} "
-                  f"statuses={row['statuses']} ({m['reason']}) wall={rec.wall_time_s:.0f} s",
+                  f"statuses={row['statuses']} replan p50/p99 {row['replan_p50_ms']:.3g}/{row['replan_p99_ms']:.3g} ms "
+                  f"out-of-domain {row['out_of_domain']} ({m['reason']}) wall={rec.wall_time_s:.0f} s",
                   flush=True)
             rows.append(row)
             recs.append(rec)
@@ -164,6 +172,13 @@ def cmd_table(a) -> None:
     widths = [max(len(h), *(len(b[i]) for b in body)) for i, h in enumerate(head)]
     for cells in [head, ["-" * w for w in widths], *body]:
         print("  ".join(c.ljust(w) for c, w in zip(cells, widths)))
+
+
+def _replan_ms(rec, sc) -> dict:
+    """p50/p99 of the controller's wall time at the replan instants (every replan period), in ms."""
+    every = max(1, int(round(sc.replan_period / sc.control_period)))
+    rt = np.asarray(rec.step_time_s, float)[::every] * 1e3
+    return {"replan_p50_ms": float(np.percentile(rt, 50)), "replan_p99_ms": float(np.percentile(rt, 99))}
 
 
 def main(argv=None) -> None:
@@ -190,6 +205,8 @@ def main(argv=None) -> None:
     t.add_argument("--rhc-duration", type=float, default=15.0, help="run length for the online RHCs [s]")
     t.add_argument("--out", default="docs/results")
     t.add_argument("--json", default="")
+    t.add_argument("--db", default="", help="library-rhc: the library database the table serves")
+    t.add_argument("--library", default="", help="library-rhc: the library's name")
     a = ap.parse_args(argv)
     (cmd_sweep if a.cmd == "sweep" else cmd_table)(a)
 

@@ -141,3 +141,24 @@ def test_tracking_library_rhc_plays_the_plan_plus_the_gain_around_its_own_states
         expect = np.clip(plan_values(np.asarray(tn), np.asarray(un), [t])[0] + K @ (y + shift - xbar), lo, hi)
         np.testing.assert_allclose(u, expect, rtol=1e-9, atol=1e-8)
     assert ctrl.stats.replans == 1 and ctrl.stats.out_of_domain == 0
+
+
+def test_the_table_serves_library_rhc_from_its_db_and_reports_replan_times_and_out_of_domain(db, tmp_path):
+    import importlib.util
+    import json
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "sweep_kr5.py"
+    spec = importlib.util.spec_from_file_location("sweep_kr5_under_test", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = tmp_path / "table.json"
+    mod.main(["table", "--controllers", "library-rhc", "--rhc-duration", "0.25", "--out", str(tmp_path),
+              "--json", str(out), "--db", str(db), "--library", NAME])
+    rows = json.loads(out.read_text())["rows"]
+    assert [r["scenario"].split("@")[0] for r in rows] == ["kr5-s1", "kr5-s2", "kr5-s3"]
+    for r in rows:
+        assert r["controller"] == "library-rhc" and r["replans"] == 3
+        # the test library's box holds its two points only, not the scenarios' start: counted, not 0
+        assert r["out_of_domain"] == 3 and 0 < r["replan_p50_ms"] <= r["replan_p99_ms"]
+    with pytest.raises(SystemExit, match="--db"):
+        mod.main(["table", "--controllers", "library-rhc", "--rhc-duration", "0.25", "--out", str(tmp_path)])
