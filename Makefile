@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench clean venv library-biped3 library-biped3-mm library-biped3-fb library-biped3-mm-fb
+.PHONY: demo test bench clean venv library-biped3 library-biped3-mm library-biped3-fb library-biped3-mm-fb library-kr5-robust library-kr5-mm
 
 venv: $(STAMP)
 
@@ -107,3 +107,19 @@ library-biped3-mm-fb: $(STAMP)
 library-biped3-mm-fb-%: $(STAMP)
 	@mkdir -p build
 	nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-biped3-mm-fb-$*.toml
+
+# The certified robust kr5 library of the circle-tracking task (configs/library-kr5-robust.toml):
+# its points are the 63 replan states of one revolution (t = 0–6.2 s) of the scenarios' online
+# robust RHC in S1 (recorded once into build/), then precomputed (resumable).
+KR5_POINTS := build/kr5-robust-points.npy
+$(KR5_POINTS): | $(STAMP)
+	@mkdir -p build
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 nice -n 5 $(PY) -m clients.sim.kr5_library \
+	    --scenarios kr5-s1 --duration 6.3 --controller robust-rhc --out $@
+
+library-kr5-robust: $(KR5_POINTS)
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-kr5-robust.toml
+
+# Its two-model (mm_filter, γ = 15) counterpart on the same points (configs/library-kr5-mm.toml).
+library-kr5-mm: $(KR5_POINTS)
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-kr5-mm.toml

@@ -2,9 +2,9 @@
 
     .venv/bin/python benchmarks/sweep_kr5.py sweep [--kinds delay,mass,assumed_gravity,true_gravity]
         [--controllers osc,nominal-rhc] [--runs 20] [--rhc-runs 1] [--values-<kind> a,b,c]
-        [--duration 6.283] [--json out.json] [--png out.png] [--resume]
+        [--duration 6.283] [--json out.json] [--png out.png] [--resume] [--db lib.sqlite --library NAME]
     .venv/bin/python benchmarks/sweep_kr5.py table [--controllers osc,nominal-rhc,mm-filter-nominal-rhc]
-        [--duration 15] [--rhc-duration 15] [--out docs/results] [--json out.json]
+        [--duration 15] [--rhc-duration 15] [--out docs/results] [--json out.json] [--db lib.sqlite --library NAME]
 
 ``sweep`` prints one row per (sweep, value, controller) — mean/std of the end-effector SSE
 over the completed runs, the success rate — and writes JSON and a Fig. 6.11-like PNG after
@@ -18,6 +18,7 @@ the end-effector path plots ``kr5-sN_ee.png`` (every run of the scenario in one 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import time
@@ -51,10 +52,34 @@ def cmd_sweep(a) -> None:
     points = []
     for k in kinds:
         values = _floats(getattr(a, f"values_{k}")) if getattr(a, f"values_{k}") else DEFAULT_VALUES[k]
-        cs = [c for c in ctrls if not (c == "mm-filter-nominal-rhc" and k in ("assumed_gravity", "true_gravity"))]
+        cs = [c for c in ctrls if not (c == "mm-filter-nominal-rhc" and k in ("assumed_gravity", "true_gravity"))
+              and not (c.startswith("library-rhc") and k == "assumed_gravity")]
         points += [(k, c, v) for c in cs for v in values]
     results = _resumed(a, settings) if a.resume else []
     cache: dict = {}
+    with contextlib.ExitStack() as stack:
+        if any(c.startswith("library-rhc") for c in ctrls):
+            cache["_ctx"] = _library_context(a, stack)
+        _sweep_points(a, settings, points, n_for, results, cache)
+
+
+def _library_context(a, stack):
+    """A run context with the library server of ``--db`` (a subprocess on a loopback port) and ``--library``."""
+    from clients.client import LibraryClient
+    from clients.sim.context import Context
+    from clients.sim.serverproc import ServerProcess
+
+    if not (a.db and a.library):
+        raise SystemExit("error: --controllers library-rhc/library-rhc-track need --db and --library")
+    log = Path(a.json or "build/sweep_kr5").with_suffix(".server.log")
+    srv = stack.enter_context(ServerProcess(a.db, log=log, settings={"reload_interval_s": 0}))
+    client = stack.enter_context(LibraryClient(srv.url))
+    info = client.library(a.library)
+    print(f"library {a.library!r}: {info.n_trajectories} served trajectories, server {srv.url}", flush=True)
+    return Context(client=client, library=a.library)
+
+
+def _sweep_points(a, settings, points, n_for, results, cache) -> None:
     t0 = time.perf_counter()
     # run i of every point before run i + 1 of any: a sweep cut short keeps batches of equal size
     for n in range(1, max(n_for.values(), default=0) + 1):
@@ -97,15 +122,22 @@ def _write(a, settings, results, wall) -> None:
 
 
 def cmd_table(a) -> None:
-    from clients.sim.catalog import get_scenario
     from clients.sim.context import Context
+
+    ctrls = [c for c in a.controllers.split(",") if c]
+    with contextlib.ExitStack() as stack:
+        # library-rhc / library-rhc-track: served by a loopback server of --db (as in the sweeps)
+        ctx = _library_context(a, stack) if any(c.startswith("library-rhc") for c in ctrls) else Context()
+        _table_runs(a, ctrls, ctx)
+
+
+def _table_runs(a, ctrls, ctx) -> None:
+    from clients.sim.catalog import get_scenario
     from clients.sim.kr5_runs import run_kr5
     from clients.sim.kr5_tracking import plot_ee_path
 
-    ctrls = [c for c in a.controllers.split(",") if c]
     out = Path(a.out)
     rows, recs_all = [], {}
-    ctx = Context()
     for name in ("kr5-s1", "kr5-s2", "kr5-s3"):
         recs = []
         # osc also runs for the RHCs' shorter time, so every controller has a row on equal terms
@@ -120,10 +152,11 @@ def cmd_table(a) -> None:
                    "solve_failures": s.get("failures", 0), "solve_time_mean_s": s.get("solve_time_mean_s"),
                    "iterations_mean": s.get("iterations_mean"), "statuses": s.get("statuses", {}),
                    "max_abs_q": np.nanmax(np.abs(np.asarray(rec.x, float)[:, :6]), axis=0).tolist(),
-                   "wall_s": rec.wall_time_s}
+                   "out_of_domain": s.get("out_of_domain", 0), **_replan_ms(rec, sc), "wall_s": rec.wall_time_s}
             print(f"  {sc.key} {c:22s} {dur:5.1f} s  {'ok  ' if m['success'] else 'FAIL'} SSE={m['sse']:.4g} "
                   f"rms={m['rms_error']:.3g} m max={m['max_error']:.3g} m max|q5|={row['max_abs_q'][4]:.3f} "
-                  f"statuses={row['statuses']} ({m['reason']}) wall={rec.wall_time_s:.0f} s",
+                  f"statuses={row['statuses']} replan p50/p99 {row['replan_p50_ms']:.3g}/{row['replan_p99_ms']:.3g} ms "
+                  f"out-of-domain {row['out_of_domain']} ({m['reason']}) wall={rec.wall_time_s:.0f} s",
                   flush=True)
             rows.append(row)
             recs.append(rec)
@@ -141,6 +174,13 @@ def cmd_table(a) -> None:
         print("  ".join(c.ljust(w) for c, w in zip(cells, widths)))
 
 
+def _replan_ms(rec, sc) -> dict:
+    """p50/p99 of the controller's wall time at the replan instants (every replan period), in ms."""
+    every = max(1, int(round(sc.replan_period / sc.control_period)))
+    rt = np.asarray(rec.step_time_s, float)[::every] * 1e3
+    return {"replan_p50_ms": float(np.percentile(rt, 50)), "replan_p99_ms": float(np.percentile(rt, 99))}
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -156,6 +196,8 @@ def main(argv=None) -> None:
     s.add_argument("--json", default="")
     s.add_argument("--png", default="")
     s.add_argument("--resume", action="store_true", help="keep the points and runs already in --json, run the rest")
+    s.add_argument("--db", default="", help="library-rhc: the library database the sweep serves")
+    s.add_argument("--library", default="", help="library-rhc: the library's name")
     t = sub.add_parser("table", help="kr5-s1..s3 with each controller")
     t.add_argument("--controllers", default="osc,nominal-rhc,mm-filter-nominal-rhc")
     t.add_argument("--duration", type=float, default=15.0, help="run length for osc (thesis: 15 s) [s]")
@@ -163,6 +205,8 @@ def main(argv=None) -> None:
     t.add_argument("--rhc-duration", type=float, default=15.0, help="run length for the online RHCs [s]")
     t.add_argument("--out", default="docs/results")
     t.add_argument("--json", default="")
+    t.add_argument("--db", default="", help="library-rhc: the library database the table serves")
+    t.add_argument("--library", default="", help="library-rhc: the library's name")
     a = ap.parse_args(argv)
     (cmd_sweep if a.cmd == "sweep" else cmd_table)(a)
 

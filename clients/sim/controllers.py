@@ -20,6 +20,8 @@ thesis's "apply the obtained control inputs for a fixed duration").
 * :class:`FeedbackLibraryRHC` — :class:`LibraryRHC` for a library of feedback min–max
   plans: plays the served feedforward plus the library's K(x − x̄) at every step
   (:func:`library_controller` picks it from the served config).
+* :class:`TrackingLibraryRHC` — :class:`LibraryRHC` for an open-loop library with a fixed
+  gain around the served plan's own states: u(s) + K(x − x̄(s)).
 * :class:`ValueFunctionFeedback` — the HJI value function's feedback u*(x) of thesis
   eq. 3.19 (Galerkin, :mod:`offline.value_function`), clipped to the control bounds.
 """
@@ -52,6 +54,15 @@ def plan_values(t_nodes: np.ndarray, values: np.ndarray, t) -> np.ndarray:
         return interpolate(t_nodes, values, t)
     tt = np.clip(np.atleast_1d(np.asarray(t, float)), t_nodes[0], t_nodes[-1])
     return np.stack([np.interp(tt, t_nodes, values[:, j]) for j in range(values.shape[1])], axis=1)
+
+
+def wrap_periodic(x, periodic: dict | None) -> np.ndarray:
+    """A copy of ``x`` (one state or rows of states) with each state ``i`` of ``periodic``
+    (index → period p) replaced by x[i] mod p, in [0, p)."""
+    x = np.array(x, float)
+    for i, p in (periodic or {}).items():
+        x[..., int(i)] = np.mod(x[..., int(i)], float(p))
+    return x
 
 
 @dataclass
@@ -375,12 +386,17 @@ class LibraryRHC(_Planner):
     command u = −K x of the linearisation at the equilibrium, saturated by the actuator
     as the ``lqr`` controller's is) at every control step until the next query, and
     counts the query in ``stats.statuses["lqr"]``.
+
+    ``periodic`` (state index → period, the system's ``periodic_states``) maps every query
+    state into one period (:func:`wrap_periodic`), for a library keyed that way.
     """
 
     def __init__(self, client, library: str, nu: int, replan_period: float = 0.1, per_step: bool = False,
                  k: int | None = None, method: str | None = None, name: str = "library-rhc",
-                 control_period: float = 0.01, out_of_domain: str = "nearest", lqr: "LQR | None" = None):
+                 control_period: float = 0.01, out_of_domain: str = "nearest", lqr: "LQR | None" = None,
+                 periodic: dict | None = None):
         super().__init__(replan_period, control_period)
+        self.periodic = dict(periodic or {})
         if out_of_domain not in LIBRARY_OUT_OF_DOMAIN:
             raise ValueError(f"out_of_domain: must be one of {', '.join(LIBRARY_OUT_OF_DOMAIN)}; got {out_of_domain!r}")
         if out_of_domain == "lqr" and lqr is None:
@@ -409,9 +425,10 @@ class LibraryRHC(_Planner):
         return self._on_lqr
 
     def _query(self, x):
-        """The server's answer at x, timed and counted (replans, out of domain)."""
+        """The server's answer at x (mapped by ``periodic``), timed and counted (replans, out of domain)."""
         t0 = time.perf_counter()
-        q = self.client.query(self.library, x, k=self.k, method=self.method)
+        q = self.client.query(self.library, wrap_periodic(x, self.periodic) if self.periodic else x,
+                              k=self.k, method=self.method)
         self.stats.solve_times.append(time.perf_counter() - t0)
         self.stats.replans += 1
         if not q.in_domain:
@@ -451,10 +468,12 @@ class FeedbackLibraryRHC(LibraryRHC):
 
     def __init__(self, client, library: str, K, u_bounds, replan_period: float = 0.1, k: int | None = None,
                  method: str | None = None, name: str = "library-rhc", control_period: float = 0.01,
-                 out_of_domain: str = "nearest", lqr: "LQR | None" = None):
+                 out_of_domain: str = "nearest", lqr: "LQR | None" = None, periodic: dict | None = None):
         self.K = np.atleast_2d(np.asarray(K, float))
         super().__init__(client, library, self.K.shape[0], replan_period, per_step=False, k=k, method=method,
-                         name=name, control_period=control_period, out_of_domain=out_of_domain, lqr=lqr)
+                         name=name, control_period=control_period, out_of_domain=out_of_domain, lqr=lqr,
+                         periodic=periodic)
+        self._shift = 0.0  # wrap_periodic(x) − x at the last replan: x̄ is in the query's coordinates
         lo, hi = (np.asarray(b, float).ravel() for b in u_bounds)
         if lo.shape != (self.nu,) or hi.shape != (self.nu,):
             raise ValueError(f"u_bounds: expected {self.nu} lower and upper bounds (one per control), got {lo.size} and {hi.size}")
@@ -487,6 +506,7 @@ class FeedbackLibraryRHC(LibraryRHC):
         if x.size != n:
             raise ValueError(f"x: expected {n} plant states (the gain's columns), got {x.size}")
         if self._due(t):
+            self._shift = wrap_periodic(x, self.periodic) - x if self.periodic else 0.0
             q = self._query(x)
             if self._lqr_takes_over(t, q):
                 return self.lqr.control(t, x)
@@ -502,7 +522,43 @@ class FeedbackLibraryRHC(LibraryRHC):
             xbar = self._xbar_table[j]
         else:
             xbar = plan_values(*self._xbar, [s])[0]
-        return np.clip(v + self.K @ (x - xbar), self._u_lo, self._u_hi)
+        return np.clip(v + self.K @ (x + self._shift - xbar), self._u_lo, self._u_hi)
+
+
+class TrackingLibraryRHC(FeedbackLibraryRHC):
+    """Library RHC from an open-loop library with a fixed tracking gain around the served
+    plan: every replan takes the served controls u(s) and the plan's own states x̄(s)
+    (``plan.x``, the trajectory the solver reported with the plan), and every control step
+    plays
+
+        u = clip(u(s) + K (x − x̄(s)), u_lb, u_ub).
+
+    The plan is the library's; K is not part of the problem it was solved for, so the
+    played law is not the one the plan's certificate covers. Otherwise as
+    :class:`FeedbackLibraryRHC` (``periodic``, out of domain).
+    """
+
+    def _replan(self, t: float, x: np.ndarray, q) -> None:
+        n = self.K.shape[1]
+        tn, un, xn = q.plan.arrays()
+        xn = np.asarray(xn, float)
+        if xn.ndim != 2 or xn.shape[1] != n:
+            raise ValueError(f"plan.x: an open-loop library serves plans of {n} states (the gain's columns), "
+                             f"got shape {xn.shape}")
+        self._adopt(t, tn, un, xn)
+
+
+def periodic_states_of_config(config: dict) -> dict:
+    """The ``periodic_states`` of the system a library's ``config`` was solved for
+    (``problem.system``; empty for a system not registered or without periodic states)."""
+    from offline.problem import SpecError
+    from offline.systems import get_system
+
+    system = ((config or {}).get("problem", config or {}) or {}).get("system")
+    try:
+        return dict(get_system(system).periodic_states) if system else {}
+    except SpecError:  # a system this client does not know: no wrapping
+        return {}
 
 
 def feedback_of_config(config: dict) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]] | None:
@@ -522,7 +578,10 @@ def feedback_of_config(config: dict) -> tuple[np.ndarray, tuple[np.ndarray, np.n
 
 def library_controller(client, library: str, config: dict, nu: int, replan_period: float = 0.1, **kwargs) -> LibraryRHC:
     """The library RHC for a library of ``config``: :class:`FeedbackLibraryRHC` for a
-    feedback library (:func:`feedback_of_config`), else :class:`LibraryRHC`."""
+    feedback library (:func:`feedback_of_config`), else :class:`LibraryRHC`; its queries
+    wrapped by the system's ``periodic_states`` (:func:`periodic_states_of_config`) unless
+    ``periodic`` is given."""
+    kwargs.setdefault("periodic", periodic_states_of_config(config))
     fb = feedback_of_config(config)
     if fb is None:
         return LibraryRHC(client, library, nu, replan_period, **kwargs)
