@@ -73,16 +73,22 @@ def main() -> None:
     ap.add_argument("--print-level", type=int, default=0, help="IPOPT print level of the epigraph NLPs")
     ap.add_argument("--ipopt", nargs="*", default=[], metavar="KEY=VALUE",
                     help="further IPOPT options of the epigraph NLPs (numbers are parsed)")
-    ap.add_argument("--hessian", choices=["exact", "limited-memory"], default="limited-memory",
+    ap.add_argument("--hessian", choices=["exact", "limited-memory", "pieces"], default="limited-memory",
                     help="of the epigraph NLP (exact second derivatives of the 150-piece atlas grid need more "
-                         "than 9 GB to build; a coarse scenario grid is far smaller)")
+                         "than 9 GB to build; a coarse scenario grid is far smaller; pieces: the exact one assembled per "
+                         "scenario piece)")
+    ap.add_argument("--control-bounds", choices=["stages", "bernstein"], default="stages",
+                    help="how the epigraph NLP bounds u between the nodes (exchange's control_bounds)")
+    ap.add_argument("--relax", type=float, default=None,
+                    help="complementarity relaxation ε of the contact rows (atlas15 option relax; default the system's)")
     ap.add_argument("--br-hessian", choices=["exact", "limited-memory"], default="limited-memory",
                     help="of the best response on the fine grid")
     args = ap.parse_args()
     x0 = impulse_state(args.push)
+    opts = {} if args.relax is None else {"options": {**atlas15.DEFAULT_OPTIONS, "relax": args.relax}}
     rows, prev, nominal = [], None, None
     if args.warm_nominal:
-        pr = atlas15.SYSTEM.problem("contact", horizon=args.horizon, nodes=args.nodes, intervals=args.intervals)
+        pr = atlas15.SYSTEM.problem("contact", horizon=args.horizon, nodes=args.nodes, intervals=args.intervals, **opts)
         t0, c0 = time.perf_counter(), time.process_time()
         built = make_solver("nominal", certify=False, max_iter=500).build(pr)
         b_s, b_cpu = time.perf_counter() - t0, time.process_time() - c0
@@ -98,13 +104,14 @@ def main() -> None:
           f"{'min gap m':>10} {'max φλ':>9} {'RSS GB':>6}")
     for wb in args.bounds:
         pr = atlas15.SYSTEM.problem("contact", horizon=args.horizon, nodes=args.nodes, intervals=args.intervals,
-                                    w_lb=[-wb, -wb / 4], w_ub=[wb, wb / 4])
+                                    w_lb=[-wb, -wb / 4], w_ub=[wb, wb / 4], **opts)
         t0, c0 = time.perf_counter(), time.process_time()
         built = make_solver("exchange", intervals=args.fine, substeps=args.substeps,
                             scenario_intervals=args.scenario_intervals,
                             scenario_substeps=args.scenario_substeps, max_rounds=args.max_rounds,
                             gap_tol=args.gap_tol, graph="mx", certify_starts=0,
                             certify_cold_starts="nominal,theta_ub", certify_extra_starts=1, hessian=args.hessian,
+                            control_bounds=args.control_bounds,
                             certify_ipopt={"hessian_approximation": args.br_hessian}, max_iter=args.max_iter,
                             ipopt={"print_level": args.print_level, **ipopt_extra(args.ipopt)}).build(pr)
         build_s, build_cpu = time.perf_counter() - t0, time.process_time() - c0

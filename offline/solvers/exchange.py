@@ -23,8 +23,17 @@ What the two numbers mean:
   that difference for its worst scenario (``extras["integration_mismatch"]``). A best
   response added to S is projected onto the coarse pieces (its mean over each piece).
 
-The control is the LGL polynomial through its node values, bounded at the nodes and at
-every stage time of the fine grid (the certificate saturates it in between).
+The control is the LGL polynomial through its node values, bounded at the nodes and either
+at every stage time of the fine grid (``control_bounds="stages"``; the certificate
+saturates it in between) or through the Bernstein coefficients of each mesh interval's
+polynomial (``"bernstein"``: lo ≤ c_k ≤ hi for every coefficient keeps the polynomial in
+[lo, hi] on the whole interval, a sufficient condition, exact at the interval's ends;
+(n − 2)·m rows per interval instead of one per stage time).
+
+The epigraph's exact Hessian is CasADi's of the whole NLP (``hessian="exact"``) or the sum
+of one SX Hessian per scenario piece (``"pieces"``: every nonlinear row of the NLP belongs to
+one piece of one scenario copy, or is a τ ≥ J row, so the Lagrangian's Hessian is the sum of
+the pieces' Hessians of their multiplier-weighted rows).
 
 By default the scenario grid is the fine grid and nothing is compiled; a coarser scenario
 grid, SX or MX graphs and compiled piece functions are options (the trade-offs are in
@@ -66,6 +75,25 @@ from offline.solvers.base import Layout, ipopt_options, run_ipopt, succeeded
 from offline.solvers.protocol import SolverSpec
 
 
+def bernstein_matrix(lgl, horizon: float) -> np.ndarray:
+    """Matrix B with c = B @ p(nodes): the interior Bernstein coefficients of each mesh
+    interval's interpolating polynomial (degree n − 1 for n nodes), intervals·(n − 2)
+    rows. The end coefficients are the interval's end values (its end nodes), so with
+    the node values bounded, lo ≤ B @ p ≤ hi bounds the polynomial on the whole horizon
+    (the polynomial lies in the convex hull of its coefficients)."""
+    from math import comb
+
+    n, d = lgl.nodes, lgl.nodes - 1
+    h = horizon / lgl.intervals
+    s = (np.arange(n) + 0.5) / n  # n distinct points inside each interval
+    basis = np.array([[comb(d, k) * sj ** k * (1 - sj) ** (d - k) for k in range(n)] for sj in s])
+    rows = []
+    for i in range(lgl.intervals):
+        values = lgl.interpolation(horizon, i * h + s * h)  # (n, n_points)
+        rows.append(np.linalg.solve(basis, values)[1:-1])
+    return np.vstack(rows)
+
+
 class Exchange(SolverSpec):
     """Scenario-exchange minimax solver with a fine-grid certificate."""
 
@@ -97,8 +125,18 @@ class Exchange(SolverSpec):
         "faster Hessians for mid-sized models after a compile once per process; for large models the "
         "compile is long and the compiled code need not beat CasADi's SX virtual machine.",
     )
-    hessian: Literal["exact", "limited-memory"] = Field(
-        "exact", description="Hessian of the epigraph NLP: exact second derivatives or IPOPT's L-BFGS."
+    hessian: Literal["exact", "limited-memory", "pieces"] = Field(
+        "exact",
+        description="Hessian of the epigraph NLP: exact second derivatives, IPOPT's L-BFGS, or 'pieces': the "
+        "same exact Hessian assembled from one SX Hessian per scenario piece mapped over the pieces (for robot "
+        "models, whose whole-graph exact Hessian can be too large to build; not stored in the build cache).",
+    )
+    control_bounds: Literal["stages", "bernstein"] = Field(
+        "stages",
+        description="How the epigraph NLP bounds the control between the nodes: 'stages' at every stage time "
+        "of the fine grid (and of the scenario grid), 'bernstein' through the Bernstein coefficients of each "
+        "mesh interval's polynomial (conservative: the polynomial stays within its bounds everywhere; far "
+        "fewer rows).",
     )
     certify_extra_starts: int = Field(
         3, ge=0, le=50,
@@ -113,6 +151,17 @@ class Exchange(SolverSpec):
         if v and fine % v != 0:
             raise ValueError(f"scenario_intervals: must divide intervals ({fine}), got {v}")
         return v
+
+    #: options added after libraries were stored with exchange: left out of the canonical
+    #: settings at their defaults, so that those libraries keep their config hashes
+    _LATER_OPTIONS: ClassVar[tuple[str, ...]] = ("control_bounds",)
+
+    def canonical(self) -> dict:
+        out = super().canonical()
+        for name in self._LATER_OPTIONS:
+            if out[name] == type(self).model_fields[name].default:
+                del out[name]
+        return out
 
     def certificate(self) -> dict:
         # the rounds' best responses and the certificate run on the exchange's own fine grid
@@ -179,7 +228,10 @@ class ExchangeSolver:
         x0 = P.add("x0", pr.nominal.nx, 1)
         # Stage controls are variables of their own, tied to the node values linearly:
         # each piece's dynamics then touch only its own columns (a sparse Hessian).
-        ust = X.add("US", m * g_.n_stage, M, np.tile(u_lo, g_.n_stage)[:, None], np.tile(u_hi, g_.n_stage)[:, None])
+        bern = self.spec.control_bounds == "bernstein"
+        # (with Bernstein rows the stage controls lie within the bounds anyway)
+        us_lo, us_hi = (-np.inf, np.inf) if bern else (np.tile(u_lo, g_.n_stage)[:, None], np.tile(u_hi, g_.n_stage)[:, None])
+        ust = X.add("US", m * g_.n_stage, M, us_lo, us_hi)
         T0 = ca.DM(g_.starts).T
         g, lbg, ubg = [], [], []
         tie = ca.vec(ust) - ca.vec(ca.mtimes(U, ca.DM(self.L).T))
@@ -187,7 +239,16 @@ class ExchangeSolver:
         lbg.append(np.zeros(tie.size1()))
         ubg.append(np.zeros(tie.size1()))
         rows, nrow = [], tie.size1()  # row of each epigraph constraint τ ≥ J, per scenario
-        if g_ is not self.grid:
+        pieces, terminal = [], []  # for the 'pieces' Hessian: each copy's piece rows; the τ ≥ J rows
+        if bern:
+            B = bernstein_matrix(pr.transcription, pr.horizon)
+            if B.shape[0]:
+                coef = ca.vec(ca.mtimes(U, ca.DM(B).T))
+                g.append(coef)
+                lbg.append(np.tile(u_lo, B.shape[0]))
+                ubg.append(np.tile(u_hi, B.shape[0]))
+                nrow += coef.size1()
+        elif g_ is not self.grid:
             # On a coarse scenario grid, also bound u at the fine grid's stage times (linear
             # rows): otherwise the polynomial can leave its bounds between coarse stage times,
             # where the certificate saturates it and its cost departs from the scenario cost.
@@ -213,12 +274,16 @@ class ExchangeSolver:
                     LAM = X.add(f"L{s}", c.nlam, M, lam_lo, np.inf)
                     xf, run = self.cphi.map(M)(XS, ust, W, TH, T0, LAM)
                     cg, clb, cub = shooting_rows(c, XS, Z, LAM, ust[:m, :], W, TH, T0, m)
+                    crow = nrow
                     g += cg
                     lbg += clb
                     ubg += cub
                     nrow += sum(int(r.numel()) for r in cg)
                 else:
                     xf, run = fm.phi.map(M)(XS, ust, W, TH, T0)
+                    LAM, crow = None, None
+                pieces.append({"a": a, "Z": f"Z{s}_{a}", "Zsym": Z, "L": None if LAM is None else f"L{s}", "XS": XS, "W": W,
+                               "TH": TH, "LAM": LAM, "contact_row": crow, "shoot_row": nrow})
                 shoot = ca.vertcat(ca.vec(xf - Z), ca.vec(ca.horzcat(self._sym(1, 1), C[:, :-1]) + run - C))
                 g.append(shoot)
                 lbg.append(np.zeros(shoot.size1()))
@@ -228,6 +293,7 @@ class ExchangeSolver:
             bounds = [sum(costs)] if pr.spec.aggregate == "sum" else costs
             mine = []
             for c in bounds:
+                terminal.append((nrow, tau - c))
                 g.append(tau - c)
                 lbg.append(np.zeros(1))
                 ubg.append(np.full(1, np.inf))
@@ -236,12 +302,109 @@ class ExchangeSolver:
             rows.append(mine)
         nlp = {"x": X.vec(), "p": P.vec(), "f": tau, "g": ca.vertcat(*g)}
         ckey = None if self.contact is None else repr(self.contact)
-        solver = cached_nlpsol(f"exchange{k}", "ipopt", nlp, ipopt_options(self.spec, {"ipopt.hessian_approximation": self.spec.hessian}),
-                               build_key(pr, self.spec, "exchange", k=k, graph=self.graph, contact=ckey) if not self.jit else None)
-        built = {"solver": solver, "X": X, "P": P, "nlp": nlp, "lbg": np.concatenate(lbg), "ubg": np.concatenate(ubg), "rows": rows}
+        if self.spec.hessian == "pieces":
+            hess = self._pieces_hessian(X, P, int(nlp["g"].numel()), ust, T0, pieces, terminal)
+            opts = ipopt_options(self.spec, {"ipopt.hessian_approximation": "exact", "hess_lag": hess})
+            solver = ca.nlpsol(f"exchange{k}", "ipopt", nlp, opts)
+        else:
+            solver = cached_nlpsol(f"exchange{k}", "ipopt", nlp, ipopt_options(self.spec, {"ipopt.hessian_approximation": self.spec.hessian}),
+                                   build_key(pr, self.spec, "exchange", k=k, graph=self.graph, contact=ckey) if not self.jit else None)
+        built = {"solver": solver, "X": X, "P": P, "nlp": nlp, "lbg": np.concatenate(lbg), "ubg": np.concatenate(ubg), "rows": rows,
+                 "hess": hess if self.spec.hessian == "pieces" else None}
         self._outer[k] = built
         self._timing["build_s"] += time.perf_counter() - t_build
         return built
+
+    # -- the exact Hessian, one piece at a time ----------------------------------------------
+    def _piece_hessian_function(self, a: int) -> tuple[ca.Function, np.ndarray, np.ndarray, list[int]]:
+        """Per piece of model a's copy: the lower triangle of ∇²_z ℓ, ℓ = ν_x·x_end + ν_c·cost
+        (+ ν_r·the piece's contact rows), z = (x_start, x_end, U_stage, λ). Returns the
+        function (its output: the triangle's nonzeros), their (row, col) in z and the rows
+        per piece of each contact block of :func:`offline.models.contact.shooting_rows`."""
+        cache = self.__dict__.setdefault("_piece_hess", {})
+        if a in cache:
+            return cache[a]
+        pr, g_, m = self.problem, self.sgrid, self.problem.nu
+        fm = self.sfms[a]
+        nx = fm.model.nx
+        contact = self.contact if self.contact is not None and a == self.contact.model_index else None
+        nlam = 0 if contact is None else contact.nlam
+        xs, xe = ca.SX.sym("xs", nx), ca.SX.sym("xe", nx)
+        us, lam = ca.SX.sym("us", m * g_.n_stage), ca.SX.sym("lam", nlam)
+        w, th, t0 = ca.SX.sym("w", pr.nw), ca.SX.sym("th", pr.ntheta), ca.SX.sym("t0")
+        if contact is None:
+            xf, run = fm.phi(xs, us, w, th, t0)
+            cg = []
+        else:
+            xf, run = self.cphi(xs, us, w, th, t0, lam)
+            cg, _, _ = shooting_rows(contact, xs, xe, lam, us[:m], w, th, t0, m)
+        crows = ca.vertcat(*cg) if cg else ca.SX(0, 1)
+        nu_x, nu_c, nu_r = ca.SX.sym("nu_x", nx), ca.SX.sym("nu_c"), ca.SX.sym("nu_r", crows.numel())
+        z = ca.vertcat(xs, xe, us, lam)
+        ell = ca.dot(nu_x, xf) + nu_c * run + (ca.dot(nu_r, crows) if cg else 0)
+        H = ca.tril(ca.hessian(ell, z)[0])
+        r, c = H.sparsity().get_triplet()
+        fn = ca.Function(f"hess_piece{a}", [xs, xe, us, lam, w, th, t0, nu_x, nu_c, nu_r], [ca.vertcat(*H.nonzeros())])
+        cache[a] = (fn, np.asarray(r, int), np.asarray(c, int), [int(b.numel()) for b in cg])
+        return cache[a]
+
+    def _pieces_hessian(self, X, P, ng: int, ust, T0, pieces: list[dict], terminal: list) -> ca.Function:
+        """hess_lag of the epigraph NLP (upper triangle): per model copy, the piece Hessians of
+        :meth:`_piece_hessian_function` mapped over the scenario grid and summed at their
+        variables' indices (a piece's start state is the previous piece's end state; the
+        first piece's is the parameter x0, which has no entries); the τ ≥ J rows' terminal
+        costs differentiated directly. Every other row of the NLP is linear."""
+        sym = self._sym
+        M, m, ns = self.sgrid.intervals, self.problem.nu, self.sgrid.n_stage
+        lam_f, lam_g = sym.sym("lam_f"), sym.sym("lam_g", ng)
+        xv = X.vec()
+        n = int(xv.numel())
+
+        def index(name):  # global index of each entry of a block, (rows, cols)
+            o, r, c = X.blocks[name]
+            return o + np.arange(r)[:, None] + r * np.arange(c)[None, :]
+
+        def rows_of(o, per_piece):  # g rows of a block whose piece k holds rows k·per_piece + (0..per_piece)
+            return o + np.arange(per_piece)[:, None] + per_piece * np.arange(M)[None, :]
+
+        rr, cc, src, values, ncol = [], [], [], [], 0
+        for pc in pieces:
+            fn, hr, hc, sizes = self._piece_hessian_function(pc["a"])
+            nx = self.sfms[pc["a"]].model.nx
+            Zi = index(pc["Z"])
+            zi = [np.hstack([np.full((nx, 1), -1), Zi[:, :-1]]), Zi, index("US")]
+            if pc["L"] is not None:
+                zi.append(index(pc["L"]))
+            zi = np.vstack(zi)  # (len z, M); −1: the parameter x0
+            o = pc["shoot_row"]
+            nu_x = ca.reshape(lam_g[rows_of(o, nx).ravel(order="F").tolist()], nx, M)
+            nu_c = ca.reshape(lam_g[rows_of(o + nx * M, 1).ravel(order="F").tolist()], 1, M)
+            if sizes:
+                offs = pc["contact_row"] + np.cumsum([0] + [sz * M for sz in sizes[:-1]])
+                ri = np.vstack([rows_of(off, sz) for off, sz in zip(offs, sizes)])
+                nu_r = ca.reshape(lam_g[ri.ravel(order="F").tolist()], ri.shape[0], M)
+            else:
+                nu_r = sym(0, M)
+            LAM = pc["LAM"] if pc["LAM"] is not None else sym(0, M)
+            values.append(ca.vec(fn.map(M)(pc["XS"], pc["Zsym"], ust, LAM, pc["W"], pc["TH"], T0, nu_x, nu_c, nu_r)))
+            gi, gj = zi[hr, :], zi[hc, :]
+            here = ncol + np.arange(len(hr))[:, None] + len(hr) * np.arange(M)[None, :]
+            keep = (gi >= 0) & (gj >= 0)
+            rr.append(np.minimum(gi, gj)[keep])
+            cc.append(np.maximum(gi, gj)[keep])
+            src.append(here[keep])
+            ncol += len(hr) * M
+        rr, cc, src = (np.concatenate(v).astype(np.int64) for v in (rr, cc, src))
+        # unique (row, col) in column-major order, the nonzero order of a CasADi sparsity
+        uniq, inv = np.unique(cc * n + rr, return_inverse=True)
+        sp = ca.Sparsity.triplet(n, n, (uniq % n).tolist(), (uniq // n).tolist())
+        T = ca.DM(ca.Sparsity.triplet(len(uniq), ncol, inv.ravel().tolist(), src.tolist()), 1.0)
+        H = sym(sp, ca.mtimes(T, ca.vertcat(*values)))
+        if terminal:
+            ell_t = sum(lam_g[row] * expr for row, expr in terminal)
+            H = H + ca.triu(ca.hessian(ell_t, xv)[0])
+        return ca.Function("hess_lag_pieces", [xv, P.vec(), lam_f, lam_g], [ca.triu(H)],
+                           ["x", "p", "lam_f", "lam_g"], ["hess"])
 
     # -- scenarios on the two grids ------------------------------------------------------
     def _project(self, sc: Scenario) -> Scenario:
