@@ -18,10 +18,18 @@ the whole directory: after a write that takes it over the cap, files of another 
 key go first (stale after an upgrade or a source edit: this version never reads them),
 then the least recently used. ``rtlib cache prune`` removes every stale file at once.
 
+Compiled functions (:func:`compiled_function`) are stored beside them as shared libraries:
+CasADi generates the function's C source (with its first forward and reverse derivatives),
+gcc compiles it once, and every later process loads the library with ``casadi.external``.
+Their key is a SHA-256 of the function's serialisation, the compiler's identity and flags and CasADi's
+version, so an edited expression, another compiler or other flags compile anew; the size
+cap and the eviction above count them with the other files.
+
 Callers::
 
     solver = cached_nlpsol("mcp", "ipopt", nlp, opts, key=build_key(problem, spec, "mcp"))
     fn = cached_function(key, lambda: ca.Function(...))
+    fast = compiled_function(sx_fn)  # C, compiled once per expression, compiler and flags
 """
 
 from __future__ import annotations
@@ -30,6 +38,8 @@ import functools
 import hashlib
 import json
 import os
+import shutil
+import subprocess
 import tempfile
 import time
 from collections.abc import Callable
@@ -53,7 +63,9 @@ _BYTES_PER_INSTRUCTION = 80
 _BYTES_PER_BUILD_SECOND = 8e6
 
 #: Hits, misses, rebuilds and builds not worth storing, in this process (benchmarks, tests).
-STATS = {"hits": 0, "misses": 0, "rebuilt": 0, "not_stored": 0, "load_s": 0.0, "build_s": 0.0, "save_s": 0.0}
+STATS = {"hits": 0, "misses": 0, "rebuilt": 0, "not_stored": 0, "load_s": 0.0, "build_s": 0.0, "save_s": 0.0,
+         "compiled_hits": 0, "compiled_misses": 0, "compile_s": 0.0, "compile_cpu_s": 0.0,
+         "codegen_s": 0.0, "compiled_key_s": 0.0}
 
 
 def cache_dir() -> Path | None:
@@ -262,6 +274,139 @@ def cached_nlpsol(name: str, plugin: str, nlp: dict, opts: dict, key: dict | Non
 
     return cached_function(full, lambda: ca.nlpsol(name, plugin, nlp, opts), check=fits)
 
+# -- compiled functions -------------------------------------------------------------------
+
+#: Flags every compiled function gets besides the caller's: a position-independent shared library.
+_SHARED_FLAGS = ("-shared", "-fPIC")
+
+
+def _compiler() -> str | None:
+    return shutil.which("gcc") or shutil.which("cc")
+
+
+def compiler_available() -> bool:
+    """Whether a C compiler (gcc or cc) is on the PATH."""
+    return _compiler() is not None
+
+
+@functools.cache
+def _compiler_identity() -> str:
+    """The compiler's resolved path and the first line of its ``--version``."""
+    cc = _compiler()
+    if cc is None:
+        raise RuntimeError("compiled_function: no C compiler (gcc/cc) on the PATH")
+    out = subprocess.run([cc, "--version"], capture_output=True, text=True, check=True).stdout
+    return os.path.realpath(cc) + "\n" + (out.splitlines() or [""])[0]
+
+
+@functools.cache
+def _compiler_tag() -> str:
+    """Twelve hex digits naming the cache format, CasADi's version and the compiler; a stored
+    library with another tag in its name is stale."""
+    try:
+        ident = _compiler_identity()
+    except (RuntimeError, OSError, subprocess.CalledProcessError):
+        ident = "none"
+    return _fingerprint(canonical_json({"format": CACHE_FORMAT, "casadi": ca.__version__, "compiler": ident}))[:12]
+
+
+def _library_tag(path: Path) -> str | None:
+    """The tag in a stored library's name (``<key>-<tag>.so``)."""
+    parts = path.stem.split("-")
+    return parts[1] if len(parts) == 2 else None
+
+
+def _children_cpu() -> float:
+    import resource
+
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+@functools.cache
+def _scratch_dir() -> Path:
+    """This process's directory for libraries compiled with the cache off, removed at exit."""
+    import atexit
+
+    path = tempfile.mkdtemp(prefix="rtlib-cc-")
+    atexit.register(shutil.rmtree, path, True)
+    return Path(path)
+
+
+def compiled_function(fn: ca.Function, flags: tuple[str, ...] = ("-O0",), derivatives: bool = True) -> ca.Function:
+    """``fn`` (an SX function) as C compiled into a shared library and loaded with
+    ``casadi.external``: the same inputs give the same outputs.
+
+    With ``derivatives`` the library also holds ``fn.forward(1)`` and ``fn.reverse(1)``,
+    which CasADi calls by name for any number of directions (the gradient of a mapped
+    call); higher derivatives are not compiled (an external function has no expression
+    to differentiate). The library is stored in :func:`cache_dir` under a SHA-256 of the
+    function's CasADi serialisation, the compiler's identity, ``flags`` and CasADi's version: a second
+    process loads it without compiling, any change of the expression compiles anew. It is
+    compiled under a temporary name and renamed into place. With the cache off it goes to
+    this process's scratch directory.
+    """
+    cc = _compiler()
+    if cc is None:
+        raise RuntimeError("compiled_function: no C compiler (gcc/cc) on the PATH")
+    name = fn.name()
+    t0 = time.perf_counter()
+    flags = tuple(flags)
+    # CasADi's serialisation describes the function completely (it is read back into the
+    # same function) and costs less than generating its C, which a hit then skips.
+    key = _fingerprint(canonical_json({"function": _fingerprint(fn.serialize()), "name": name,
+                                       "derivatives": bool(derivatives), "flags": list(flags),
+                                       "compiler": _compiler_identity(), "casadi": ca.__version__,
+                                       "format": CACHE_FORMAT}))
+    STATS["compiled_key_s"] += time.perf_counter() - t0
+    root = cache_dir()
+    directory = _scratch_dir() if root is None else root
+    path = directory / f"{key[:40]}-{_compiler_tag()}.so"
+    if path.is_file():
+        try:
+            loaded = ca.external(name, str(path))
+            _touch(path)
+            STATS["compiled_hits"] += 1
+            return loaded
+        except RuntimeError:  # unreadable (truncated by a full disk): compile again
+            STATS["rebuilt"] += 1
+    STATS["compiled_misses"] += 1
+    t1 = time.perf_counter()
+    gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    gen.add(fn)
+    if derivatives:
+        gen.add(fn.forward(1))
+        gen.add(fn.reverse(1))
+    source = gen.dump().encode()
+    STATS["codegen_s"] += time.perf_counter() - t1
+    t1, c1 = time.perf_counter(), _children_cpu()
+    directory.mkdir(parents=True, exist_ok=True)
+    fd, src = tempfile.mkstemp(dir=directory, prefix=path.name[:-3] + ".c.", suffix=".tmp")
+    with os.fdopen(fd, "wb") as fh:
+        fh.write(source)
+    fd, tmp = tempfile.mkstemp(dir=directory, prefix=path.name + ".", suffix=".tmp")
+    os.close(fd)
+    try:
+        run = subprocess.run([cc, *flags, *_SHARED_FLAGS, "-x", "c", src, "-o", tmp], capture_output=True, text=True)
+        if run.returncode != 0:
+            raise RuntimeError(f"compiled_function: {cc} failed on {name} ({run.returncode}): {run.stderr[-2000:]}")
+        os.chmod(tmp, 0o755)
+        os.replace(tmp, path)
+    finally:
+        for leftover in (src, tmp):
+            try:
+                os.unlink(leftover)
+            except FileNotFoundError:
+                pass
+    STATS["compile_s"] += time.perf_counter() - t1
+    STATS["compile_cpu_s"] += _children_cpu() - c1
+    if root is not None:
+        try:
+            prune(root, limit_bytes=limit_bytes(), stale=False, keep=path)
+        except OSError:
+            pass
+    return ca.external(name, str(path))
+
 
 def limit_bytes() -> float:
     """The cap on the whole cache directory from ``RTLIB_CACHE_LIMIT_MB``."""
@@ -312,12 +457,13 @@ def entries(root: Path | None = None) -> list[CacheEntry]:
         return []
     current = version_key()
     found = []
-    for path in root.glob("*.casadi"):
+    for path in [*root.glob("*.casadi"), *root.glob("*.so")]:
         try:
             st = path.stat()
         except FileNotFoundError:  # removed by another process meanwhile
             continue
-        found.append(CacheEntry(path, st.st_size, st.st_mtime, _header_version(path) != current))
+        stale = (_library_tag(path) != _compiler_tag()) if path.suffix == ".so" else _header_version(path) != current
+        found.append(CacheEntry(path, st.st_size, st.st_mtime, stale))
     return sorted(found, key=lambda e: e.used)
 
 
@@ -365,7 +511,7 @@ def _remove_orphans(root: Path | None) -> int:
     if root is None or not root.is_dir():
         return 0
     now, n = time.time(), 0
-    for tmp in root.glob("*.casadi.*.tmp"):
+    for tmp in [*root.glob("*.casadi.*.tmp"), *root.glob("*.so.*.tmp"), *root.glob("*.c.*.tmp")]:
         try:
             if now - tmp.stat().st_mtime > _ORPHAN_AGE_S:
                 n += _unlink(tmp)
@@ -383,4 +529,5 @@ def _unlink(path: Path) -> bool:
 
 
 __all__ = ["CACHE_FORMAT", "STATS", "CacheEntry", "PruneResult", "build_key", "cache_dir", "cached_function",
+           "compiled_function", "compiler_available",
            "cached_nlpsol", "entries", "limit_bytes", "problem_fingerprint", "prune", "version_key"]

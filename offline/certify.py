@@ -19,7 +19,7 @@ import casadi as ca
 import numpy as np
 
 from library_db.trajectory import interpolate
-from offline.finegrid import (FineGrid, FineModel, auto_graph, fine_models, jit_available, jit_options,
+from offline.finegrid import (FineGrid, FineModel, auto_graph, fine_models, jit_available,
                               simulate_cost, stage_controls)
 from offline.models.uncertainty import ThetaClass
 from offline.pieces import Piece, PieceGraph, casadi_name
@@ -237,8 +237,8 @@ class BestResponse:
             xf, cost = fm.phi(x, us, w, th, t0)
             name = f"{fm.model.name}_{self.grid.intervals}x{self.grid.substeps}"
             tag = casadi_name(name)
-            opts = jit_options() if self.jit else None  # compiled files are named by function
-            piece = Piece.build(f"br_phi_{tag}", ca.vertcat(x, w, th), ca.vertcat(us, t0), ca.vertcat(xf, cost), opts)
+            piece = Piece.build(f"br_phi_{tag}", ca.vertcat(x, w, th), ca.vertcat(us, t0), ca.vertcat(xf, cost),
+                                compiled=self.jit)
             terminal = Piece.build(f"br_terminal_{tag}", x, ca.SX.sym("none", 0),
                                    ca.SX(pr.terminal_cost(fm.model, x)))
             self._piece_cache[a] = (piece, terminal)

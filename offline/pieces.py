@@ -40,13 +40,20 @@ class Piece:
     ny: int
 
     @classmethod
-    def build(cls, name: str, z: ca.SX, c: ca.SX, y: ca.SX, opts: dict | None = None) -> "Piece":
-        """``opts``: CasADi options of the three functions (e.g. compiling them to C)."""
+    def build(cls, name: str, z: ca.SX, c: ca.SX, y: ca.SX, opts: dict | None = None,
+              compiled: bool = False) -> "Piece":
+        """``opts``: CasADi options of the three functions. ``compiled``: the three are
+        compiled to C through the build cache (:func:`offline.buildcache.compiled_function`,
+        gcc -O0; ``fn`` with its first derivatives), so a later process loads them."""
         s, o = ca.SX.sym("s", y.size1()), dict(opts or {})
-        return cls(fn=ca.Function(name, [z, c], [y], o),
-                   jac=ca.Function(f"{name}_jac", [z, c], [ca.jacobian(y, z)], o),
-                   hess=ca.Function(f"{name}_hess", [z, c, s], [ca.hessian(ca.dot(s, y), z)[0]], o),
-                   nz=int(z.numel()), ny=int(y.numel()))
+        fns = (ca.Function(name, [z, c], [y], o),
+               ca.Function(f"{name}_jac", [z, c], [ca.jacobian(y, z)], o),
+               ca.Function(f"{name}_hess", [z, c, s], [ca.hessian(ca.dot(s, y), z)[0]], o))
+        if compiled:
+            from offline.buildcache import compiled_function
+
+            fns = tuple(compiled_function(f, derivatives=k == 0) for k, f in enumerate(fns))
+        return cls(fn=fns[0], jac=fns[1], hess=fns[2], nz=int(z.numel()), ny=int(y.numel()))
 
 
 @dataclass

@@ -1,0 +1,142 @@
+"""Compiled functions in the build cache: a second process loads the shared library
+instead of compiling it and gets the same numbers; a changed expression compiles anew;
+the libraries are evicted and pruned with the other files."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from offline import buildcache
+from offline.buildcache import compiled_function, compiler_available
+
+pytestmark = pytest.mark.skipif(not compiler_available(), reason="no C compiler on the PATH")
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _fn(scale: float = 1.0) -> ca.Function:
+    x, c = ca.SX.sym("x", 3), ca.SX.sym("c", 2)
+    y = ca.vertcat(ca.sin(x[0]) * x[1] * c[0] * scale, x[2] ** 2 + c[1] * ca.exp(x[0]))
+    return ca.Function("toy_piece", [x, c], [y])
+
+
+def _values(fn: ca.Function) -> list[float]:
+    """Outputs and the gradient of a mapped call (through the compiled reverse derivative)."""
+    X = ca.MX.sym("X", 3, 4)
+    C = ca.DM([[1.0, 2.0, -1.0, 0.5], [0.3, -0.2, 0.1, 0.0]])
+    J = ca.sum1(ca.sum2(fn.map(4)(X, C)))
+    grad = ca.Function("grad", [X], [J, ca.gradient(J, X)])
+    xv = np.array([[0.1, -0.4, 0.7, 1.2], [0.5, 0.2, -0.3, 0.9], [-1.0, 0.4, 0.8, 0.1]])
+    return [float(v) for out in grad(xv) for v in np.asarray(out).ravel()]
+
+
+_CHILD = """
+import json, sys
+sys.path.insert(0, {root!r})
+sys.path.insert(0, {here!r})
+from test_build_cache_compiled import _fn, _values
+from offline import buildcache
+fn = buildcache.compiled_function(_fn({scale}))
+print(json.dumps({{"values": _values(fn), "hits": buildcache.STATS["compiled_hits"],
+                  "misses": buildcache.STATS["compiled_misses"]}}))
+"""
+
+
+def _child(cache: Path, scale: float = 1.0) -> dict:
+    code = _CHILD.format(root=str(ROOT), here=str(Path(__file__).parent), scale=scale)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "RTLIB_CACHE_DIR": str(cache)}, cwd=str(cache.parent))
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_a_second_process_loads_the_library_and_gets_the_same_numbers(tmp_path):
+    cache = tmp_path / "cache"
+    first = _child(cache)
+    assert (first["hits"], first["misses"]) == (0, 1)
+    (lib,) = cache.glob("*.so")
+    second = _child(cache)
+    assert (second["hits"], second["misses"]) == (1, 0)
+    assert second["values"] == first["values"]  # bit for bit
+    np.testing.assert_allclose(first["values"], _values(_fn()), rtol=1e-14, atol=1e-15)  # = the SX function
+    assert list(cache.glob("*.tmp")) == [] and list(cache.glob("*.c")) == []
+    changed = _child(cache, scale=1.5)  # another expression under the same name
+    assert (changed["hits"], changed["misses"]) == (0, 1)
+    assert changed["values"] != first["values"]
+    assert len(list(cache.glob("*.so"))) == 2 and lib.exists()
+
+
+def test_other_flags_compile_anew(tmp_path, monkeypatch):
+    monkeypatch.setenv("RTLIB_CACHE_DIR", str(tmp_path))
+    before = dict(buildcache.STATS)
+    compiled_function(_fn(2.0))
+    compiled_function(_fn(2.0), flags=("-O1",))
+    compiled_function(_fn(2.0))
+    assert buildcache.STATS["compiled_misses"] - before["compiled_misses"] == 2
+    assert buildcache.STATS["compiled_hits"] - before["compiled_hits"] == 1
+    assert len(list(tmp_path.glob("*.so"))) == 2
+
+
+def test_libraries_are_evicted_by_the_size_cap_and_pruned_when_stale(tmp_path, monkeypatch):
+    monkeypatch.setenv("RTLIB_CACHE_DIR", str(tmp_path))
+    compiled_function(_fn(3.0))
+    (old,) = tmp_path.glob("*.so")
+    os.utime(old, (1e9, 1e9))  # long unused
+    compiled_function(_fn(4.0))
+    by_path = {e.path: e for e in buildcache.entries(tmp_path)}
+    assert old in by_path and not by_path[old].stale and len(by_path) == 2
+    size = max(e.bytes for e in by_path.values())
+    buildcache.prune(tmp_path, limit_bytes=1.5 * size, stale=False)
+    left = [e.path for e in buildcache.entries(tmp_path)]
+    assert old not in left and len(left) == 1
+    # a library of another CasADi version or compiler (another tag in its name) is stale
+    (kept,) = left
+    other = kept.with_name(kept.stem.split("-")[0] + "-000000000000.so")
+    other.write_bytes(kept.read_bytes())
+    assert {e.path: e.stale for e in buildcache.entries(tmp_path)} == {kept: False, other: True}
+    buildcache.prune(tmp_path)
+    assert [e.path for e in buildcache.entries(tmp_path)] == [kept]
+
+
+def test_with_the_cache_off_it_still_compiles(monkeypatch):
+    monkeypatch.setenv("RTLIB_CACHE_DIR", "off")
+    fn = compiled_function(_fn(5.0))
+    np.testing.assert_allclose(_values(fn), _values(_fn(5.0)), rtol=1e-14, atol=1e-15)
+
+
+_BR_CHILD = """
+import json, sys
+sys.path.insert(0, {root!r})
+import numpy as np
+from offline import buildcache
+from offline.certify import BestResponse
+from offline.solvers import make_solver
+from offline.systems import get_system
+pr = get_system("toy2d").problem(nodes=12)
+sol = make_solver("nominal", certify=False).build(pr).solve(np.array([1.0, 1.0]))
+res = BestResponse(pr, graph="pieces", jit={jit}, cold_starts="nominal,theta_ub").solve(sol.x0, sol.t, sol.u)
+print(json.dumps({{"per_start": res.per_start, "iterations": res.per_start_iterations,
+                  "hits": buildcache.STATS["compiled_hits"], "misses": buildcache.STATS["compiled_misses"]}}))
+"""
+
+
+def test_a_compiled_certificate_in_a_second_process_loads_its_pieces(tmp_path):
+    """The best response's compiled pieces: compiled by the first process, loaded by the
+    second, with the same worst cases to the bit, and those of the uncompiled graph."""
+    cache = tmp_path / "cache"
+    runs = []
+    for jit in (True, True, False):
+        code = _BR_CHILD.format(root=str(ROOT), jit=jit)
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                             env={**os.environ, "RTLIB_CACHE_DIR": str(cache)}, cwd=str(tmp_path))
+        runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
+    first, second, vm = runs
+    assert first["misses"] == 3 and first["hits"] == 0  # the grid piece's fn, jac and hess
+    assert second["misses"] == 0 and second["hits"] == 3
+    assert second["per_start"] == first["per_start"] and second["iterations"] == first["iterations"]
+    np.testing.assert_allclose(first["per_start"], vm["per_start"], rtol=1e-9)
