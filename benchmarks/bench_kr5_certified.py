@@ -77,6 +77,8 @@ FORMS = {
     # γ above the two-model game's open-loop gain (11 along the nominal plans of the states; 10 is refused)
     "mm-const-g15": ("mm_filter", {"gamma": 15.0}, {"theta_class": {"kind": "constant"}, "theta_rounds": 2,
                                                     "certify_jit": False}),
+    # the same with the compiled certificate (its pieces from the build cache, compiled once)
+    "mm-const-g15-jit": ("mm_filter", {"gamma": 15.0}, {"theta_class": {"kind": "constant"}, "theta_rounds": 2}),
     # feedback min–max (u = v + K(x − x̄) inside the game), K the LQR gain at the scenario's x0
     # posture at rest (see posture_lqr_gain), R × 10; θ constant class
     "fb-const": ("single", {"feedback": "posture_lqr"}, {"theta_class": {"kind": "constant"}, "theta_rounds": 2,
@@ -235,7 +237,10 @@ def worker(form: str, states: list[list[float]]) -> dict:
         if hasattr(problem, "lift_state"):  # a feedback problem solves from (x, x)
             x = problem.lift_state(x)
         t1, c1 = time.perf_counter(), time.process_time()
-        sol = solver.solve(x)
+        prof = _profiler()
+        sol = solver.solve(x) if prof is None else prof.runcall(solver.solve, x)
+        if prof is not None:
+            prof.dump_stats(os.path.join(os.environ["BENCH_PROFILE_DIR"], f"{form}_{len(rows)}.prof"))
         rounds = sol.extras.get("theta_rounds", [])
         rows.append({"solve_wall_s": time.perf_counter() - t1, "solve_cpu_s": time.process_time() - c1,
                      "status": sol.status, "cost": sol.cost, "worst_case": sol.worst_case_cost, "gap": sol.gap,
@@ -244,8 +249,20 @@ def worker(form: str, states: list[list[float]]) -> dict:
                                                         "solve_s", "certify_s")} for rd in rounds],
                      "certify_s": sol.extras.get("certify_time_s"), "rss_gb": _rss_gb(os.getpid())})
         print(json.dumps({"progress": len(rows), **rows[-1]}, default=float), file=sys.stderr, flush=True)
+    from offline import buildcache
+
     return {"build_s": build_s, "config_hash": problem.spec.config_hash(), "rows": rows,
-            "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6}
+            "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6, "build_cache": buildcache.STATS}
+
+
+def _profiler():
+    """A cProfile profiler per solve when ``BENCH_PROFILE_DIR`` names a directory (the
+    worker writes ``<form>_<solve>.prof`` there), else None."""
+    if not os.environ.get("BENCH_PROFILE_DIR"):
+        return None
+    import cProfile
+
+    return cProfile.Profile()
 
 
 def _rss_gb(pid: int) -> float:
@@ -360,6 +377,8 @@ def main(argv=None) -> None:
     ap.add_argument("--timeout", type=float, default=1800.0, help="time limit of each worker, s")
     ap.add_argument("--states-json", type=Path, default=STATES_JSON)
     ap.add_argument("--json", type=Path, default=RUNS_JSON)
+    ap.add_argument("--tag", default="", help="run step: a label kept with each chain and part of its identity "
+                    "(the same chain again, e.g. with a filled build cache)")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     ap.add_argument("--x0", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
@@ -389,10 +408,13 @@ def main(argv=None) -> None:
         for form in a.forms.split(","):
             if form not in FORMS:
                 raise SystemExit(f"--forms: unknown formulation {form!r}; known: {', '.join(FORMS)}")
-            if any(c["form"] == form and c["replans"] == picks and not c.get("failed") for c in done["chains"]):
+            def same(c):
+                return c["form"] == form and c["replans"] == picks and c.get("tag", "") == a.tag
+
+            if any(same(c) and not c.get("failed") for c in done["chains"]):
                 continue  # resumable: this chain ran (a failed one runs again and replaces it)
-            done["chains"] = [c for c in done["chains"] if not (c["form"] == form and c["replans"] == picks)]
-            chain = {"form": form, "replans": picks, "t": [states[k]["t"] for k in picks],
+            done["chains"] = [c for c in done["chains"] if not same(c)]
+            chain = {"form": form, "replans": picks, "tag": a.tag, "build_cache_dir": os.environ.get("RTLIB_CACHE_DIR"), "t": [states[k]["t"] for k in picks],
                      "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "variant": FORMS[form][0],
                      "problem_update": FORMS[form][1], "options": solver_options(form), "mem_cap_gb": a.mem_gb,
                      **run_chain(form, [states[k]["x"] for k in picks], a.mem_gb, a.timeout)}

@@ -23,7 +23,10 @@ CasADi generates the function's C source (with its first forward and reverse der
 gcc compiles it once, and every later process loads the library with ``casadi.external``.
 Their key is a SHA-256 of the function's serialisation, the compiler's identity and flags and CasADi's
 version, so an edited expression, another compiler or other flags compile anew; the size
-cap and the eviction above count them with the other files.
+cap and the eviction above count them with the other files. Each library ends in a trailer
+holding the SHA-256 of the bytes before it (the dynamic loader ignores bytes past the ELF's
+own): a library whose bytes do not match it (cut short, overwritten) is compiled again
+instead of loaded, since loading a truncated shared library kills the process (SIGBUS).
 
 Callers::
 
@@ -279,6 +282,31 @@ def cached_nlpsol(name: str, plugin: str, nlp: dict, opts: dict, key: dict | Non
 #: Flags every compiled function gets besides the caller's: a position-independent shared library.
 _SHARED_FLAGS = ("-shared", "-fPIC")
 
+#: Version of the stored libraries' layout (the trailer); part of their tag.
+_LIBRARY_FORMAT = 2
+
+#: What precedes the SHA-256 at the end of a stored library.
+_TRAILER_MAGIC = b"rtlib-so-sha256\0"
+_TRAILER_BYTES = len(_TRAILER_MAGIC) + 32
+
+
+def _seal(path: str) -> None:
+    """Append the trailer (magic and the SHA-256 of the file's bytes) to a compiled library."""
+    with open(path, "rb+") as fh:
+        digest = hashlib.sha256(fh.read()).digest()
+        fh.write(_TRAILER_MAGIC + digest)
+
+
+def _intact(path: Path) -> bool:
+    """Whether a stored library ends in a trailer that matches the bytes before it."""
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return False
+    body, trailer = data[:-_TRAILER_BYTES], data[-_TRAILER_BYTES:]
+    return (len(data) > _TRAILER_BYTES and trailer[: len(_TRAILER_MAGIC)] == _TRAILER_MAGIC
+            and hashlib.sha256(body).digest() == trailer[len(_TRAILER_MAGIC):])
+
 
 def _compiler() -> str | None:
     return shutil.which("gcc") or shutil.which("cc")
@@ -307,7 +335,8 @@ def _compiler_tag() -> str:
         ident = _compiler_identity()
     except (RuntimeError, OSError, subprocess.CalledProcessError):
         ident = "none"
-    return _fingerprint(canonical_json({"format": CACHE_FORMAT, "casadi": ca.__version__, "compiler": ident}))[:12]
+    return _fingerprint(canonical_json({"format": CACHE_FORMAT, "library_format": _LIBRARY_FORMAT,
+                                        "casadi": ca.__version__, "compiler": ident}))[:12]
 
 
 def _library_tag(path: Path) -> str | None:
@@ -343,8 +372,9 @@ def compiled_function(fn: ca.Function, flags: tuple[str, ...] = ("-O0",), deriva
     to differentiate). The library is stored in :func:`cache_dir` under a SHA-256 of the
     function's CasADi serialisation, the compiler's identity, ``flags`` and CasADi's version: a second
     process loads it without compiling, any change of the expression compiles anew. It is
-    compiled under a temporary name and renamed into place. With the cache off it goes to
-    this process's scratch directory.
+    compiled under a temporary name and renamed into place. A stored library whose bytes
+    do not match its trailer, or that the loader refuses, is compiled again in its place
+    (``STATS['rebuilt']``). With the cache off it goes to this process's scratch directory.
     """
     cc = _compiler()
     if cc is None:
@@ -363,13 +393,15 @@ def compiled_function(fn: ca.Function, flags: tuple[str, ...] = ("-O0",), deriva
     directory = _scratch_dir() if root is None else root
     path = directory / f"{key[:40]}-{_compiler_tag()}.so"
     if path.is_file():
-        try:
-            loaded = ca.external(name, str(path))
-            _touch(path)
-            STATS["compiled_hits"] += 1
-            return loaded
-        except RuntimeError:  # unreadable (truncated by a full disk): compile again
-            STATS["rebuilt"] += 1
+        if _intact(path):  # before loading: the loader dies on a truncated library
+            try:
+                loaded = ca.external(name, str(path))
+                _touch(path)
+                STATS["compiled_hits"] += 1
+                return loaded
+            except RuntimeError:  # refused by the loader: compile again
+                pass
+        STATS["rebuilt"] += 1
     STATS["compiled_misses"] += 1
     t1 = time.perf_counter()
     gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
@@ -390,6 +422,7 @@ def compiled_function(fn: ca.Function, flags: tuple[str, ...] = ("-O0",), deriva
         run = subprocess.run([cc, *flags, *_SHARED_FLAGS, "-x", "c", src, "-o", tmp], capture_output=True, text=True)
         if run.returncode != 0:
             raise RuntimeError(f"compiled_function: {cc} failed on {name} ({run.returncode}): {run.stderr[-2000:]}")
+        _seal(tmp)
         os.chmod(tmp, 0o755)
         os.replace(tmp, path)
     finally:

@@ -69,6 +69,10 @@ class BestResponseResult:
     #: which start each entry of ``per_start`` came from ('warm', 'nominal', 'theta_ub', 'theta_lb', 'random', 'extra')
     start_kinds: list[str] = field(default_factory=list)
     per_start_iterations: list[int] = field(default_factory=list)
+    #: per start, the CPU seconds of the IPOPT call ('total') and of each NLP function it
+    #: evaluated ('nlp_f', 'nlp_g', 'nlp_grad_f', 'nlp_jac_g', 'nlp_hess_l'); the rest of
+    #: 'total' is IPOPT's own (the linear solves)
+    per_start_times: list[dict] = field(default_factory=list)
 
 
 class BestResponse:
@@ -93,8 +97,11 @@ class BestResponse:
         dynamics on (there compiling CasADi's own derivatives of the mapped piece is slower).
     jit:
         Compile the piece function and its derivatives to C (with an 'mx' graph, or
-        'pieces' named explicitly; gcc -O0). ``None`` means False: compiling is a
-        noticeable one-off cost per process.
+        'pieces' named explicitly; gcc -O0). With 'pieces' the piece's function, Jacobian
+        and Hessian are shared libraries of the build cache
+        (:func:`offline.buildcache.compiled_function`): compiled by the first process that
+        needs them, loaded by later ones; with 'mx' CasADi compiles them once per process.
+        ``None`` means False: compiling is a noticeable one-off cost.
     theta_pieces:
         θ(t) is piecewise constant on this many equal pieces (must divide ``intervals``);
         ``None``: those of ``theta_class``, by default the problem's ``theta_pieces``, where 0
@@ -304,7 +311,7 @@ class BestResponse:
         M = self.grid.intervals
         th_nom_grid = np.tile(self.problem.theta_nominal, (M, 1))
         best: BestResponseResult | None = None
-        iters, per_start, n_starts, kinds, per_iters = 0, [], 0, [], []
+        iters, per_start, n_starts, kinds, per_iters, per_times = 0, [], 0, [], [], []
         if warm is None and self.reuse_last:
             warm = self.last
         if warm is not None:
@@ -326,11 +333,16 @@ class BestResponse:
                     x_init.append(states[a][1:].ravel())  # (M, nx) rows → column-major of (nx, M)
                 xg = np.clip(np.concatenate(x_init), built["lbx"], built["ubx"])
                 params = np.concatenate([x0, ustage.ravel(order="F"), th_nom_grid.T.ravel(order="F")])
+                c0 = time.process_time()
                 res = built["solver"](x0=xg, p=params, lbx=built["lbx"], ubx=built["ubx"], lbg=built["lbg"],
                                       ubg=built["ubg"])
-                it = int(built["solver"].stats().get("iter_count", 0))
+                stats = built["solver"].stats()
+                it = int(stats.get("iter_count", 0))
                 iters += it
                 per_iters.append(it)
+                per_times.append({"total": time.process_time() - c0,
+                                  **{k: float(stats.get(f"t_proc_{k}", float("nan")))
+                                     for k in ("nlp_f", "nlp_g", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l")}})
                 xopt = np.asarray(res["x"]).ravel()
                 p, q = self.problem.nw, self.problem.ntheta
                 w = np.clip(xopt[: p * M].reshape(M, p), self.w_lb, self.w_ub)
@@ -352,6 +364,7 @@ class BestResponse:
         best.iterations, best.starts = iters, n_starts
         best.solve_time_s = time.perf_counter() - start
         best.per_start, best.start_kinds, best.per_start_iterations = per_start, kinds, per_iters
+        best.per_start_times = per_times
         self.last = best.scenario
         return best
 

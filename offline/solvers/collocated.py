@@ -30,8 +30,9 @@ class CollocatedSpec(SolverSpec):
     )
     certify_jit: bool = Field(
         False,
-        description="Compile the certificate's fine-grid piece functions to C (gcc) once per process: "
-        "slower to build, faster per evaluation.",
+        description="Compile the certificate's fine-grid piece functions to C (gcc): slower to build, faster "
+        "per evaluation. With the 'pieces' graph (the robots') the libraries go to the build cache, so a later "
+        "process loads them; with 'mx' the compile is once per process.",
     )
     bound_checks: int = Field(
         0, ge=0, le=16,

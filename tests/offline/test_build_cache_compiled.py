@@ -44,7 +44,7 @@ from test_build_cache_compiled import _fn, _values
 from offline import buildcache
 fn = buildcache.compiled_function(_fn({scale}))
 print(json.dumps({{"values": _values(fn), "hits": buildcache.STATS["compiled_hits"],
-                  "misses": buildcache.STATS["compiled_misses"]}}))
+                  "misses": buildcache.STATS["compiled_misses"], "rebuilt": buildcache.STATS["rebuilt"]}}))
 """
 
 
@@ -120,7 +120,7 @@ from offline.systems import get_system
 pr = get_system("toy2d").problem(nodes=12)
 sol = make_solver("nominal", certify=False).build(pr).solve(np.array([1.0, 1.0]))
 res = BestResponse(pr, graph="pieces", jit={jit}, cold_starts="nominal,theta_ub").solve(sol.x0, sol.t, sol.u)
-print(json.dumps({{"per_start": res.per_start, "iterations": res.per_start_iterations,
+print(json.dumps({{"per_start": res.per_start, "iterations": res.per_start_iterations, "times": res.per_start_times,
                   "hits": buildcache.STATS["compiled_hits"], "misses": buildcache.STATS["compiled_misses"]}}))
 """
 
@@ -140,3 +140,54 @@ def test_a_compiled_certificate_in_a_second_process_loads_its_pieces(tmp_path):
     assert second["misses"] == 0 and second["hits"] == 3
     assert second["per_start"] == first["per_start"] and second["iterations"] == first["iterations"]
     np.testing.assert_allclose(first["per_start"], vm["per_start"], rtol=1e-9)
+    # each start's CPU time, and within it the NLP functions' (the rest is IPOPT's own)
+    for run in runs:
+        assert len(run["times"]) == len(run["per_start"]) == 2
+        for t in run["times"]:
+            parts = [t[k] for k in ("nlp_f", "nlp_g", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l")]
+            assert all(p >= 0.0 for p in parts) and t["total"] > 0.0
+            assert sum(parts) <= t["total"] * 1.05 + 1e-3
+
+
+@pytest.mark.parametrize("damage", ["truncated", "garbage", "empty"])
+def test_a_damaged_library_is_compiled_again_not_loaded(tmp_path, damage):
+    """A stored library cut short (a full disk, a killed copy), overwritten with other bytes
+    or empty: the next process finds it unloadable, compiles it again into the same place
+    and gets the numbers of the SX function."""
+    cache = tmp_path / "cache"
+    first = _child(cache, scale=6.0)
+    (lib,) = cache.glob("*.so")
+    good = lib.read_bytes()
+    lib.write_bytes({"truncated": good[: len(good) // 3], "garbage": b"\x7fELF" + b"\xab" * 4000,
+                     "empty": b""}[damage])
+    again = _child(cache, scale=6.0)
+    assert (again["hits"], again["misses"], again["rebuilt"]) == (0, 1, 1)
+    assert again["values"] == first["values"]
+    np.testing.assert_allclose(again["values"], _values(_fn(6.0)), rtol=1e-14, atol=1e-15)
+    (lib2,) = cache.glob("*.so")
+    assert lib2 == lib and lib.stat().st_size == len(good)
+    assert list(cache.glob("*.tmp")) == []
+    third = _child(cache, scale=6.0)  # and the rebuilt one is loaded
+    assert (third["hits"], third["misses"], third["rebuilt"]) == (1, 0, 0)
+
+
+def test_the_key_names_the_expression_and_the_flags_not_the_object(tmp_path, monkeypatch):
+    """The same expression built twice (two Function objects) is one library; another
+    constant in it, another output or another flag is another library."""
+    monkeypatch.setenv("RTLIB_CACHE_DIR", str(tmp_path))
+    before = dict(buildcache.STATS)
+    compiled_function(_fn(8.0))
+    compiled_function(_fn(8.0))  # a fresh, equal Function
+    assert buildcache.STATS["compiled_misses"] - before["compiled_misses"] == 1
+    assert buildcache.STATS["compiled_hits"] - before["compiled_hits"] == 1
+    compiled_function(_fn(8.0 + 1e-12))  # a constant changed in its last digits
+    x, c = ca.SX.sym("x", 3), ca.SX.sym("c", 2)
+    compiled_function(ca.Function("toy_piece", [x, c], [ca.sin(x[0]) * x[1] * c[0] * 8.0]))
+    compiled_function(_fn(8.0), flags=("-O0", "-g"))
+    compiled_function(_fn(8.0), derivatives=False)
+    assert buildcache.STATS["compiled_misses"] - before["compiled_misses"] == 5
+    assert len(list(tmp_path.glob("*.so"))) == 5
+    # a function without derivatives in its library is still a working function
+    fn = compiled_function(_fn(8.0), derivatives=False)
+    np.testing.assert_allclose(np.asarray(fn([0.1, 0.2, 0.3], [1.0, 2.0])).ravel(),
+                               np.asarray(_fn(8.0)([0.1, 0.2, 0.3], [1.0, 2.0])).ravel(), rtol=1e-14)
