@@ -17,7 +17,12 @@ certificate on (``CERT``) and the formulation's solver options on top.
   (children's ``rusage``: gcc included) and samples the peak RSS of the worker and of its
   whole process tree; the worker reports each solve's wall and CPU time. One chain per
   (formulation, states) is appended to ``--json``; a rerun skips chains that ran (resumable;
-  a failed chain runs again and keeps the rows it finished).
+  a failed chain runs again and keeps the rows it finished). ``--tag`` labels a chain (the
+  same one again, e.g. with the build cache filled); each row keeps every best response's
+  per-start kinds, values, iterations and CPU times, and the chain the build cache's
+  counters. ``BENCH_PIECES_JIT=casadi`` compiles the certificate's pieces with CasADi's
+  per-process jit instead of the build cache (for comparison); ``BENCH_PROFILE_DIR``
+  writes a cProfile file per solve.
 * ``loop`` — ``--duration`` s of ``--scenario`` with robust RHC on a single-model formulation,
   certified at every replan (``--no-certify``: as the scenario runs it), every replan's
   status, gap and time logged, to ``--loop-json``.
@@ -225,8 +230,29 @@ def worker(form: str, states: list[list[float]]) -> dict:
     pays the one-off builds (the certificate's compiled pieces, sibling NLPs)."""
     import numpy as np
 
+    from offline import certify
     from offline.solvers import make_solver
 
+    best_responses = []  # every best response of a solve: its starts' kinds, values, iterations, CPU times
+    solve_br = certify.BestResponse.solve
+
+    def logged_br(self, *args, **kw):
+        res = solve_br(self, *args, **kw)
+        best_responses.append({"wall_s": res.solve_time_s, "kinds": res.start_kinds, "values": res.per_start,
+                               "iterations": res.per_start_iterations, "times": res.per_start_times})
+        return res
+
+    certify.BestResponse.solve = logged_br
+    if os.environ.get("BENCH_PIECES_JIT") == "casadi":  # the pieces compiled by CasADi's jit (per process), for comparison
+        from offline import pieces
+        from offline.finegrid import jit_options
+
+        build = pieces.Piece.build.__func__
+
+        def casadi_jit(cls, name, z, c, y, opts=None, compiled=False):
+            return build(cls, name, z, c, y, jit_options() if compiled else opts)
+
+        pieces.Piece.build = classmethod(casadi_jit)
     t0 = time.perf_counter()
     problem = build_problem(form)
     solver = make_solver("mcp", **solver_options(form)).build(problem)
@@ -237,6 +263,7 @@ def worker(form: str, states: list[list[float]]) -> dict:
         if hasattr(problem, "lift_state"):  # a feedback problem solves from (x, x)
             x = problem.lift_state(x)
         t1, c1 = time.perf_counter(), time.process_time()
+        best_responses.clear()
         prof = _profiler()
         sol = solver.solve(x) if prof is None else prof.runcall(solver.solve, x)
         if prof is not None:
@@ -247,7 +274,8 @@ def worker(form: str, states: list[list[float]]) -> dict:
                      "iterations": sol.iterations, "message": sol.message[:300],
                      "rounds": [{k: rd.get(k) for k in ("signals", "claimed", "worst_case", "gap", "iterations",
                                                         "solve_s", "certify_s")} for rd in rounds],
-                     "certify_s": sol.extras.get("certify_time_s"), "rss_gb": _rss_gb(os.getpid())})
+                     "certify_s": sol.extras.get("certify_time_s"), "best_responses": list(best_responses),
+                     "rss_gb": _rss_gb(os.getpid())})
         print(json.dumps({"progress": len(rows), **rows[-1]}, default=float), file=sys.stderr, flush=True)
     from offline import buildcache
 
@@ -414,7 +442,8 @@ def main(argv=None) -> None:
             if any(same(c) and not c.get("failed") for c in done["chains"]):
                 continue  # resumable: this chain ran (a failed one runs again and replaces it)
             done["chains"] = [c for c in done["chains"] if not same(c)]
-            chain = {"form": form, "replans": picks, "tag": a.tag, "build_cache_dir": os.environ.get("RTLIB_CACHE_DIR"), "t": [states[k]["t"] for k in picks],
+            chain = {"form": form, "replans": picks, "tag": a.tag, "build_cache_dir": os.environ.get("RTLIB_CACHE_DIR"),
+                     "pieces_jit": os.environ.get("BENCH_PIECES_JIT", "cache"), "t": [states[k]["t"] for k in picks],
                      "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "variant": FORMS[form][0],
                      "problem_update": FORMS[form][1], "options": solver_options(form), "mem_cap_gb": a.mem_gb,
                      **run_chain(form, [states[k]["x"] for k in picks], a.mem_gb, a.timeout)}
