@@ -42,9 +42,11 @@ class Piece:
     @classmethod
     def build(cls, name: str, z: ca.SX, c: ca.SX, y: ca.SX, opts: dict | None = None,
               compiled: bool = False) -> "Piece":
-        """``opts``: CasADi options of the three functions. ``compiled``: the three are
-        compiled to C through the build cache (:func:`offline.buildcache.compiled_function`,
-        gcc -O0; ``fn`` with its first derivatives), so a later process loads them."""
+        """``opts``: CasADi options of the three functions. ``compiled``: ``fn`` (with its
+        first derivatives) and ``jac`` are compiled to C through the build cache
+        (:func:`offline.buildcache.compiled_function`, gcc -O0), so a later process loads
+        them. ``hess`` stays an SX function: compiled at -O0 it evaluates slower than
+        CasADi's virtual machine, and gcc needs the most memory on it."""
         s, o = ca.SX.sym("s", y.size1()), dict(opts or {})
         fns = (ca.Function(name, [z, c], [y], o),
                ca.Function(f"{name}_jac", [z, c], [ca.jacobian(y, z)], o),
@@ -52,7 +54,7 @@ class Piece:
         if compiled:
             from offline.buildcache import compiled_function
 
-            fns = tuple(compiled_function(f, derivatives=k == 0) for k, f in enumerate(fns))
+            fns = (compiled_function(fns[0]), compiled_function(fns[1], derivatives=False), fns[2])
         return cls(fn=fns[0], jac=fns[1], hess=fns[2], nz=int(z.numel()), ny=int(y.numel()))
 
 

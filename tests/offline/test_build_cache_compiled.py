@@ -136,8 +136,8 @@ def test_a_compiled_certificate_in_a_second_process_loads_its_pieces(tmp_path):
                              env={**os.environ, "RTLIB_CACHE_DIR": str(cache)}, cwd=str(tmp_path))
         runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
     first, second, vm = runs
-    assert first["misses"] == 3 and first["hits"] == 0  # the grid piece's fn, jac and hess
-    assert second["misses"] == 0 and second["hits"] == 3
+    assert first["misses"] == 2 and first["hits"] == 0  # the grid piece's fn and jac (hess stays SX)
+    assert second["misses"] == 0 and second["hits"] == 2
     assert second["per_start"] == first["per_start"] and second["iterations"] == first["iterations"]
     np.testing.assert_allclose(first["per_start"], vm["per_start"], rtol=1e-9)
     # each start's CPU time, and within it the NLP functions' (the rest is IPOPT's own)
