@@ -97,10 +97,11 @@ class BestResponse:
         dynamics on (there compiling CasADi's own derivatives of the mapped piece is slower).
     jit:
         Compile the piece function and its derivatives to C (with an 'mx' graph, or
-        'pieces' named explicitly; gcc -O0). With 'pieces' the piece's function, Jacobian
-        and Hessian are shared libraries of the build cache
-        (:func:`offline.buildcache.compiled_function`): compiled by the first process that
-        needs them, loaded by later ones; with 'mx' CasADi compiles them once per process.
+        'pieces' named explicitly; gcc -O0). With 'pieces' the piece's function and Jacobian
+        are shared libraries of the build cache (:func:`offline.buildcache.compiled_function`):
+        compiled by the first process that needs them, loaded by later ones; its Hessian
+        stays SX (:meth:`offline.pieces.Piece.build`). With 'mx' CasADi compiles them once
+        per process.
         ``None`` means False: compiling is a noticeable one-off cost.
     theta_pieces:
         θ(t) is piecewise constant on this many equal pieces (must divide ``intervals``);
