@@ -20,7 +20,8 @@ from clients.sim.signals import NoSignal, SignalSpec
 ControllerName = Literal[
     "lqr", "nominal-rhc", "robust-rhc", "robust-rhc-cold", "mm-theta-rhc", "mm-filter-rhc",
     "mm-filter-nominal-rhc", "library-rhc", "library-rhc-step", "library-rhc-lqr", "library-rhc-solve",
-    "warm-rhc", "feedback-rhc", "feedback-nominal-rhc", "feedback-mm-filter-rhc", "value-function", "osc",
+    "library-rhc-track", "warm-rhc", "feedback-rhc", "feedback-nominal-rhc", "feedback-mm-filter-rhc",
+    "value-function", "osc",
     "atlas-pd", "atlas-lqr", "atlas-lqr-sole", "atlas-nominal-rhc",
 ]
 CONTROLLERS: tuple[str, ...] = ControllerName.__args__  # type: ignore[attr-defined]
