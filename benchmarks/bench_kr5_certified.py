@@ -41,15 +41,15 @@ import json
 import math
 import os
 import resource
-import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))
+
+from childproc import proc_status_gb, run_sampled  # noqa: E402  (beside this script)
 
 RESULTS = HERE / "results"
 STATES_JSON = RESULTS / "kr5_certified_states.json"
@@ -275,7 +275,7 @@ def worker(form: str, states: list[list[float]]) -> dict:
                      "rounds": [{k: rd.get(k) for k in ("signals", "claimed", "worst_case", "gap", "iterations",
                                                         "solve_s", "certify_s")} for rd in rounds],
                      "certify_s": sol.extras.get("certify_time_s"), "best_responses": list(best_responses),
-                     "rss_gb": _rss_gb(os.getpid())})
+                     "rss_gb": proc_status_gb(os.getpid(), "VmRSS")})
         print(json.dumps({"progress": len(rows), **rows[-1]}, default=float), file=sys.stderr, flush=True)
     from offline import buildcache
 
@@ -291,17 +291,6 @@ def _profiler():
     import cProfile
 
     return cProfile.Profile()
-
-
-def _rss_gb(pid: int) -> float:
-    try:
-        with open(f"/proc/{pid}/status") as fh:
-            for line in fh:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) / 1e6
-    except OSError:
-        pass
-    return 0.0
 
 
 def _tree_rss_gb(root: int) -> float:
@@ -321,7 +310,7 @@ def _tree_rss_gb(root: int) -> float:
             if pp == p and c not in tree:
                 tree.add(c)
                 todo.append(c)
-    return sum(_rss_gb(p) for p in tree)
+    return sum(proc_status_gb(p, "VmRSS") for p in tree)
 
 
 def run_chain(form: str, states: list[list[float]], mem_gb: float, timeout: float) -> dict:
@@ -332,38 +321,20 @@ def run_chain(form: str, states: list[list[float]], mem_gb: float, timeout: floa
     cmd = ["nice", "-n", "5", sys.executable, str(Path(__file__).resolve()), "--worker", form,
            "--x0", json.dumps(states)]
     cap = int(mem_gb * 1e9)
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    load0, t0 = os.getloadavg()[0], time.perf_counter()
-    proc = subprocess.Popen(cmd, env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_AS, (cap, cap)))
-    own, tree = [0.0], [0.0]
-
-    def sample() -> None:
-        while proc.poll() is None:
-            own[0] = max(own[0], _rss_gb(proc.pid))
-            tree[0] = max(tree[0], _tree_rss_gb(proc.pid))
-            time.sleep(0.5)
-
-    threading.Thread(target=sample, daemon=True).start()
-    try:
-        stdout, stderr = proc.communicate(timeout=timeout)
-        timed_out = False
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        stdout, stderr = proc.communicate()
-        timed_out = True
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    out = {"process_wall_s": time.perf_counter() - t0,
-           "process_cpu_s": (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime),
-           "peak_rss_sampled_gb": own[0], "peak_tree_rss_sampled_gb": tree[0],
+    load0 = os.getloadavg()[0]
+    run = run_sampled(cmd, env=env, cwd=ROOT, timeout=timeout,
+                      preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_AS, (cap, cap)),
+                      samplers={"own": lambda pid: proc_status_gb(pid, "VmRSS"), "tree": _tree_rss_gb})
+    out = {"process_wall_s": run.wall_s, "process_cpu_s": run.cpu_s,
+           "peak_rss_sampled_gb": run.peaks["own"], "peak_tree_rss_sampled_gb": run.peaks["tree"],
            "load_avg_start": load0, "load_avg_end": os.getloadavg()[0]}
-    done = [json.loads(line) for line in stderr.splitlines() if line.startswith('{"progress"')]
-    if timed_out or proc.returncode != 0:
-        tail = [line for line in stderr.strip().splitlines() if not line.startswith('{"progress"')] or [""]
-        out.update(failed=True, error=f"stopped after the {timeout:g} s limit" if timed_out else tail[-1][:300],
-                   returncode=proc.returncode, rows=done)
+    done = [json.loads(line) for line in run.stderr.splitlines() if line.startswith('{"progress"')]
+    if run.timed_out or run.returncode != 0:
+        tail = [line for line in run.stderr.strip().splitlines() if not line.startswith('{"progress"')] or [""]
+        out.update(failed=True, error=f"stopped after the {timeout:g} s limit" if run.timed_out else tail[-1][:300],
+                   returncode=run.returncode, rows=done)
         return out
-    out.update(json.loads(stdout.strip().splitlines()[-1]))
+    out.update(json.loads(run.stdout.strip().splitlines()[-1]))
     return out
 
 

@@ -47,9 +47,10 @@ import resource
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
+
+from childproc import proc_status_gb, run_sampled  # beside this script
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -188,48 +189,22 @@ def run_cli(tree: Path, cache: Path, solver: str, options: dict) -> dict:
             "solve_s": float(m[5]), "wall_s": wall, "cpu_s": cpu, "line": line}
 
 
-def _vm_hwm_gb(pid: int) -> float | None:
-    try:
-        with open(f"/proc/{pid}/status") as fh:
-            for line in fh:
-                if line.startswith("VmHWM:"):
-                    return int(line.split()[1]) / 1e6
-    except OSError:
-        return None
-    return None
-
-
 def run_worker(tree: Path, cache: Path, case: str, options: dict, points: int, mem_gb: float | None,
                timeout: float | None = None) -> dict:
     env = {**os.environ, "RTLIB_CACHE_DIR": str(cache), "PYTHONPATH": f"{tree}{os.pathsep}{ROOT}",
            "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
     cmd = ["nice", "-n", "5", sys.executable, str(Path(__file__).resolve()), "--worker", case,
            "--options", json.dumps(options), "--points", str(points)]
-    t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, env=env, cwd=tree, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=_limit(mem_gb))
-    hwm = [0.0]  # nice execs python: the child's pid is the worker's
-
-    def sample() -> None:
-        while proc.poll() is None:
-            hwm[0] = max(hwm[0], _vm_hwm_gb(proc.pid) or 0.0)
-            time.sleep(0.5)
-
-    threading.Thread(target=sample, daemon=True).start()
-    try:
-        stdout, stderr = proc.communicate(timeout=timeout)
-        timed_out = False
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        stdout, stderr = proc.communicate()
-        timed_out = True
-    wall = time.perf_counter() - t0
-    if timed_out or proc.returncode != 0:
-        err = f"stopped after the {timeout:g} s limit" if timed_out else None
-        return {"failed": True, "returncode": proc.returncode, "stderr": (stderr[-3000:] + ("\n" + err if err else "")),
-                "process_s": wall, "peak_rss_sampled_gb": hwm[0]}
-    out = json.loads(stdout.strip().splitlines()[-1])
-    out["process_s"], out["peak_rss_sampled_gb"] = wall, hwm[0]
+    # nice execs python: the child's pid is the worker's
+    run = run_sampled(cmd, env=env, cwd=tree, timeout=timeout, preexec_fn=_limit(mem_gb),
+                      samplers={"hwm": lambda pid: proc_status_gb(pid, "VmHWM")})
+    if run.timed_out or run.returncode != 0:
+        err = f"stopped after the {timeout:g} s limit" if run.timed_out else None
+        return {"failed": True, "returncode": run.returncode,
+                "stderr": (run.stderr[-3000:] + ("\n" + err if err else "")),
+                "process_s": run.wall_s, "peak_rss_sampled_gb": run.peaks["hwm"]}
+    out = json.loads(run.stdout.strip().splitlines()[-1])
+    out["process_s"], out["peak_rss_sampled_gb"] = run.wall_s, run.peaks["hwm"]
     return out
 
 
