@@ -123,17 +123,24 @@ def test_connection_errors_are_retried_then_raised():
     assert time.monotonic() - t0 >= 0.05 + 0.1  # slept the two backoffs
 
 
-class _Health(BaseHTTPRequestHandler):
+class _Fixed(BaseHTTPRequestHandler):
+    """Answers every GET with 200, ``body`` and ``content_type``."""
+
+    body, content_type = b"", "application/json"
+
     def do_GET(self):  # noqa: N802 - http.server API
-        body = json.dumps({"status": "ok", "libraries": 0}).encode()
         self.send_response(200)
-        self.send_header("Content-Type", "application/json")
-        self.send_header("Content-Length", str(len(body)))
+        self.send_header("Content-Type", self.content_type)
+        self.send_header("Content-Length", str(len(self.body)))
         self.end_headers()
-        self.wfile.write(body)
+        self.wfile.write(self.body)
 
     def log_message(self, *args):
         pass
+
+
+class _Health(_Fixed):
+    body = json.dumps({"status": "ok", "libraries": 0}).encode()
 
 
 def test_retry_succeeds_when_the_server_comes_up_late():
@@ -165,17 +172,8 @@ def test_client_argument_checks():
         LibraryClient("http://127.0.0.1:1", timeout=0)
 
 
-class _NotJson(BaseHTTPRequestHandler):
-    def do_GET(self):  # noqa: N802 - http.server API
-        body = b"<html>a proxy's page</html>"
-        self.send_response(200)
-        self.send_header("Content-Type", "text/html")
-        self.send_header("Content-Length", str(len(body)))
-        self.end_headers()
-        self.wfile.write(body)
-
-    def log_message(self, *args):
-        pass
+class _NotJson(_Fixed):
+    body, content_type = b"<html>a proxy's page</html>", "text/html"
 
 
 def test_an_answer_that_is_not_json_is_a_request_error():
