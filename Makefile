@@ -123,3 +123,8 @@ library-kr5-robust: $(KR5_POINTS)
 # Its two-model (mm_filter, γ = 15) counterpart on the same points (configs/library-kr5-mm.toml).
 library-kr5-mm: $(KR5_POINTS)
 	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-kr5-mm.toml
+
+# Robust counterparts for a controller that assumes 2 or 3 g, the same points
+# (configs/library-kr5-robust-g2.toml, -g3.toml): `make library-kr5-robust-g2`.
+library-kr5-robust-g%: $(KR5_POINTS)
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-kr5-robust-g$*.toml

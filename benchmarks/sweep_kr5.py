@@ -52,14 +52,14 @@ def cmd_sweep(a) -> None:
     points = []
     for k in kinds:
         values = _floats(getattr(a, f"values_{k}")) if getattr(a, f"values_{k}") else DEFAULT_VALUES[k]
-        cs = [c for c in ctrls if not (c == "mm-filter-nominal-rhc" and k in ("assumed_gravity", "true_gravity"))
-              and not (c.startswith("library-rhc") and k == "assumed_gravity")]
+        cs = [c for c in ctrls if not (c == "mm-filter-nominal-rhc" and k in ("assumed_gravity", "true_gravity"))]
         points += [(k, c, v) for c in cs for v in values]
     results = _resumed(a, settings) if a.resume else []
     cache: dict = {}
     with contextlib.ExitStack() as stack:
         if any(c.startswith("library-rhc") for c in ctrls):
             cache["_ctx"] = _library_context(a, stack)
+            cache["_libraries"] = _library_names(a)
         _sweep_points(a, settings, points, n_for, results, cache)
 
 
@@ -69,14 +69,22 @@ def _library_context(a, stack):
     from clients.sim.context import Context
     from clients.sim.serverproc import ServerProcess
 
+    from clients.sim.sweeps import library_gravity
+
     if not (a.db and a.library):
         raise SystemExit("error: --controllers library-rhc/library-rhc-track need --db and --library")
     log = Path(a.json or "build/sweep_kr5").with_suffix(".server.log")
     srv = stack.enter_context(ServerProcess(a.db, log=log, settings={"reload_interval_s": 0}))
     client = stack.enter_context(LibraryClient(srv.url))
-    info = client.library(a.library)
-    print(f"library {a.library!r}: {info.n_trajectories} served trajectories, server {srv.url}", flush=True)
-    return Context(client=client, library=a.library)
+    for name in _library_names(a):
+        info = client.library(name)
+        print(f"library {name!r}: {info.n_trajectories} served trajectories, assumes "
+              f"{library_gravity(info.config):g} g, server {srv.url}", flush=True)
+    return Context(client=client, library=_library_names(a)[0])
+
+
+def _library_names(a) -> list[str]:
+    return [n for n in a.library.split(",") if n]
 
 
 def _sweep_points(a, settings, points, n_for, results, cache) -> None:
@@ -146,7 +154,8 @@ def _table_runs(a, ctrls, ctx) -> None:
             sc = get_scenario(name).with_(duration=dur)
             rec = run_kr5(sc, c, ctx)
             m, s = rec.metrics, rec.controller_stats
-            row = {"scenario": sc.key, "controller": c, "duration": dur, "success": m["success"], "reason": m["reason"],
+            row = {"scenario": sc.key, "controller": c, "library": ctx.library if c.startswith("library-rhc") else None,
+                   "duration": dur, "success": m["success"], "reason": m["reason"],
                    "sse": m["sse"], "rms_error": m["rms_error"], "max_error": m["max_error"],
                    "p50_ms": m["step_time_p50_ms"], "p99_ms": m["step_time_p99_ms"], "replans": s.get("replans", 0),
                    "solve_failures": s.get("failures", 0), "solve_time_mean_s": s.get("solve_time_mean_s"),
@@ -197,7 +206,9 @@ def main(argv=None) -> None:
     s.add_argument("--png", default="")
     s.add_argument("--resume", action="store_true", help="keep the points and runs already in --json, run the rest")
     s.add_argument("--db", default="", help="library-rhc: the library database the sweep serves")
-    s.add_argument("--library", default="", help="library-rhc: the library's name")
+    s.add_argument("--library", default="", help="library-rhc: the library's name; several, comma-separated, "
+                   "for the assumed-gravity sweep (each point plays the one solved for its gravity, "
+                   "problem.options.gravity_scale; the other sweeps the 1 g one)")
     t = sub.add_parser("table", help="kr5-s1..s3 with each controller")
     t.add_argument("--controllers", default="osc,nominal-rhc,mm-filter-nominal-rhc")
     t.add_argument("--duration", type=float, default=15.0, help="run length for osc (thesis: 15 s) [s]")

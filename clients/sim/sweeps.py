@@ -25,7 +25,9 @@ mm_filter variant's θ is the mass scale). ``robust-rhc`` is the scenario's onli
 ``library-rhc`` plays a library served over HTTP (the registry's library RHC, its queries'
 clock wrapped to one period), ``library-rhc-track`` its plans with a fixed gain around the
 plans' states; their server and library are those of the run context, which the caller puts
-in ``cache["_ctx"]`` (:func:`run_point`).
+in ``cache["_ctx"]`` (:func:`run_point`). In the assumed-gravity sweep each point needs a
+library solved for its gravity: the caller lists the candidates in ``cache["_libraries"]`` and
+:func:`library_at_gravity` picks the one whose ``problem.options.gravity_scale`` is the point's.
 """
 
 from __future__ import annotations
@@ -163,11 +165,42 @@ def _controller(name: str, kind: str, value: float, sc: Scenario, ctx):
                          control_period=sc.control_period)
     if name in ("library-rhc", "library-rhc-track"):
         if kind == "assumed_gravity":
-            raise ValueError(f"controller: {name} is not defined for the {kind} sweep (its library was solved "
-                             "for the 1 g model)")
-        # the run context's library server (run_point's cache["_ctx"]): the registry's library RHC
+            # the library's own problem: the usual θ (mass scale), every model at the assumed gravity
+            prob = {k: v for k, v in sc.problem.items() if k not in ("theta_lb", "theta_ub", "theta_nominal")}
+            prob["options"] = {**(prob.get("options") or {}), "gravity_scale": float(value)}
+            sc = sc.with_(problem=prob)
+        # the point's library (run_point): the registry's library RHC
         return build_kr5_controller(name, sc, ctx)
     raise ValueError(f"controller: unknown sweep controller {name!r}; known: {', '.join(SWEEP_CONTROLLERS)}")
+
+
+def library_gravity(config: dict) -> float:
+    """The gravity (in g) a kr5 library's models assume: its ``problem.options.gravity_scale``."""
+    options = ((config or {}).get("problem") or {}).get("options") or {}
+    return float(options.get("gravity_scale", 1.0))
+
+
+def library_at_gravity(client, names, gravity: float) -> str:
+    """The first of the libraries ``names`` whose models assume ``gravity`` g
+    (:func:`library_gravity`); a ValueError naming what each assumes if none does."""
+    have = {name: library_gravity(client.library(name).config) for name in names}
+    for name, g in have.items():
+        if abs(g - gravity) <= 1e-9:
+            return name
+    raise ValueError(f"library: none of the libraries was solved for {gravity:g} g (problem.options.gravity_scale); "
+                     "they assume " + ", ".join(f"{n!r}: {g:g} g" for n, g in have.items()))
+
+
+def _point_context(kind: str, value: float, cache: dict):
+    """The run context of a library controller at one point: the context's client with the
+    library of the point's assumed gravity (1 g unless the sweep is ``assumed_gravity``)
+    among ``cache["_libraries"]`` (default: the context's own library)."""
+    from dataclasses import replace
+
+    base = cache["_ctx"]
+    names = cache.get("_libraries") or [base.library]
+    lib = library_at_gravity(base.client, names, value if kind == "assumed_gravity" else 1.0)
+    return base if lib == base.library else cache.setdefault(("_ctx", lib), replace(base, library=lib))
 
 
 def run_point(kind: str, value: float, controller: str, settings: SweepSettings | None = None,
@@ -182,13 +215,15 @@ def run_point(kind: str, value: float, controller: str, settings: SweepSettings 
     settings = settings or SweepSettings()
     cache = {} if cache is None else cache
     ctx = cache.setdefault("_ctx", Context())
+    if controller.startswith("library-rhc"):
+        ctx = _point_context(kind, value, cache)
     rows = []
     t0 = time.perf_counter()
     for i in (range(settings.runs) if runs is None else runs):
         sc = point_scenario(kind, value, i, settings)
         g_true = value if kind == "true_gravity" else 1.0
         g_assumed = value if kind == "assumed_gravity" else 1.0
-        key = (controller, kind == "assumed_gravity", g_assumed, json.dumps(sc.problem, sort_keys=True))
+        key = (controller, ctx.library, kind == "assumed_gravity", g_assumed, json.dumps(sc.problem, sort_keys=True))
         if key not in cache:
             cache[key] = _controller(controller, kind, value, sc, ctx)
         ctrl = cache[key]
@@ -200,7 +235,10 @@ def run_point(kind: str, value: float, controller: str, settings: SweepSettings 
                      "solve_failures": rec.controller_stats.get("failures", 0),
                      "out_of_domain": rec.controller_stats.get("out_of_domain", 0),
                      "solve_time_mean_s": rec.controller_stats.get("solve_time_mean_s")})
-    return summarise_point(kind, value, controller, rows, settings.duration, time.perf_counter() - t0)
+    out = summarise_point(kind, value, controller, rows, settings.duration, time.perf_counter() - t0)
+    if controller.startswith("library-rhc"):
+        out["library"] = ctx.library
+    return out
 
 
 def summarise_point(kind: str, value: float, controller: str, rows: list[dict], duration: float,

@@ -37,6 +37,8 @@ Limits: joint ranges and speeds of thesis Table 6.3 as state bounds; torque boun
 the URDF's estimated efforts; |w| ≤ 5 % of those. Uncertainty θ (variant dependent):
 * ``single``/``attractor``/``mm_filter`` — mass-matrix scale, M → (1 + θ)M, θ ∈ [−0.2, 0.2];
 * ``gravity`` — gravity mismatch, g → (1 + θ)g, θ ∈ [0, 2] (1–3 g, Fig. 6.11c–d).
+``options.gravity_scale`` (default 1) gives every model of the other variants that many
+g: a controller that assumes another gravity (Fig. 6.11c) with the usual θ.
 ``mm_filter`` adds a copy with a 10 Hz 2nd-order low-pass on all six inputs
 (13 + 25 = 38 states; the thesis's 36 plus one clock per model). With
 ``options.filter_hold = 1`` (default) the filter acts on the deviation from the gravity
@@ -94,12 +96,15 @@ POSTURE_SAMPLES = 48
 POSTURE_ORDER = 9
 
 
-@lru_cache(maxsize=1)
-def dynamics() -> RigidBodyDynamics:
+@lru_cache(maxsize=4)
+def dynamics(gravity_scale: float = 1.0) -> RigidBodyDynamics:
+    """The arm's rigid-body dynamics, its gravity ``gravity_scale`` × the URDF's."""
     import pinocchio as pin
 
     model = pin.buildModelFromUrdf(str(URDF))
     model.armature = ARMATURE.copy()
+    if gravity_scale != 1.0:
+        model.gravity = pin.Motion(np.concatenate([gravity_scale * model.gravity.linear, np.zeros(3)]))
     dyn = RigidBodyDynamics(model)
     if dyn.joint_names != JOINTS:
         raise SpecError(f"model: kr5 joints are {dyn.joint_names}, expected {JOINTS}")
@@ -201,8 +206,10 @@ def _output(options: dict, attractor: bool):
 def nominal_model(options: dict | None = None, attractor: bool = False,
                   theta: tuple[ParamOffset, ...] = (ParamOffset("mass_matrix"),)) -> RobotModel:
     o = {**DEFAULT_OPTIONS, **(options or {})}
+    g = float(o.get("gravity_scale", 1.0))
     desc = RobotDescription(
-        dynamics=dynamics(), name="kr5" + ("+attractor" if attractor else ""), state_names=STATE_NAMES,
+        dynamics=dynamics(g), name="kr5" + ("+attractor" if attractor else "") + (f"@{g:g}g" if g != 1.0 else ""),
+        state_names=STATE_NAMES,
         coords=np.eye(6), input_map=np.eye(6), output=_output(o, attractor),
         x_lb=np.concatenate([Q_LOW, -V_MAX, [-np.inf]]), x_ub=np.concatenate([Q_HIGH, V_MAX, [np.inf]]),
         P=np.zeros((13, 13)), theta=theta, ntheta=1, clock=True,
@@ -238,6 +245,12 @@ def build(spec: ProblemSpec) -> RobustProblem:
         raise SpecError(f"Q: kr5 variant {spec.variant!r} has {nh} outputs, got {len(spec.Q)} weights")
     if len(spec.R) != 6 or len(spec.w_lb) != 6 or len(spec.theta_lb) != 1:
         raise SpecError("R/w_lb/theta_lb: kr5 has 6 controls, 6 disturbances and 1 parameter")
+    g = o.get("gravity_scale", 1.0)
+    if isinstance(g, bool) or not isinstance(g, (int, float)) or not 0 < g < np.inf:
+        raise SpecError(f"options.gravity_scale: must be a number > 0 (the model's gravity in g), got {g!r}")
+    if g != 1.0 and spec.variant == "gravity":
+        raise SpecError(f"options.gravity_scale: variant 'gravity' sets the model's gravity through θ "
+                        f"(g → (1 + θ)g); give gravity_scale 1 or another variant, got {g!r}")
     theta = (ParamOffset("gravity", 2, float(dynamics().gravity0[2])),) if spec.variant == "gravity" else (
         ParamOffset("mass_matrix"),)
     nom = nominal_model(o, attractor, theta)

@@ -19,6 +19,7 @@ from clients.sim.serverproc import ServerProcess
 from offline.systems import kr5
 
 NAME = "kr5-wrap-test"
+NAME_2G = "kr5-wrap-test-2g"  # the same points, the models at 2 g
 TAUS = (0.3, 3.0)
 
 
@@ -34,6 +35,13 @@ def db(tmp_path_factory) -> Path:
     info = write_points(d / "points.npy", states)
     rep = build_library(d / "lib.sqlite", NAME, system="kr5", solver="nominal",
                         solver_options={"certify": False, "max_iter": 200}, problem=_problem(),
+                        grid=f"points:{d / 'points.npy'}", workers=1, sensitivity=False, progress=False,
+                        low=info["low"], high=info["high"])
+    assert rep.done == 2 and rep.failed == 0
+    p2 = _problem()
+    p2["options"] = {**(p2.get("options") or {}), "gravity_scale": 2.0}
+    rep = build_library(d / "lib.sqlite", NAME_2G, system="kr5", solver="nominal",
+                        solver_options={"certify": False, "max_iter": 200}, problem=p2,
                         grid=f"points:{d / 'points.npy'}", workers=1, sensitivity=False, progress=False,
                         low=info["low"], high=info["high"])
     assert rep.done == 2 and rep.failed == 0
@@ -106,17 +114,29 @@ def test_library_rhc_serves_the_same_plan_one_revolution_later(client):
     assert plain.stats.out_of_domain == 1
 
 
-def test_the_sweeps_run_library_rhc_on_the_context_server_and_refuse_it_for_assumed_gravity(client):
-    from clients.sim.context import Context
-    from clients.sim.sweeps import SweepSettings, run_point
+def test_the_sweeps_run_library_rhc_on_the_context_server_with_the_library_of_the_assumed_gravity(client):
+    import warnings
 
+    from clients.sim.context import Context
+    from clients.sim.sweeps import SweepSettings, library_at_gravity, run_point
+
+    settings = SweepSettings(runs=1, duration=0.25)
     cache = {"_ctx": Context(client=client, library=NAME)}
-    r = run_point("delay", 0.0, "library-rhc", SweepSettings(runs=1, duration=0.25), cache=cache)
+    r = run_point("delay", 0.0, "library-rhc", settings, cache=cache)
     (row,) = r["per_run"]
-    assert r["controller"] == "library-rhc" and row["replans"] == 3 and "out_of_domain" in row
-    assert row["solve_time_mean_s"] is not None  # the queries' round trips
-    with pytest.raises(ValueError, match="assumed_gravity"):
-        run_point("assumed_gravity", 2.0, "library-rhc", SweepSettings(runs=1, duration=0.25), cache=cache)
+    assert r["controller"] == "library-rhc" and r["library"] == NAME and row["replans"] == 3
+    assert "out_of_domain" in row and row["solve_time_mean_s"] is not None  # the queries' round trips
+    # one library per assumed gravity: the 1 g one for the other sweeps, whatever the order
+    cache = {"_ctx": Context(client=client, library=NAME_2G), "_libraries": [NAME_2G, NAME]}
+    assert library_at_gravity(client, [NAME_2G, NAME], 1.0) == NAME
+    assert run_point("mass", 0.2, "library-rhc", settings, cache=cache)["library"] == NAME
+    with warnings.catch_warnings():
+        # the controller at 2 g is built for the 2 g library's own problem: no "another problem" warning
+        warnings.simplefilter("error")
+        r = run_point("assumed_gravity", 2.0, "library-rhc", settings, cache=cache)
+    assert r["library"] == NAME_2G and r["per_run"][0]["replans"] == 3
+    with pytest.raises(ValueError, match=r"none of the libraries was solved for 3 g .*'kr5-wrap-test': 1 g"):
+        run_point("assumed_gravity", 3.0, "library-rhc", settings, cache=cache)
 
 
 def test_tracking_library_rhc_plays_the_plan_plus_the_gain_around_its_own_states(client):

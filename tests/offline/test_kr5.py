@@ -77,6 +77,30 @@ def test_variants_and_uncertainty():
                                rtol=1e-9, atol=1e-9)
 
 
+def test_gravity_scale_gives_the_model_that_many_g_against_pinocchio():
+    x = kr5.reference_state(0.3)
+    x[6:12] = [0.2, -0.1, 0.3, 0.0, 0.1, -0.2]
+    u = np.array([5.0, 150.0, 60.0, 1.0, 2.0, 0.1])
+    for g in (1.0, 2.0, 3.0):
+        m = kr5.SYSTEM.problem("single", options={"gravity_scale": g}).nominal
+        model = pin.Model(kr5.dynamics().model)
+        model.gravity = pin.Motion(np.concatenate([g * model.gravity.linear, np.zeros(3)]))
+        ddq = pin.aba(model, model.createData(), x[:6], x[6:12], u)
+        for th in (0.0, 0.2):  # θ stays the mass-matrix scale, M → (1 + θ)M
+            f = np.asarray(m.f(x, u, np.zeros(6), th, 0)).ravel()
+            if th == 0.0:
+                np.testing.assert_allclose(f[6:12], ddq, rtol=1e-8, atol=1e-8)
+            else:
+                M = pin.crba(model, model.createData(), x[:6])
+                M = np.triu(M) + np.triu(M, 1).T
+                nle = pin.rnea(model, model.createData(), x[:6], x[6:12], np.zeros(6))
+                np.testing.assert_allclose(f[6:12], np.linalg.solve((1 + th) * M, u - nle), rtol=1e-8, atol=1e-8)
+    with pytest.raises(SpecError, match="options.gravity_scale: must be a number > 0"):
+        kr5.SYSTEM.problem("single", options={"gravity_scale": 0.0})
+    with pytest.raises(SpecError, match="options.gravity_scale: variant 'gravity'"):
+        kr5.SYSTEM.problem("gravity", options={"gravity_scale": 2.0})
+
+
 def test_small_tracking_solve_tracks_and_resimulates():
     pr = kr5.SYSTEM.problem("single", nodes=16, horizon=0.5)
     x0 = pr.extras["x_ref0"]
