@@ -124,7 +124,10 @@ library-kr5-robust: $(KR5_POINTS)
 library-kr5-mm: $(KR5_POINTS)
 	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-kr5-mm.toml
 
-# Robust counterparts for a controller that assumes 2 or 3 g, the same points
-# (configs/library-kr5-robust-g2.toml, -g3.toml): `make library-kr5-robust-g2`.
+# Counterparts for a controller that assumes 2 or 3 g, the same points
+# (configs/library-kr5-robust-g2.toml, -g3.toml, library-kr5-mm-g2.toml): `make library-kr5-robust-g2`.
 library-kr5-robust-g%: $(KR5_POINTS)
 	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-kr5-robust-g$*.toml
+
+library-kr5-mm-g%: $(KR5_POINTS)
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-kr5-mm-g$*.toml
