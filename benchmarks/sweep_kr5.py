@@ -47,7 +47,7 @@ def cmd_sweep(a) -> None:
         if k not in SWEEP_KINDS:
             raise SystemExit(f"error: --kinds: unknown sweep {k!r}; known: {', '.join(SWEEP_KINDS)}")
     ctrls = [c for c in a.controllers.split(",") if c]
-    settings = SweepSettings(runs=a.runs, duration=a.duration, seed=a.seed)
+    settings = SweepSettings(runs=a.runs, duration=a.duration, seed=a.seed, track_r_scale=a.track_r_scale)
     n_for = {c: a.runs if c == "osc" else min(a.runs, a.rhc_runs) for c in ctrls}
     points = []
     for k in kinds:
@@ -204,6 +204,8 @@ def main(argv=None) -> None:
         s.add_argument(f"--values-{k.replace('_', '-')}", dest=f"values_{k}", default="")
     s.add_argument("--json", default="")
     s.add_argument("--png", default="")
+    s.add_argument("--track-r-scale", type=float, default=None,
+                   help="library-rhc-track: R multiplier of its LQR gain (default: the scenario's)")
     s.add_argument("--resume", action="store_true", help="keep the points and runs already in --json, run the rest")
     s.add_argument("--db", default="", help="library-rhc: the library database the sweep serves")
     s.add_argument("--library", default="", help="library-rhc: the library's name; several, comma-separated, "

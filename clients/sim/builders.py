@@ -99,15 +99,12 @@ def _library_rhc(name: str, per_step: bool, out_of_domain: str = "nearest"):
     return build
 
 
-#: R multiplier of ``library-rhc-track``'s gain (a softer gain than the LQR of the cost's R)
-TRACK_R_SCALE = 10.0
-
-
 def _library_rhc_track(scenario, ctx):
     """``library-rhc-track``: :class:`TrackingLibraryRHC` on an open-loop library, K the LQR
     gain of the scenarios' robust problem linearised at x0 under
-    :func:`offline.models.feedback.holding_control` (R × :data:`TRACK_R_SCALE`; a clock state
-    gets no gain), :func:`offline.models.feedback.lqr_gain`."""
+    :func:`offline.models.feedback.holding_control` (R × the scenario's
+    ``controllers.library_track_r_scale``; a clock state gets no gain),
+    :func:`offline.models.feedback.lqr_gain`."""
     import numpy as np
 
     from clients.sim.controllers import TrackingLibraryRHC, feedback_of_config, periodic_states_of_config
@@ -120,7 +117,7 @@ def _library_rhc_track(scenario, ctx):
         raise ValueError(f"controller: 'library-rhc-track' plays an open-loop library; {ctx.library!r} is a "
                          "feedback library (use library-rhc)")
     problem = ctx.problem(scenario, robust=True)
-    K = lqr_gain(problem, r_scale=TRACK_R_SCALE, x=np.asarray(scenario.x0, float))
+    K = lqr_gain(problem, r_scale=scenario.controllers.library_track_r_scale, x=np.asarray(scenario.x0, float))
     cs = scenario.controllers
     return TrackingLibraryRHC(ctx.client, ctx.library, K, problem.bounds("u"), scenario.replan_period,
                               k=cs.library_k, method=cs.library_method, name="library-rhc-track",

@@ -96,6 +96,9 @@ class ControllerSettings(_Spec):
         "which need certify=True).")
     library_k: int | None = Field(None, ge=1, description="Neighbours per library query (server default if None).")
     library_method: Literal["nearest", "idw", "tangent"] | None = Field(None, description="Library blending method.")
+    library_track_r_scale: float = Field(
+        10.0, gt=0, description="R multiplier of library-rhc-track's LQR gain around the served plan (larger: "
+        "a softer gain).")
 
 
 class Scenario(_Spec):

@@ -79,6 +79,8 @@ class SweepSettings:
     problem:
         ProblemSpec overrides of the RHC controllers; default: the latest kr5-s1's (v2: 8 nodes,
         0.5 s, wrist torques weighted 10⁻² in R).
+    track_r_scale:
+        ``controllers.library_track_r_scale`` of the runs (None: kr5-s1's).
     """
 
     runs: int = 20
@@ -90,12 +92,15 @@ class SweepSettings:
     dq_offset: float = 0.05
     mass_omega: float = np.pi
     problem: dict = field(default_factory=lambda: dict(get_scenario("kr5-s1").problem))
+    track_r_scale: float | None = None
 
     def __post_init__(self):
         if self.runs < 1:
             raise ValueError(f"runs: must be >= 1, got {self.runs}")
         if not self.duration > 0:
             raise ValueError(f"duration: must be > 0, got {self.duration}")
+        if self.track_r_scale is not None and not self.track_r_scale > 0:
+            raise ValueError(f"track_r_scale: must be > 0, got {self.track_r_scale}")
 
 
 def _check(kind: str, value: float) -> None:
@@ -123,6 +128,9 @@ def point_scenario(kind: str, value: float, run: int, settings: SweepSettings) -
         "control_period": settings.control_period, "max_step": settings.max_step,
         "problem": dict(settings.problem),
     }
+    if settings.track_r_scale is not None:
+        base = get_scenario("kr5-s1").controllers.model_dump()
+        changes["controllers"] = {**base, "library_track_r_scale": settings.track_r_scale}
     if kind == "delay":
         changes["actuator"] = ActuatorSpec(delay_s=value).model_dump()
     if kind == "mass":

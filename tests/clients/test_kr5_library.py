@@ -163,6 +163,28 @@ def test_tracking_library_rhc_plays_the_plan_plus_the_gain_around_its_own_states
     assert ctrl.stats.replans == 1 and ctrl.stats.out_of_domain == 0
 
 
+def test_library_rhc_track_takes_its_gain_from_the_scenarios_r_scale(client):
+    from clients.sim.context import Context
+    from clients.sim.runner import build_controller
+    from clients.sim.sweeps import SweepSettings, point_scenario
+    from offline.models.feedback import lqr_gain
+
+    ctx = Context(client=client, library=NAME)
+    gains = {}
+    for r in (None, 100.0):
+        sc = point_scenario("delay", 0.0, 0, SweepSettings(runs=1, track_r_scale=r))
+        assert sc.controllers.library_track_r_scale == (10.0 if r is None else r)
+        ctrl = build_controller("library-rhc-track", sc, ctx)
+        expect = lqr_gain(ctx.problem(sc, robust=True), r_scale=sc.controllers.library_track_r_scale,
+                          x=np.asarray(sc.x0, float))
+        np.testing.assert_allclose(ctrl.K, expect, rtol=1e-12, atol=1e-12)
+        gains[r] = ctrl.K
+    # a softer gain: R × 100 instead of × 10
+    assert np.abs(gains[100.0]).max() < np.abs(gains[None]).max()
+    with pytest.raises(ValueError, match="track_r_scale: must be > 0"):
+        SweepSettings(track_r_scale=0.0)
+
+
 def test_the_table_serves_library_rhc_from_its_db_and_reports_replan_times_and_out_of_domain(db, tmp_path):
     import importlib.util
     import json
