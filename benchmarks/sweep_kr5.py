@@ -74,7 +74,8 @@ def _library_context(a, stack):
     if not (a.db and a.library):
         raise SystemExit("error: --controllers library-rhc/library-rhc-track need --db and --library")
     log = Path(a.json or "build/sweep_kr5").with_suffix(".server.log")
-    srv = stack.enter_context(ServerProcess(a.db, log=log, settings={"reload_interval_s": 0}))
+    srv = stack.enter_context(ServerProcess(a.db, log=log, settings={
+        "reload_interval_s": 0, "serve_uncertified": bool(getattr(a, "serve_uncertified", False))}))
     client = stack.enter_context(LibraryClient(srv.url))
     for name in _library_names(a):
         info = client.library(name)
@@ -204,6 +205,8 @@ def main(argv=None) -> None:
         s.add_argument(f"--values-{k.replace('_', '-')}", dest=f"values_{k}", default="")
     s.add_argument("--json", default="")
     s.add_argument("--png", default="")
+    s.add_argument("--serve-uncertified", action="store_true",
+                   help="library-rhc: also serve the library's not_certified plans (default: certified ones only)")
     s.add_argument("--track-r-scale", type=float, default=None,
                    help="library-rhc-track: R multiplier of its LQR gain (default: the scenario's)")
     s.add_argument("--resume", action="store_true", help="keep the points and runs already in --json, run the rest")

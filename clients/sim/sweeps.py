@@ -275,8 +275,14 @@ def merge_points(a: dict, b: dict, duration: float) -> dict:
     both = {r["run"] for r in a["per_run"]} & {r["run"] for r in b["per_run"]}
     if both:
         raise ValueError(f"merge_points: runs {sorted(both)} are in both batches")
-    return summarise_point(a["kind"], a["value"], a["controller"], a["per_run"] + b["per_run"], duration,
-                           a["wall_s"] + b["wall_s"])
+    if a.get("library") != b.get("library"):
+        raise ValueError(f"merge_points: the batches played different libraries, {a.get('library')!r} and "
+                         f"{b.get('library')!r}")
+    out = summarise_point(a["kind"], a["value"], a["controller"], a["per_run"] + b["per_run"], duration,
+                          a["wall_s"] + b["wall_s"])
+    if "library" in a:
+        out["library"] = a["library"]
+    return out
 
 
 def run_sweep(kind: str, controllers: list[str], values: list[float] | None = None,

@@ -207,6 +207,11 @@ def test_sweep_batches_merge_into_one_point_summary():
         merge_points(a, a, 2.0)
     with pytest.raises(ValueError, match="different points"):
         merge_points(a, {**b, "value": 0.4}, 2.0)
+    # a library controller's batches keep their library, and only one
+    la, lb = {**a, "library": "kr5-robust"}, {**b, "library": "kr5-robust"}
+    assert merge_points(la, lb, 2.0)["library"] == "kr5-robust"
+    with pytest.raises(ValueError, match="different libraries"):
+        merge_points(la, {**lb, "library": "kr5-mm"}, 2.0)
 
 
 def test_sweep_robust_rhc_is_the_scenarios_robust_controller(monkeypatch):
