@@ -275,13 +275,14 @@ def merge_points(a: dict, b: dict, duration: float) -> dict:
     both = {r["run"] for r in a["per_run"]} & {r["run"] for r in b["per_run"]}
     if both:
         raise ValueError(f"merge_points: runs {sorted(both)} are in both batches")
-    if a.get("library") != b.get("library"):
+    libs = {x["library"] for x in (a, b) if x.get("library")}  # batches written before libraries were recorded have none
+    if len(libs) > 1:
         raise ValueError(f"merge_points: the batches played different libraries, {a.get('library')!r} and "
                          f"{b.get('library')!r}")
     out = summarise_point(a["kind"], a["value"], a["controller"], a["per_run"] + b["per_run"], duration,
                           a["wall_s"] + b["wall_s"])
-    if "library" in a:
-        out["library"] = a["library"]
+    if libs:
+        out["library"] = libs.pop()
     return out
 
 

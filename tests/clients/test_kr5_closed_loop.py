@@ -210,6 +210,7 @@ def test_sweep_batches_merge_into_one_point_summary():
     # a library controller's batches keep their library, and only one
     la, lb = {**a, "library": "kr5-robust"}, {**b, "library": "kr5-robust"}
     assert merge_points(la, lb, 2.0)["library"] == "kr5-robust"
+    assert merge_points(a, lb, 2.0)["library"] == "kr5-robust"  # an older batch without one
     with pytest.raises(ValueError, match="different libraries"):
         merge_points(la, {**lb, "library": "kr5-mm"}, 2.0)
 
