@@ -5,6 +5,7 @@
         [--duration 6.283] [--json out.json] [--png out.png] [--resume] [--db lib.sqlite --library NAME]
     .venv/bin/python benchmarks/sweep_kr5.py table [--controllers osc,nominal-rhc,mm-filter-nominal-rhc]
         [--duration 15] [--rhc-duration 15] [--out docs/results] [--json out.json] [--db lib.sqlite --library NAME]
+    .venv/bin/python benchmarks/sweep_kr5.py plot --json a.json [--json b.json:CONTROLLER=LABEL ...] --png out.png
 
 ``sweep`` prints one row per (sweep, value, controller) — mean/std of the end-effector SSE
 over the completed runs, the success rate — and writes JSON and a Fig. 6.11-like PNG after
@@ -223,8 +224,31 @@ def main(argv=None) -> None:
     t.add_argument("--json", default="")
     t.add_argument("--db", default="", help="library-rhc: the library database the table serves")
     t.add_argument("--library", default="", help="library-rhc: the library's name")
+    p = sub.add_parser("plot", help="one Fig. 6.11 figure from several sweep JSON files")
+    p.add_argument("--json", action="append", required=True, metavar="FILE[:CONTROLLER=LABEL]",
+                   help="a sweep JSON; with :CONTROLLER=LABEL only that controller's points, named LABEL")
+    p.add_argument("--png", required=True)
     a = ap.parse_args(argv)
-    (cmd_sweep if a.cmd == "sweep" else cmd_table)(a)
+    {"sweep": cmd_sweep, "table": cmd_table, "plot": cmd_plot}[a.cmd](a)
+
+
+def cmd_plot(a) -> None:
+    results = []
+    for spec in a.json:
+        path, _, pick = spec.partition(":")
+        if not Path(path).exists():
+            raise SystemExit(f"error: --json: no such file {path!r}")
+        rows = json.loads(Path(path).read_text())["results"]
+        if pick:
+            name, eq, label = pick.partition("=")
+            if not eq or not label:
+                raise SystemExit(f"error: --json: expected FILE:CONTROLLER=LABEL, got {spec!r}")
+            rows = [{**r, "controller": label} for r in rows if r["controller"] == name]
+            if not rows:
+                raise SystemExit(f"error: --json: {path} has no points of controller {name!r}")
+        results += rows
+    plot_sweeps(results, a.png)
+    print(f"wrote {a.png} ({len(results)} points)")
 
 
 if __name__ == "__main__":

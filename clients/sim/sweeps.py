@@ -321,6 +321,9 @@ def plot_sweeps(results: list[dict], path) -> None:
     plt = pyplot()
     kinds = [k for k in SWEEP_KINDS if any(r["kind"] == k for r in results)]
     fig, axes = plt.subplots(1, len(kinds), figsize=(4.2 * len(kinds), 3.6), squeeze=False)
+    # one style per controller across the panels, so lines that coincide stay apart
+    styles = {c: (("-", "--", ":", "-.")[i % 4], "osv^D"[i % 5])
+              for i, c in enumerate(dict.fromkeys(r["controller"] for r in results))}
     for ax, k in zip(axes[0], kinds):
         for c in dict.fromkeys(r["controller"] for r in results if r["kind"] == k):
             rs = sorted((r for r in results if r["kind"] == k and r["controller"] == c), key=lambda r: r["value"])
@@ -329,7 +332,8 @@ def plot_sweeps(results: list[dict], path) -> None:
             y = np.array([num(r["sse_mean"]) for r in rs], float)
             s = np.array([num(r["sse_std"]) for r in rs], float)
             n = min(r["runs"] for r in rs)
-            line = ax.errorbar(x, y, yerr=s, marker="o", ms=3, capsize=2, label=f"{c} ({n} runs/pt)")
+            ls, mk = styles[c]
+            line = ax.errorbar(x, y, yerr=s, marker=mk, ls=ls, ms=4, mfc="none", capsize=2, label=f"{c} ({n} runs/pt)")
             # points where no run completed (a joint left its limits) have no SSE: mark them
             failed = np.array([r["completed"] == 0 for r in rs])
             if failed.any():

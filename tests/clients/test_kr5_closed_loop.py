@@ -3,6 +3,8 @@ scenarios S1–S3 (Table 6.4) and their tracking metrics."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -380,3 +382,29 @@ def test_the_shared_runner_runs_kr5_with_the_scenarios_cost_outputs():
     assert len(sc.problem["Q"]) > 3  # the flange error alone would be 3 outputs
     assert rec.metrics["success"], rec.metrics["reason"]
     assert rec.metrics["cost"] == pytest.approx(run_kr5(sc, "osc").metrics["cost"], rel=1e-9)
+
+
+def test_sweep_plot_combines_files_and_names_a_chosen_controller(tmp_path):
+    import importlib.util
+    import json
+
+    from clients.sim.sweeps import summarise_point
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "sweep_kr5.py"
+    spec = importlib.util.spec_from_file_location("sweep_kr5_plot_under_test", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    row = lambda i, sse: {"run": i, "sse": sse, "t_end": 2.0, "success": True}  # noqa: E731
+    a = [summarise_point("delay", v, "osc", [row(0, 1e-4 * (1 + v))], 2.0, 1.0) for v in (0.0, 0.02)]
+    b = [summarise_point("delay", v, c, [row(0, 1e-2 * (1 + v))], 2.0, 1.0)
+         for v in (0.0, 0.02) for c in ("library-rhc-track", "library-rhc")]
+    for name, rows in (("a.json", a), ("b.json", b)):
+        (tmp_path / name).write_text(json.dumps({"results": rows}))
+    out = tmp_path / "all.png"
+    mod.main(["plot", "--json", str(tmp_path / "a.json"),
+              "--json", f"{tmp_path / 'b.json'}:library-rhc-track=robust RHC, library", "--png", str(out)])
+    assert out.stat().st_size > 10_000
+    with pytest.raises(SystemExit, match="no points of controller 'robust-rhc'"):
+        mod.main(["plot", "--json", f"{tmp_path / 'b.json'}:robust-rhc=x", "--png", str(out)])
+    with pytest.raises(SystemExit, match="expected FILE:CONTROLLER=LABEL"):
+        mod.main(["plot", "--json", f"{tmp_path / 'b.json'}:robust-rhc", "--png", str(out)])
