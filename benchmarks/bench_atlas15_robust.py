@@ -83,6 +83,8 @@ def main() -> None:
                     help="complementarity relaxation ε of the contact rows (atlas15 option relax; default the system's)")
     ap.add_argument("--br-hessian", choices=["exact", "limited-memory"], default="limited-memory",
                     help="of the best response on the fine grid")
+    ap.add_argument("--best-response", choices=["multiple-shooting", "single-shooting"], default="multiple-shooting",
+                    help="how the best response maximises (exchange's best_response)")
     args = ap.parse_args()
     x0 = impulse_state(args.push)
     opts = {} if args.relax is None else {"options": {**atlas15.DEFAULT_OPTIONS, "relax": args.relax}}
@@ -111,7 +113,7 @@ def main() -> None:
                             scenario_substeps=args.scenario_substeps, max_rounds=args.max_rounds,
                             gap_tol=args.gap_tol, graph="mx", certify_starts=0,
                             certify_cold_starts="nominal,theta_ub", certify_extra_starts=1, hessian=args.hessian,
-                            control_bounds=args.control_bounds,
+                            control_bounds=args.control_bounds, best_response=args.best_response,
                             certify_ipopt={"hessian_approximation": args.br_hessian}, max_iter=args.max_iter,
                             ipopt={"print_level": args.print_level, **ipopt_extra(args.ipopt)}).build(pr)
         build_s, build_cpu = time.perf_counter() - t0, time.process_time() - c0

@@ -8,6 +8,15 @@ maximisation of the cost over piecewise-constant (w, θ) on a fine uniform grid
 and clipped to its bounds (an actuator saturates). Every start's result is re-evaluated
 by a forward simulation, so the reported worst case is the cost of a concrete
 admissible (w, θ), never a solver's claim.
+
+The maximisation is a multiple-shooting NLP by default (the states at the piece
+boundaries are decisions, tied by one equality row per piece). ``method="single-shooting"``
+keeps only (w, θ) as decisions: the cost is one forward run of the grid (the piece
+function ``mapaccum``-ed over the pieces), its gradient CasADi's reverse mode through that
+run, and the maximiser scipy's L-BFGS-B on the box of the bounds (in coordinates scaled to
+it). That NLP has no state variables and no Jacobian of the dynamics; it suits a horizon
+short enough for a forward run to stay well conditioned, and it cannot carry the rows of a
+rate-bounded θ class.
 """
 
 from __future__ import annotations
@@ -28,6 +37,18 @@ from offline.solution import Solution, relative_gap
 
 #: the cold starts of :class:`BestResponse` by name (``cold_starts`` picks a subset)
 COLD_STARTS = ("nominal", "theta_ub", "theta_lb", "random")
+
+#: how :class:`BestResponse` maximises (its ``method``)
+METHODS = ("multiple-shooting", "single-shooting")
+#: single shooting's L-BFGS-B stops when an iteration gains less than this fraction of the
+#: cost, or when the projected gradient of the scaled problem (box [−1, 1], cost 1 at the
+#: start) is below GTOL everywhere
+SINGLE_SHOOTING_FTOL, SINGLE_SHOOTING_GTOL = 1e-10, 1e-8
+#: L-BFGS-B's number of stored correction pairs
+SINGLE_SHOOTING_MEMORY = 10
+#: smallest ratio of a θ entry's gradient to the largest at the start that still widens its
+#: scale (:meth:`BestResponse._maximise_single`)
+SINGLE_SHOOTING_THETA_SPREAD = 1e-4
 
 IPOPT_QUIET = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.mumps_pivot_order": 6}
 
@@ -71,7 +92,9 @@ class BestResponseResult:
     per_start_iterations: list[int] = field(default_factory=list)
     #: per start, the CPU seconds of the IPOPT call ('total') and of each NLP function it
     #: evaluated ('nlp_f', 'nlp_g', 'nlp_grad_f', 'nlp_jac_g', 'nlp_hess_l'); the rest of
-    #: 'total' is IPOPT's own (the linear solves)
+    #: 'total' is IPOPT's own (the linear solves). Single shooting: 'total' of the L-BFGS-B
+    #: call, 'nlp_grad_f' of its cost-and-gradient evaluations, their number ('evaluations')
+    #: and its stop message ('status')
     per_start_times: list[dict] = field(default_factory=list)
 
 
@@ -120,14 +143,24 @@ class BestResponse:
         worker's previous point) when no ``warm`` start is given.
     ipopt:
         Extra IPOPT options by IPOPT's names (no 'ipopt.' prefix), applied after the defaults
-        (checked by :func:`offline.solvers.protocol.check_ipopt_options` where a spec carries them).
+        (checked by :func:`offline.solvers.protocol.check_ipopt_options` where a spec carries them);
+        multiple shooting only.
+    method:
+        'multiple-shooting' (IPOPT over (w, θ) and the states at the piece boundaries) or
+        'single-shooting' (L-BFGS-B over (w, θ) alone, the gradient by reverse mode through
+        one forward run; ``max_iter`` caps its iterations per start; ``graph`` only chooses
+        whether the piece function is compiled, with ``jit`` and 'mx'). Single shooting
+        needs a θ class without a rate bound.
     """
 
     def __init__(self, problem: RobustProblem, *, intervals: int = 150, substeps: int = 2,
                  random_starts: int = 1, max_iter: int = 200, seed: int = 0, graph: str = "auto",
                  jit: bool | None = None, theta_pieces: int | None = None, cold_starts: str = "all",
                  reuse_last: bool = False, ipopt: dict | None = None,
-                 theta_class: ThetaClass | None = None) -> None:
+                 theta_class: ThetaClass | None = None, method: str = "multiple-shooting") -> None:
+        if method not in METHODS:
+            raise ValueError(f"method: allowed values are {', '.join(map(repr, METHODS))}, got {method!r}")
+        self.method = method
         if intervals < 150:
             raise ValueError(f"intervals: the certificate needs a fine grid of ≥ 150 pieces, got {intervals}")
         if graph not in ("auto", "sx", "mx", "pieces"):
@@ -149,6 +182,10 @@ class BestResponse:
         self.theta_pieces = pieces or intervals
         if intervals % self.theta_pieces:
             raise ValueError(f"theta_pieces: must divide the certificate's {intervals} intervals, got {pieces}")
+        if method == "single-shooting" and self.theta_step is not None and self.theta_pieces > 1 \
+                and any(m.uses_theta for m in problem.models):
+            raise ValueError("method: 'single-shooting' bounds only (w, θ) themselves; a rate-bounded θ class "
+                             "needs 'multiple-shooting'")
         self.graph = certificate_graph(problem, self.grid, graph, bool(jit))
         if jit and self.graph not in ("mx", "pieces"):
             raise ValueError("jit: compiled piece functions need graph='mx' or 'pieces' (an SX graph inlines every piece)")
@@ -170,6 +207,8 @@ class BestResponse:
         self._solvers = [self._build(t) for t in self.targets]
 
     def _build(self, target: list[int]):
+        if self.method == "single-shooting":
+            return self._build_single(target)
         pr, g = self.problem, self.grid
         M, p, q = g.intervals, pr.nw, pr.ntheta
         uses_theta = any(pr.models[a].uses_theta for a in target)
@@ -234,6 +273,94 @@ class BestResponse:
             "lbx": np.concatenate(lbx), "ubx": np.concatenate(ubx), "ng": int(nlp["g"].size1()),
             "lbg": np.concatenate([np.zeros(n_eq), -step]), "ubg": np.concatenate([np.zeros(n_eq), step]),
         }
+
+    def _theta_decisions(self, target: list[int]):
+        """(uses_theta, TH decision symbol (q × K) or None, θ on the grid (q × M) as MX or None)."""
+        pr, M, K = self.problem, self.grid.intervals, self.theta_pieces
+        uses_theta = any(pr.models[a].uses_theta for a in target)
+        if not uses_theta:
+            return False, None, None
+        TH = ca.MX.sym("TH", pr.ntheta, K)
+        grid_th = TH if K == M else ca.mtimes(TH, ca.DM(np.kron(np.eye(K), np.ones((1, M // K)))))
+        return True, TH, grid_th
+
+    def _build_single(self, target: list[int]) -> dict:
+        """Single shooting: (cost, ∂cost/∂z) of the decisions z = (vec W, vec TH) as one
+        CasADi Function (the piece function mapaccum-ed over the grid, the gradient by reverse
+        mode), and the box of z."""
+        pr, g = self.problem, self.grid
+        M, p = g.intervals, pr.nw
+        uses_theta, TH, grid_th = self._theta_decisions(target)
+        x0 = ca.MX.sym("x0", pr.nominal.nx)
+        U = ca.MX.sym("U", pr.nu * g.n_stage, M)
+        W = ca.MX.sym("W", p, M)
+        th_fixed = ca.MX.sym("THfix", pr.ntheta, M)
+        T0 = ca.DM(g.starts).T
+        J = 0
+        for a in target:
+            fm = self.fms[a]
+            xa0 = ca.mtimes(ca.DM(fm.model.lift), x0)
+            xs, run = fm.accum(xa0, U, W, grid_th if uses_theta else th_fixed, T0)
+            J = J + ca.sum2(run) + pr.terminal_cost(fm.model, xs[:, -1])
+        z = ca.vertcat(ca.vec(W), *([ca.vec(TH)] if uses_theta else []))
+        params = ca.vertcat(x0, ca.vec(U), ca.vec(th_fixed))
+        fg = ca.Function("best_response_single", [z, params], [J, ca.gradient(J, z)], ["z", "p"], ["J", "dJ"])
+        lbx = [np.tile(self.w_lb[:, None], (1, M)).ravel(order="F")]
+        ubx = [np.tile(self.w_ub[:, None], (1, M)).ravel(order="F")]
+        if uses_theta:
+            K = self.theta_pieces
+            lbx.append(np.tile(self.th_lb[:, None], (1, K)).ravel(order="F"))
+            ubx.append(np.tile(self.th_ub[:, None], (1, K)).ravel(order="F"))
+        return {"fg": fg, "solver": None, "target": target, "uses_theta": uses_theta,
+                "lbx": np.concatenate(lbx), "ubx": np.concatenate(ubx)}
+
+    def _maximise_single(self, built: dict, z0: np.ndarray, params: np.ndarray) -> tuple[np.ndarray, int, dict]:
+        """L-BFGS-B from z0 on the box of ``built``, maximising the cost divided by its value
+        at z0, in scaled coordinates: w by the curvature of the cost's −½γ²‖w‖² term (so that
+        term alone has unit curvature; the width of the box without it), θ by the half-width
+        of its box (L-BFGS starts from a multiple of the identity, which suits variables of one
+        curvature). Returns (z, iterations, times: CPU seconds of the call ('total') and of the
+        cost-and-gradient evaluations ('nlp_grad_f'), their number and the stop message)."""
+        from scipy.optimize import minimize
+
+        lb, ub = built["lbx"], built["ubx"]
+        fg, t_fg, n_fg = built["fg"], [0.0], [0]
+        c0 = time.process_time()
+
+        def value(z):
+            c = time.process_time()
+            J, dJ = fg(z, params)
+            t_fg[0] += time.process_time() - c
+            n_fg[0] += 1
+            return float(J), np.asarray(dJ).ravel()
+
+        z0 = np.clip(z0, lb, ub)
+        J0, g0 = value(z0)
+        ref = max(abs(J0), 1e-12) if np.isfinite(J0) else 1.0
+        finite = np.isfinite(lb) & np.isfinite(ub) & (ub > lb)
+        scale = np.ones(len(lb))
+        scale[finite] = 0.5 * (ub[finite] - lb[finite])
+        nw = self.problem.nw * self.grid.intervals
+        curvature = self.problem.gamma ** 2 * self.grid.dt * len(built["target"])
+        if curvature > 0:
+            scale[:nw] = np.sqrt(ref / curvature)
+        th = np.arange(len(lb)) >= nw
+        gmax = np.max(np.abs(g0[th]), initial=0.0)
+        if gmax > 0 and np.all(np.isfinite(g0)):
+            scale[th] /= np.sqrt(np.maximum(np.abs(g0[th]) / gmax, SINGLE_SHOOTING_THETA_SPREAD))
+
+        def neg(y):
+            J, dJ = value(scale * y)
+            return -J / ref, -scale * dJ / ref
+
+        bounds = [(None if not np.isfinite(a) else a, None if not np.isfinite(b) else b)
+                  for a, b in zip(lb / scale, ub / scale)]
+        res = minimize(neg, z0 / scale, jac=True, method="L-BFGS-B", bounds=bounds,
+                       options={"maxiter": self.max_iter, "ftol": SINGLE_SHOOTING_FTOL,
+                                "gtol": SINGLE_SHOOTING_GTOL, "maxcor": SINGLE_SHOOTING_MEMORY})
+        z = np.clip(scale * res.x, lb, ub)
+        return z, int(res.nit), {"total": time.process_time() - c0, "nlp_grad_f": t_fg[0], "evaluations": n_fg[0],
+                                 "status": str(res.message)}
 
     def _pieces(self, a: int) -> tuple[Piece, Piece]:
         """Graph "pieces": model ``a``'s grid piece Φ(x, w, θ; U_stage, t0) -> (x_end, cost)
@@ -326,25 +453,29 @@ class BestResponse:
                 n_starts += 1
                 kinds.append(kind)
                 th_init = self.coarse_theta(sc.theta) if built["uses_theta"] else th_nom_grid
-                _, _, states = self.evaluate(x0, ustage, Scenario(sc.w, th_init))
                 x_init = [sc.w.T.ravel(order="F")]
                 if built["uses_theta"]:
                     x_init.append(th_init[::M // self.theta_pieces].T.ravel(order="F"))
-                for a in built["target"]:
-                    x_init.append(states[a][1:].ravel())  # (M, nx) rows → column-major of (nx, M)
-                xg = np.clip(np.concatenate(x_init), built["lbx"], built["ubx"])
                 params = np.concatenate([x0, ustage.ravel(order="F"), th_nom_grid.T.ravel(order="F")])
-                c0 = time.process_time()
-                res = built["solver"](x0=xg, p=params, lbx=built["lbx"], ubx=built["ubx"], lbg=built["lbg"],
-                                      ubg=built["ubg"])
-                stats = built["solver"].stats()
-                it = int(stats.get("iter_count", 0))
+                if built["solver"] is None:  # single shooting: (w, θ) are the only decisions
+                    xopt, it, times = self._maximise_single(built, np.concatenate(x_init), params)
+                else:
+                    _, _, states = self.evaluate(x0, ustage, Scenario(sc.w, th_init))
+                    for a in built["target"]:
+                        x_init.append(states[a][1:].ravel())  # (M, nx) rows → column-major of (nx, M)
+                    xg = np.clip(np.concatenate(x_init), built["lbx"], built["ubx"])
+                    c0 = time.process_time()
+                    res = built["solver"](x0=xg, p=params, lbx=built["lbx"], ubx=built["ubx"], lbg=built["lbg"],
+                                          ubg=built["ubg"])
+                    stats = built["solver"].stats()
+                    it = int(stats.get("iter_count", 0))
+                    times = {"total": time.process_time() - c0,
+                             **{k: float(stats.get(f"t_proc_{k}", float("nan")))
+                                for k in ("nlp_f", "nlp_g", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l")}}
+                    xopt = np.asarray(res["x"]).ravel()
                 iters += it
                 per_iters.append(it)
-                per_times.append({"total": time.process_time() - c0,
-                                  **{k: float(stats.get(f"t_proc_{k}", float("nan")))
-                                     for k in ("nlp_f", "nlp_g", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l")}})
-                xopt = np.asarray(res["x"]).ravel()
+                per_times.append(times)
                 p, q = self.problem.nw, self.problem.ntheta
                 w = np.clip(xopt[: p * M].reshape(M, p), self.w_lb, self.w_ub)
                 if built["uses_theta"]:
@@ -382,16 +513,16 @@ class BestResponse:
 def best_response_for(problem: RobustProblem, *, intervals: int = 150, substeps: int = 2,
                       random_starts: int = 1, graph: str = "auto", jit: bool | None = None,
                       cold_starts: str = "all", reuse_last: bool = False, ipopt: dict | None = None,
-                      theta_class: ThetaClass | None = None) -> BestResponse:
+                      theta_class: ThetaClass | None = None, method: str = "multiple-shooting") -> BestResponse:
     """The problem's best-response workspace for these grid settings, built on first use
     and cached on the problem (one per distinct setting)."""
     cache = problem.extras.setdefault("_best_response", {})
     key = (intervals, substeps, random_starts, graph, jit, cold_starts, reuse_last,
-           tuple(sorted((ipopt or {}).items())), None if theta_class is None else theta_class.model_dump_json())
+           tuple(sorted((ipopt or {}).items())), None if theta_class is None else theta_class.model_dump_json(), method)
     if key not in cache:
         cache[key] = BestResponse(problem, intervals=intervals, substeps=substeps, random_starts=random_starts,
                                   graph=graph, jit=jit, cold_starts=cold_starts, reuse_last=reuse_last, ipopt=ipopt,
-                                  theta_class=theta_class)
+                                  theta_class=theta_class, method=method)
     return cache[key]
 
 

@@ -51,6 +51,10 @@ The compliant ground is stiff (a loaded contact's modes are orders faster than t
 the contact copy's initial guess comes from an implicit run of it (or from a contact warm
 start's own plan), and a solve whose fine-grid RK4 step is beyond RK4's stability limit for
 the stiffest mode along that run fails at once, naming the ``substeps`` it needs.
+
+The best response is a multiple-shooting NLP by default; ``best_response="single-shooting"``
+maximises over (w, θ) alone (:class:`offline.certify.BestResponse`, its ``method``), the same
+starts and the same forward re-evaluation of every start's result.
 """
 
 from __future__ import annotations
@@ -138,6 +142,13 @@ class Exchange(SolverSpec):
         "mesh interval's polynomial (conservative: the polynomial stays within its bounds everywhere; far "
         "fewer rows).",
     )
+    best_response: Literal["multiple-shooting", "single-shooting"] = Field(
+        "multiple-shooting",
+        description="How the rounds' best responses (and the certificate on this grid) maximise: IPOPT over "
+        "(w, θ) and the piece-boundary states, or L-BFGS-B over (w, θ) alone with the gradient by reverse mode "
+        "through one forward run of the fine grid (no state variables; for short horizons, e.g. a robot on "
+        "compliant ground, whose multiple-shooting Jacobians are costly).",
+    )
     certify_extra_starts: int = Field(
         3, ge=0, le=50,
         description="The certificate's best response also starts from this many of the latest scenarios "
@@ -154,7 +165,7 @@ class Exchange(SolverSpec):
 
     #: options added after libraries were stored with exchange: left out of the canonical
     #: settings at their defaults, so that those libraries keep their config hashes
-    _LATER_OPTIONS: ClassVar[tuple[str, ...]] = ("control_bounds",)
+    _LATER_OPTIONS: ClassVar[tuple[str, ...]] = ("control_bounds", "best_response")
 
     def canonical(self) -> dict:
         out = super().canonical()
@@ -165,7 +176,7 @@ class Exchange(SolverSpec):
 
     def certificate(self) -> dict:
         # the rounds' best responses and the certificate run on the exchange's own fine grid
-        return {**super().certificate(), "substeps": self.substeps}
+        return {**super().certificate(), "substeps": self.substeps, "method": self.best_response}
 
     def _build(self, problem: RobustProblem) -> "ExchangeSolver":
         return ExchangeSolver(self, problem)
@@ -535,10 +546,13 @@ class ExchangeSolver:
                 f"substeps must be ≥ {need} with intervals {self.grid.intervals} (or more intervals)")
 
     def _epigraph(self, built, args) -> tuple[dict, dict]:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res, stats, _ = run_ipopt(built["solver"], **args)
         tm = self._timing
         tm["epigraph_s"] += time.perf_counter() - t0
+        tm["epigraph_cpu_s"] += time.process_time() - c0
+        tm["epigraphs"].append({"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
+                                "iterations": int(stats.get("iter_count", 0)), "status": stats.get("return_status")})
         tm["epigraph_iterations"] += int(stats.get("iter_count", 0))
         for key in ("nlp_hess_l", "nlp_jac_g", "nlp_g", "nlp_f", "nlp_grad_f"):
             tm["epigraph_fun_s"] += float(stats.get(f"t_wall_{key}", 0.0))
@@ -546,10 +560,15 @@ class ExchangeSolver:
         return res, stats
 
     def _best_response(self, x0, U, starts: list[Scenario], full: bool):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         best = self.br.solve(x0, self.t, U.T, extra_starts=starts, full=full)
-        self._timing["best_response_s"] += time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        self._timing["best_response_s"] += wall
+        self._timing["best_response_cpu_s"] += cpu
         self._timing["best_response_iterations"] += best.iterations
+        self._timing["best_responses"].append({"wall_s": wall, "cpu_s": cpu, "cost": best.cost, "full": full,
+                                               "iterations": best.iterations, "per_start": best.per_start,
+                                               "start_kinds": best.start_kinds})
         return best
 
     # -- solve --------------------------------------------------------------------------------
@@ -557,8 +576,11 @@ class ExchangeSolver:
         pr = self.problem
         x0 = pr.check_x0(x0)
         t_start = time.perf_counter()
-        self._timing = dict.fromkeys(("build_s", "epigraph_s", "epigraph_ipopt_s", "epigraph_fun_s",
-                                      "best_response_s", "epigraph_iterations", "best_response_iterations"), 0.0)
+        self._timing = dict.fromkeys(("build_s", "epigraph_s", "epigraph_cpu_s", "epigraph_ipopt_s", "epigraph_fun_s",
+                                      "best_response_s", "best_response_cpu_s", "epigraph_iterations",
+                                      "best_response_iterations"), 0.0)
+        self._timing["best_responses"] = []  # per call: wall and CPU seconds, cost, iterations, starts
+        self._timing["epigraphs"] = []  # per round: wall and CPU seconds, iterations, IPOPT's status
         scenarios, found = self._initial_scenarios(warm_start)  # on the scenario grid; found: on the fine grid
         self._warm = self._warm_contact(warm_start, x0)
         if warm_start is not None and warm_start.success:

@@ -108,3 +108,76 @@ def test_a_solver_spec_chooses_its_certificates_starts(toy):
     assert sol.worst_case_cost == pytest.approx(br.solve(sol.x0, sol.t, sol.u).cost, rel=1e-12)
     with pytest.raises(SpecError, match="certify_cold_starts: 'all' or a comma-separated subset of nominal"):
         make_solver("nominal", certify_cold_starts="bounds")
+
+
+def _forward_cost(problem, br, x0, t_nodes, u_nodes, scenario) -> float:
+    """The cost of (w, θ) under the saturated control by a plain numpy RK4 on the best
+    response's grid (no CasADi map, no piece function): an independent forward simulation."""
+    import casadi as ca
+
+    from library_db.trajectory import interpolate
+    from offline.simulate import rk4_step
+
+    g, lo, hi = br.grid, *problem.bounds("u")
+    total = 0.0
+    for model in problem.models:
+        xs, us, ws = ca.SX.sym("x", model.nx), ca.SX.sym("u", problem.nu), ca.SX.sym("w", problem.nw)
+        ths, ts = ca.SX.sym("th", problem.ntheta), ca.SX.sym("t")
+        rhs = ca.Function("rhs", [xs, us, ws, ths, ts], [model.f(xs, us, ws, ths, ts), problem.stage_cost(model, xs, us, ws)])
+        term = ca.Function("term", [xs], [problem.terminal_cost(model, xs)])
+        x, h, cost = model.lift @ np.asarray(x0, float), g.dt / g.substeps, 0.0
+        for k in range(g.intervals):
+            w, th = scenario.w[k], scenario.theta[k]
+            for j in range(g.substeps):
+                def f(xx, tt, _stage):
+                    u = np.clip(interpolate(t_nodes, u_nodes, np.array([tt])), lo, hi).ravel()
+                    dx, ell = rhs(xx, u, w, th, tt)
+                    return np.asarray(dx).ravel(), float(ell)
+                x, dc = rk4_step(f, x, g.starts[k] + j * h, h)
+                cost += dc
+        total = max(total, cost + float(term(x))) if problem.spec.aggregate == "max" else total + cost + float(term(x))
+    return total
+
+
+def test_single_shooting_reaches_the_multiple_shooting_worst_case(toy, nominals):
+    """The same starts, the other maximiser: the same worst case (two local searches of one
+    cost, to 10⁻⁵), and its reported cost is that of an independent forward simulation of
+    its scenario."""
+    ms = BestResponse(toy, cold_starts="nominal,theta_ub")
+    ss = BestResponse(toy, cold_starts="nominal,theta_ub", method="single-shooting")
+    for sol in nominals[:2]:
+        a = ms.solve(sol.x0, sol.t, sol.u)
+        b = ss.solve(sol.x0, sol.t, sol.u)
+        assert b.start_kinds == a.start_kinds
+        assert b.cost == pytest.approx(a.cost, rel=1e-5)
+        assert b.cost == pytest.approx(_forward_cost(toy, ss, sol.x0, sol.t, sol.u, b.scenario), rel=1e-10)
+        assert np.all(b.scenario.theta >= toy.bounds("theta")[0]) and np.all(b.scenario.theta <= toy.bounds("theta")[1])
+
+
+def test_single_shooting_on_a_compliant_contact_plant():
+    """The pushed box on its compliant ground (the plant of a contact exchange's best
+    response), 4 N of lift so that the push acts against less friction: both maximisers find
+    the same worst case against a fixed control, and the single-shooting cost is an
+    independent forward simulation's."""
+    from offline.models.contact import compliant_problem
+    from tests.offline.test_exchange_contact import box_problem
+
+    pr = compliant_problem(box_problem(push=5.0))
+    t = pr.transcription.times(pr.horizon)
+    u = np.tile([-1.0, 0.0, 4.0], (len(t), 1))
+    x0 = np.array([0.0, 0.0, -9.81 / 2e4, 0.0, 0.0, 0.0])
+    kw = dict(random_starts=0, cold_starts="nominal,theta_ub")
+    a = BestResponse(pr, **kw).solve(x0, t, u)
+    ss = BestResponse(pr, method="single-shooting", **kw)
+    b = ss.solve(x0, t, u)
+    assert b.cost == pytest.approx(a.cost, rel=1e-5)
+    assert b.cost == pytest.approx(_forward_cost(pr, ss, x0, t, u, b.scenario), rel=1e-10)
+
+
+def test_single_shooting_refuses_a_rate_bounded_theta_class(toy):
+    from offline.models.uncertainty import ThetaClass
+
+    with pytest.raises(ValueError, match="single-shooting"):
+        BestResponse(toy, method="single-shooting", theta_class=ThetaClass(kind="rate", pieces=5, rate=[1.0]))
+    with pytest.raises(ValueError, match="method: allowed values"):
+        BestResponse(toy, method="collocation")
