@@ -209,3 +209,21 @@ def test_a_nominal_contact_plan_seeds_the_epigraph_once_with_its_own_states_and_
     assert 10.0 * lam[0].mean() == pytest.approx(G, rel=0.05)  # the plan's ground carries the weight
     sol = built.solve(x0, warm_start=nom)
     assert sol.status == "not_certified" and sol.message.startswith("contact: gap"), sol.message
+
+
+def test_single_shooting_best_response_ends_the_exchange_alike(solved):
+    """best_response='single-shooting' in the same contact exchange: the same rounds, status
+    and τ as with the multiple-shooting best response, and a worst case that agrees with its
+    well within what the exchange decides on (a tenth of gap_tol): the two are local searches
+    of the box's θ, which can settle a little apart."""
+    pr, ref = solved
+    built = make_solver("exchange", max_rounds=4, gap_tol=1e-2, scenario_intervals=10, certify_starts=0,
+                        certify_cold_starts="nominal,theta_ub", certify_extra_starts=0,
+                        best_response="single-shooting").build(pr)
+    assert built.br.method == "single-shooting"
+    sol = built.solve(np.zeros(6))
+    assert sol.status == ref.status == "not_certified", sol.message
+    assert sol.extras["rounds"] == ref.extras["rounds"]
+    assert sol.cost == pytest.approx(ref.cost, rel=1e-6)
+    assert sol.worst_case_cost == pytest.approx(ref.worst_case_cost, rel=0.1 * 1e-2)
+    assert sol.gap == pytest.approx(ref.gap, abs=0.1 * 1e-2)
