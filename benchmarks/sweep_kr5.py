@@ -69,7 +69,6 @@ def _library_context(a, stack):
     from clients.client import LibraryClient
     from clients.sim.context import Context
     from clients.sim.serverproc import ServerProcess
-
     from clients.sim.sweeps import library_gravity
 
     if not (a.db and a.library):
