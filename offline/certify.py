@@ -211,12 +211,11 @@ class BestResponse:
             return self._build_single(target)
         pr, g = self.problem, self.grid
         M, p, q = g.intervals, pr.nw, pr.ntheta
-        uses_theta = any(pr.models[a].uses_theta for a in target)
+        uses_theta, TH, grid_th = self._theta_decisions(target)
         x0 = ca.MX.sym("x0", pr.nominal.nx)
         U = ca.MX.sym("U", pr.nu * g.n_stage, M)
         W = ca.MX.sym("W", p, M)
         K = self.theta_pieces
-        TH = ca.MX.sym("TH", q, K) if uses_theta else None
         th_fixed = ca.MX.sym("THfix", q, M)
         T0 = ca.DM(g.starts).T
         dec, g_eq, J = [W], [], 0
@@ -225,8 +224,7 @@ class BestResponse:
             dec.append(TH)
             if self.theta_step is not None and K > 1:  # the rate class: bounded steps between pieces
                 g_rate.append(ca.vec(TH[:, 1:] - TH[:, :-1]))
-            if K != M:  # each θ piece spans M / K pieces of the grid
-                TH = ca.mtimes(TH, ca.DM(np.kron(np.eye(K), np.ones((1, M // K)))))
+            TH = grid_th  # each θ piece spans M / K pieces of the grid
         zs = []
         pg = PieceGraph() if self.graph == "pieces" else None
         for a in target:
