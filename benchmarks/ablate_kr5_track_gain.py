@@ -2,7 +2,7 @@
 gain around it. Each library of ``--libraries`` is played as u = u(s) + K(x − x̄(s)) with K the
 LQR of the scenarios' robust problem at R × each of ``--r-scales`` (``inf``: K = 0, the plan
 open loop), in each scenario of ``--scenarios`` and at the delay sweep's 20 ms point
-(``--delay-runs`` runs of one revolution). Prints one row per (case, R scale) with each
+(``--delay-runs`` runs of one revolution), each controller built by the registry. Prints one row per (case, R scale) with each
 library's SSE and success and the largest per-run relative SSE difference between the first
 two libraries; writes JSON.
 
@@ -20,23 +20,21 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def _controller(client, library: str, scenario, ctx, r_scale: float):
-    from clients.sim.controllers import TrackingLibraryRHC, periodic_states_of_config
-    from offline.models.feedback import lqr_gain
+def _controller(scenario, ctx, library: str, r_scale: float):
+    """The registry's ``library-rhc-track`` on ``library`` at R × ``r_scale`` (``inf``: the
+    registry's ``library-rhc``, the plan open loop, which is K = 0)."""
+    from dataclasses import replace
 
-    problem = ctx.problem(scenario, robust=True)
-    x0 = np.asarray(scenario.x0, float)
-    K = np.zeros((problem.nu, len(x0))) if math.isinf(r_scale) else lqr_gain(problem, r_scale=r_scale, x=x0)
-    cs = scenario.controllers
-    return TrackingLibraryRHC(client, library, K, problem.bounds("u"), scenario.replan_period, k=cs.library_k,
-                              method=cs.library_method, name="library-rhc-track",
-                              control_period=scenario.control_period,
-                              periodic=periodic_states_of_config(client.library(library).config))
+    from clients.sim.runner import build_controller
+
+    ctx = replace(ctx, library=library)
+    if math.isinf(r_scale):
+        return build_controller("library-rhc", scenario, ctx)
+    cs = scenario.controllers.model_copy(update={"library_track_r_scale": r_scale})
+    return build_controller("library-rhc-track", scenario.with_(controllers=cs.model_dump()), ctx)
 
 
 def _cases(a):
@@ -78,7 +76,7 @@ def main(argv=None) -> None:
             for r in scales:
                 row = {"case": label, "r_scale": r, "libraries": {}}
                 for lib in libs:
-                    rec = run_kr5(sc, _controller(client, lib, sc, ctx, r), ctx)
+                    rec = run_kr5(sc, _controller(sc, ctx, lib, r), ctx)
                     m = rec.metrics
                     row["libraries"][lib] = {"success": m["success"], "reason": m["reason"], "sse": m["sse"],
                                              "rms_error": m["rms_error"], "t_end": m["t_end"]}
