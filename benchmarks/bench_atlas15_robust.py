@@ -15,13 +15,15 @@ The fine grid's RK4 step must be within RK4's stability limit on the compliant g
 (its loaded sole has modes of a few 10⁴ 1/s, so steps ≤ ~70 µs: ``--substeps`` 6 on 150
 pieces of 0.05 s); the exchange solver checks this and fails at once otherwise.
 
-Writes benchmarks/results/atlas15_robust.json.
+Writes benchmarks/results/atlas15_robust.json (``--out``); with the per-round record of τ, each
+scenario's cost in the epigraph and on the compliant plant, and the best response.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import logging
 import resource
 import time
 from pathlib import Path
@@ -85,9 +87,20 @@ def main() -> None:
                     help="of the best response on the fine grid")
     ap.add_argument("--best-response", choices=["multiple-shooting", "single-shooting"], default="multiple-shooting",
                     help="how the best response maximises (exchange's best_response)")
+    ap.add_argument("--theta-pieces", type=int, default=0,
+                    help="θ (the torso-mass offset) piecewise constant on this many pieces of the horizon; 1: a "
+                         "constant parameter; 0: one value per fine piece (the problem's default)")
+    ap.add_argument("--contact-gap", choices=["plant", "bound"], default="plant",
+                    help="what the best response is compared with to stop (exchange's contact_gap)")
+    ap.add_argument("--epigraph-warm-start", action="store_true",
+                    help="later rounds' epigraph NLPs start from the previous round's multipliers")
+    ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results" / "atlas15_robust.json")
     args = ap.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
     x0 = impulse_state(args.push)
     opts = {} if args.relax is None else {"options": {**atlas15.DEFAULT_OPTIONS, "relax": args.relax}}
+    if args.theta_pieces:
+        opts["theta_pieces"] = args.theta_pieces
     rows, prev, nominal = [], None, None
     if args.warm_nominal:
         pr = atlas15.SYSTEM.problem("contact", horizon=args.horizon, nodes=args.nodes, intervals=args.intervals, **opts)
@@ -114,6 +127,7 @@ def main() -> None:
                             gap_tol=args.gap_tol, graph="mx", certify_starts=0,
                             certify_cold_starts="nominal,theta_ub", certify_extra_starts=1, hessian=args.hessian,
                             control_bounds=args.control_bounds, best_response=args.best_response,
+                            contact_gap=args.contact_gap, epigraph_warm_start=args.epigraph_warm_start,
                             certify_ipopt={"hessian_approximation": args.br_hessian}, max_iter=args.max_iter,
                             ipopt={"print_level": args.print_level, **ipopt_extra(args.ipopt)}).build(pr)
         build_s, build_cpu = time.perf_counter() - t0, time.process_time() - c0
@@ -135,9 +149,9 @@ def main() -> None:
               flush=True)
         if sol.success:
             prev = sol
-    out = Path(__file__).resolve().parent / "results" / "atlas15_robust.json"
-    out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps({"args": vars(args), "nominal": nominal, "rows": rows}, indent=1, default=float))
+    out = args.out
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"args": {**vars(args), "out": str(args.out)}, "nominal": nominal, "rows": rows}, indent=1, default=float))
     print(f"wrote {out}")
 
 

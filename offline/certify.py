@@ -423,13 +423,16 @@ class BestResponse:
         return out + [("extra", sc) for sc in extra]
 
     def solve(self, x0, t_nodes, u_nodes, extra_starts: list[Scenario] | None = None,
-              full: bool = True, warm: Scenario | None = None) -> BestResponseResult:
+              full: bool = True, warm: Scenario | None = None,
+              skip: tuple[str, ...] = ()) -> BestResponseResult | None:
         """Worst (w, θ) against the control u(t) interpolated from (t_nodes, u_nodes).
 
         ``warm`` is a (w, θ) guess on the grid tried first (a neighbour's worst case);
         with ``reuse_last`` the previous solve's worst case stands in when it is None.
         ``full=False`` runs only the w = 0, θ-nominal start, ``warm`` and ``extra_starts``
         (a cheap screen used between exchange rounds); a certificate always uses ``full=True``.
+        ``skip``: start kinds not run (those a screen against the same control already ran;
+        the caller keeps the larger of the two results); None when no start is left.
         """
         start = time.perf_counter()
         x0 = np.asarray(x0, float)
@@ -444,6 +447,10 @@ class BestResponse:
             warm = self._checked(warm)
         for built in self._solvers:
             starts = self._start_scenarios(extra_starts or [], full, warm)  # fresh random draws per target
+            if skip:
+                starts = [(kind, sc) for kind, sc in starts if kind not in skip]
+                if not starts:
+                    continue
             if not starts:
                 raise ValueError(f"cold_starts: {','.join(self.cold_starts)!r} gives no start for this problem "
                                  "(an infinite θ bound) and no warm start was given")
@@ -489,6 +496,8 @@ class BestResponse:
                 per_start.append(value)
                 if np.isfinite(value) and (best is None or value > best.cost):
                     best = BestResponseResult(value, scen, costs, states, 0, 0, 0.0)
+        if best is None and skip and n_starts == 0:
+            return None
         if best is None:
             raise RuntimeError(f"best response: no start gave a finite cost (per start: {per_start})")
         best.iterations, best.starts = iters, n_starts

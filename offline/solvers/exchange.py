@@ -47,6 +47,11 @@ take the forces as decisions (the adversary would choose them), so it runs on th
 ground of :func:`offline.models.contact.compliant_problem`, where the forces follow from the
 state. τ then bounds the rigid-contact min-max and the best response is on another plant:
 their gap is no certificate, and such solves end ``not_certified`` even when it closes.
+The same scenario costs more on the compliant plant than in its rigid copy (the open-loop
+plant is unstable, so a small difference in the contact grows), so the gap to τ has a
+floor; by default (``contact_gap="plant"``) the exchange stops instead when the best
+response is no worse than the scenario set's own worst on the compliant plant under the
+same control: adding scenarios could no longer raise the adversary's value there.
 The compliant ground is stiff (a loaded contact's modes are orders faster than the motion):
 the contact copy's initial guess comes from an implicit run of it (or from a contact warm
 start's own plan), and a solve whose fine-grid RK4 step is beyond RK4's stability limit for
@@ -59,6 +64,7 @@ starts and the same forward re-evaluation of every start's result.
 
 from __future__ import annotations
 
+import logging
 import time
 from typing import ClassVar, Literal
 
@@ -77,6 +83,14 @@ from offline.simulate import simulate
 from offline.solution import Solution, relative_gap
 from offline.solvers.base import Layout, ipopt_options, run_ipopt, succeeded
 from offline.solvers.protocol import SolverSpec
+
+log = logging.getLogger(__name__)
+
+
+#: IPOPT options of a warm-started epigraph NLP: start from the given multipliers, with the
+#: barrier begun small and the given point pushed off its bounds by little
+WARM_IPOPT = {"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-4, "ipopt.warm_start_bound_push": 1e-6,
+              "ipopt.warm_start_slack_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6}
 
 
 def bernstein_matrix(lgl, horizon: float) -> np.ndarray:
@@ -107,7 +121,8 @@ class Exchange(SolverSpec):
 
     kind: Literal["exchange"] = "exchange"
     supports_contact: ClassVar[bool] = True
-    gap_tol: float = Field(1e-3, gt=0, lt=1, description="Stop when (best response − bound)/|best response| ≤ gap_tol.")
+    gap_tol: float = Field(1e-3, gt=0, lt=1, description="Stop when (best response − bound)/|best response| ≤ gap_tol "
+                           "(with contacts the reference is contact_gap's).")
     max_rounds: int = Field(12, ge=1, le=100, description="Round cap; reaching it leaves the result not_certified.")
     intervals: int = Field(150, ge=150, le=5000, description="Pieces of the fine grid for scenarios and best responses.")
     substeps: int = Field(2, ge=1, le=20, description="RK4 steps per fine-grid piece.")
@@ -149,6 +164,19 @@ class Exchange(SolverSpec):
         "through one forward run of the fine grid (no state variables; for short horizons, e.g. a robot on "
         "compliant ground, whose multiple-shooting Jacobians are costly).",
     )
+    contact_gap: Literal["bound", "plant"] = Field(
+        "plant",
+        description="With contacts, what the best response is compared with to stop: 'bound' the epigraph's τ "
+        "(its rigid-contact copies; the gap then cannot fall below the rigid/compliant difference of the same "
+        "scenario), 'plant' the worst cost of the scenario set itself on the best response's compliant plant "
+        "under the same control (the exchange has converged when no adversary is worse than the set's own).",
+    )
+    epigraph_warm_start: bool = Field(
+        False,
+        description="Start each later round's epigraph NLP from the previous round's primal and dual solution "
+        "(IPOPT's warm_start_init_point with a small initial barrier; the new scenario's rows start with zero "
+        "multipliers) instead of from its primal point alone.",
+    )
     certify_extra_starts: int = Field(
         3, ge=0, le=50,
         description="The certificate's best response also starts from this many of the latest scenarios "
@@ -165,7 +193,8 @@ class Exchange(SolverSpec):
 
     #: options added after libraries were stored with exchange: left out of the canonical
     #: settings at their defaults, so that those libraries keep their config hashes
-    _LATER_OPTIONS: ClassVar[tuple[str, ...]] = ("control_bounds", "best_response")
+    _LATER_OPTIONS: ClassVar[tuple[str, ...]] = ("control_bounds", "best_response", "epigraph_warm_start",
+                                                 "contact_gap")
 
     def canonical(self) -> dict:
         out = super().canonical()
@@ -220,12 +249,20 @@ class ExchangeSolver:
         self._warm = None  # a contact warm start's plan on the scenario grid (:meth:`_warm_contact`)
         self._last_run: tuple | None = None  # (key, CompliantRun) of the last :meth:`_compliant` call
         self._sym = ca.SX if self.graph == "sx" else ca.MX
+        self._timing: dict = {"build_s": 0.0}  # a solve's timings (reset by :meth:`solve`)
         self.build_time_s = time.perf_counter() - t_build
 
     # -- the epigraph NLP over k scenarios (built once per k, reused) -------------------
-    def _outer_nlp(self, k: int) -> dict:
-        if k in self._outer:
-            return self._outer[k]
+    def _outer_nlp(self, k: int, warm: bool = False) -> dict:
+        """The epigraph NLP over k scenarios; ``warm``: its IPOPT set to start from given
+        multipliers (:data:`WARM_IPOPT`)."""
+        if (k, warm) in self._outer:
+            return self._outer[(k, warm)]
+        same = self._outer.get((k, not warm))
+        if same is not None:  # the same NLP, another IPOPT set-up
+            built = dict(same, solver=self._epigraph_solver(k, same["nlp"], same["hess"], warm))
+            self._outer[(k, warm)] = built
+            return built
         t_build = time.perf_counter()
         pr, g_ = self.problem, self.sgrid
         M, N, m = g_.intervals, len(self.t), pr.nu
@@ -312,19 +349,26 @@ class ExchangeSolver:
                 nrow += 1
             rows.append(mine)
         nlp = {"x": X.vec(), "p": P.vec(), "f": tau, "g": ca.vertcat(*g)}
-        ckey = None if self.contact is None else repr(self.contact)
+        hess = None
         if self.spec.hessian == "pieces":
             hess = self._pieces_hessian(X, P, int(nlp["g"].numel()), ust, T0, pieces, terminal)
-            opts = ipopt_options(self.spec, {"ipopt.hessian_approximation": "exact", "hess_lag": hess})
-            solver = ca.nlpsol(f"exchange{k}", "ipopt", nlp, opts)
-        else:
-            solver = cached_nlpsol(f"exchange{k}", "ipopt", nlp, ipopt_options(self.spec, {"ipopt.hessian_approximation": self.spec.hessian}),
-                                   build_key(pr, self.spec, "exchange", k=k, graph=self.graph, contact=ckey) if not self.jit else None)
+        solver = self._epigraph_solver(k, nlp, hess, warm)
         built = {"solver": solver, "X": X, "P": P, "nlp": nlp, "lbg": np.concatenate(lbg), "ubg": np.concatenate(ubg), "rows": rows,
-                 "hess": hess if self.spec.hessian == "pieces" else None}
-        self._outer[k] = built
+                 "hess": hess}
+        self._outer[(k, warm)] = built
         self._timing["build_s"] += time.perf_counter() - t_build
         return built
+
+    def _epigraph_solver(self, k: int, nlp: dict, hess: ca.Function | None, warm: bool) -> ca.Function:
+        extra = dict(WARM_IPOPT) if warm else {}
+        if hess is not None:
+            opts = ipopt_options(self.spec, {"ipopt.hessian_approximation": "exact", "hess_lag": hess, **extra})
+            return ca.nlpsol(f"exchange{k}", "ipopt", nlp, opts)
+        ckey = None if self.contact is None else repr(self.contact)
+        key = None if self.jit else build_key(self.problem, self.spec, "exchange", k=k, graph=self.graph, contact=ckey,
+                                              **({"warm": True} if warm else {}))
+        return cached_nlpsol(f"exchange{k}", "ipopt", nlp,
+                             ipopt_options(self.spec, {"ipopt.hessian_approximation": self.spec.hessian, **extra}), key)
 
     # -- the exact Hessian, one piece at a time ----------------------------------------------
     def _piece_hessian_function(self, a: int) -> tuple[ca.Function, np.ndarray, np.ndarray, list[int]]:
@@ -559,9 +603,11 @@ class ExchangeSolver:
         tm["epigraph_ipopt_s"] += float(stats.get("t_wall_total", 0.0))
         return res, stats
 
-    def _best_response(self, x0, U, starts: list[Scenario], full: bool):
+    def _best_response(self, x0, U, starts: list[Scenario], full: bool, skip: tuple[str, ...] = ()):
         t0, c0 = time.perf_counter(), time.process_time()
-        best = self.br.solve(x0, self.t, U.T, extra_starts=starts, full=full)
+        best = self.br.solve(x0, self.t, U.T, extra_starts=starts, full=full, skip=skip)
+        if best is None:
+            return None
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         self._timing["best_response_s"] += wall
         self._timing["best_response_cpu_s"] += cpu
@@ -581,6 +627,7 @@ class ExchangeSolver:
                                       "best_response_iterations"), 0.0)
         self._timing["best_responses"] = []  # per call: wall and CPU seconds, cost, iterations, starts
         self._timing["epigraphs"] = []  # per round: wall and CPU seconds, iterations, IPOPT's status
+        self._timing["rounds"] = []  # per round: τ, each scenario's cost in the epigraph and on the plant, best response
         scenarios, found = self._initial_scenarios(warm_start)  # on the scenario grid; found: on the fine grid
         self._warm = self._warm_contact(warm_start, x0)
         if warm_start is not None and warm_start.success:
@@ -596,7 +643,8 @@ class ExchangeSolver:
             if why is not None:
                 message, rounds = why, 0
                 break
-            built = self._outer_nlp(len(scenarios))
+            warm = self.spec.epigraph_warm_start and res is not None
+            built = self._outer_nlp(len(scenarios), warm=warm)
             pvals = {"x0": x0[:, None]}
             for s, sc in enumerate(scenarios):
                 pvals[f"W{s}"] = sc.w.T
@@ -605,6 +653,10 @@ class ExchangeSolver:
                 "x0": self._guess(built, U, tau, scenarios, x0, prev), "p": built["P"].pack(pvals),
                 "lbx": built["X"].lb, "ubx": built["X"].ub, "lbg": built["lbg"], "ubg": built["ubg"],
             }
+            if warm:
+                # the previous NLP's variables and rows are a prefix of this one's (scenarios are appended)
+                args["lam_x0"] = np.concatenate([res["lam_x"], np.zeros(args["lbx"].size - res["lam_x"].size)])
+                args["lam_g0"] = np.concatenate([res["lam_g"], np.zeros(args["lbg"].size - res["lam_g"].size)])
             res, stats = self._epigraph(built, args)
             iters += int(stats.get("iter_count", 0))
             if not succeeded(stats) or not np.all(np.isfinite(res["x"])):
@@ -613,18 +665,24 @@ class ExchangeSolver:
                 break
             v = prev = built["X"].unpack(res["x"])
             U, tau = v["U"], float(v["tau"][0, 0])
+            plant = self._plant_costs(x0, U, scenarios) if self.contact is not None else None
+            # the reference the best response must not exceed by more than gap_tol
+            ref = max(plant) if plant is not None and self.spec.contact_gap == "plant" else tau
             # Screen cheaply from the latest scenario; certify only with the full multi-start.
             best = self._best_response(x0, U, found[-1:], full=False)
-            gap = relative_gap(best.cost, tau)
+            gap = relative_gap(best.cost, ref)
             if gap <= self.spec.gap_tol:
+                # the full multi-start, without the starts the screen has just run against this u
                 n_extra = self.spec.certify_extra_starts
-                best = self._best_response(x0, U, found[-n_extra:] if n_extra else [], full=True)
-                gap = relative_gap(best.cost, tau)
+                rest = self._best_response(x0, U, found[-n_extra:-1] if n_extra > 1 else [], full=True,
+                                           skip=("nominal",))
+                if rest is not None and rest.cost > best.cost:
+                    best = rest
+                gap = relative_gap(best.cost, ref)
+            self._timing["rounds"].append(self._round_record(v, U, tau, scenarios, best.cost, plant))
             if gap <= self.spec.gap_tol:
                 if self.contact is not None:
-                    status, message = "not_certified", (
-                        f"contact: gap {gap:.2e} to the compliant-ground best response in {rounds} rounds; not a "
-                        "certificate (τ bounds the rigid-contact min-max, the best response is on compliant ground)")
+                    status, message = "not_certified", self._contact_stop_message(gap, best.cost, tau, ref, rounds)
                 else:
                     status, message = "certified", f"certified in {rounds} rounds (gap {gap:.2e})"
                 break
@@ -646,9 +704,46 @@ class ExchangeSolver:
                            "scenario_grid": [self.sgrid.intervals, self.sgrid.substeps]})
         if self.contact is not None:
             sol.extras["contact"] = self._contact_report(prev, scenarios, x0)
+            last = self._timing["rounds"][-1]
+            sol.extras["contact"]["plant_gap"] = relative_gap(last["best_response"], max(last["plant_costs"]))
         if sensitivity:
             sol.sensitivity = self._sensitivity(built, args, res, x0)
         return sol
+
+    def _plant_costs(self, x0, U, scenarios: list[Scenario]) -> list[float]:
+        """Each scenario's cost on the best response's plant (the compliant ground) under the
+        control of node values U, on the fine grid."""
+        ustage = self.br.controls(self.t, U.T)
+        return [float(self.br.evaluate(x0, ustage, self._refine(sc))[0]) for sc in scenarios]
+
+    def _contact_stop_message(self, gap: float, best_cost: float, tau: float, ref: float, rounds: int) -> str:
+        tail = "not a certificate (τ bounds the rigid-contact min-max, the best response is on compliant ground)"
+        if self.spec.contact_gap == "bound":
+            return f"contact: gap {gap:.2e} to the compliant-ground best response in {rounds} rounds; {tail}"
+        return (f"contact: the compliant-ground best response is within {gap:.2e} of the scenario set's worst on "
+                f"that plant ({best_cost:.6g} vs {ref:.6g}) in {rounds} rounds; the rigid-contact bound τ = {tau:.6g} "
+                f"is {relative_gap(ref, tau):.2e} below the plant's; {tail}")
+
+    def _round_record(self, v: dict, U, tau: float, scenarios: list[Scenario], best_cost: float,
+                      plant: list[float] | None) -> dict:
+        """τ, every scenario's cost in the epigraph NLP (the bound τ holds them to) and, with
+        contacts, the same scenario's cost on the best response's compliant plant under the
+        same control: where the plant's exceeds the epigraph's, the gap to τ cannot close below
+        that difference by adding scenarios."""
+        pr = self.problem
+        epi = []
+        for s in range(len(scenarios)):
+            costs = [float(v[f"C{s}_{a}"][0, -1]) + float(pr.terminal_cost(fm.model, v[f"Z{s}_{a}"][:, -1]))
+                     for a, fm in enumerate(self.sfms)]
+            epi.append(float(pr.combine(costs)))
+        out = {"tau": tau, "best_response": float(best_cost), "epigraph_costs": epi}
+        if plant is not None:
+            out["plant_costs"] = plant
+        log.info("round %d: τ %.6g, best response %.6g (gap %.2e); scenarios' epigraph costs %s%s",
+                 len(self._timing["rounds"]) + 1, tau, best_cost, relative_gap(best_cost, tau),
+                 ", ".join(f"{c:.6g}" for c in epi),
+                 "" if "plant_costs" not in out else "; on the plant " + ", ".join(f"{c:.6g}" for c in out["plant_costs"]))
+        return out
 
     def _contact_report(self, v: dict, scenarios: list[Scenario], x0) -> dict:
         """Per epigraph scenario: its contact forces (M × 3·npoints, decision units) and the

@@ -11,6 +11,7 @@ import pytest
 from offline.models.contact import (RK4_REAL_LIMIT, ContactModel, ContactPoint, compliant_lambda, compliant_problem,
                                     compliant_run, shooting_conditions)
 from offline.problem import Model, ProblemSpec, RobustProblem
+from offline.solution import relative_gap
 from offline.solvers import make_solver
 
 G = 9.81
@@ -76,7 +77,8 @@ def solved():
 def test_exchange_solves_a_contact_problem_and_does_not_call_it_certified(solved):
     pr, sol = solved
     assert sol.status == "not_certified", sol.message
-    assert sol.message.startswith("contact: gap")  # converged, and says why it is no certificate
+    assert sol.message.startswith("contact: the compliant-ground best response is within")  # converged
+    assert "not a certificate" in sol.message  # and says why it is no certificate
     rep = sol.extras["contact"]
     assert rep["best_response_plant"] == "box:compliant"
     eps = pr.extras["contact"].relax
@@ -96,6 +98,98 @@ def test_exchange_solves_a_contact_problem_and_does_not_call_it_certified(solved
     assert sol.gap <= 1e-2
     # the re-simulation (compliant plant, independent RK4) agrees with the best response's states
     assert sol.defect < 1e-4
+
+
+@pytest.mark.slow
+def test_rounds_record_each_scenario_on_the_epigraph_and_on_the_plant(solved):
+    pr, sol = solved
+    rounds = sol.extras["timing"]["rounds"]
+    assert len(rounds) == sol.extras["rounds"]
+    for k, r in enumerate(rounds):
+        assert len(r["epigraph_costs"]) == len(r["plant_costs"]) == k + 1  # one scenario added per round
+        assert max(r["epigraph_costs"]) == pytest.approx(r["tau"], rel=1e-6)  # τ is held by its worst scenario
+        assert all(c <= r["tau"] * (1 + 1e-6) for c in r["epigraph_costs"])
+    last = rounds[-1]
+    assert last["tau"] == pytest.approx(sol.cost) and last["best_response"] == pytest.approx(sol.worst_case_cost)
+    # every plant cost is a concrete admissible adversary's: none exceeds the best response found
+    assert max(last["plant_costs"]) <= last["best_response"] * (1 + 1e-6)
+    # the first scenario is the nominal one (w = 0, θ nominal): its plant cost is that adversary's on the fine grid
+    solver = make_solver("exchange", max_rounds=4, gap_tol=1e-2, scenario_intervals=10, certify_starts=0,
+                         certify_cold_starts="nominal,theta_ub", certify_extra_starts=0).build(pr)
+    br = solver.br
+    ustage = br.controls(sol.t, sol.u)
+    nominal = solver._refine(solver._nominal_scenario())
+    assert last["plant_costs"][0] == pytest.approx(br.evaluate(np.zeros(6), ustage, nominal)[0], rel=1e-9)
+
+
+@pytest.mark.slow
+def test_the_plant_gap_stops_where_the_bound_gap_has_a_floor():
+    # The same scenario costs more on the compliant ground than in its rigid copy, so the gap
+    # to τ stays above a tight tolerance however many scenarios are added.
+    pr = box_problem()
+    kw = dict(gap_tol=1e-3, scenario_intervals=10, certify_starts=0, certify_cold_starts="nominal,theta_ub",
+              certify_extra_starts=0)
+    bound = make_solver("exchange", max_rounds=3, contact_gap="bound", **kw).build(pr).solve(np.zeros(6))
+    assert bound.message.startswith("round cap 3 reached")
+    rounds = bound.extras["timing"]["rounds"]
+    for r in rounds:
+        assert relative_gap(r["best_response"], r["tau"]) > 1e-3  # the floor
+        for epi, plant in zip(r["epigraph_costs"], r["plant_costs"]):
+            assert plant > epi  # each scenario costs more on the compliant plant
+    # the set already holds an adversary as bad as the best response, on the plant
+    assert relative_gap(rounds[-1]["best_response"], max(rounds[-1]["plant_costs"])) <= 1e-3
+    plant = make_solver("exchange", max_rounds=3, **kw).build(pr).solve(np.zeros(6))  # contact_gap="plant"
+    assert plant.status == "not_certified" and plant.extras["rounds"] < 3, plant.message
+    assert 0 <= plant.extras["contact"]["plant_gap"] <= 1e-3
+    assert plant.gap > 1e-3  # still reported against τ
+    assert "not a certificate" in plant.message
+
+
+@pytest.mark.slow
+def test_the_full_best_response_adds_only_the_starts_the_screen_did_not_run(solved):
+    pr, sol = solved
+    calls = sol.extras["timing"]["best_responses"]
+    screen, full = calls[-2], calls[-1]
+    assert not screen["full"] and full["full"]
+    assert "nominal" in screen["start_kinds"] and "nominal" not in full["start_kinds"]
+    # together they find what one full multi-start against the same control finds
+    built = make_solver("exchange", max_rounds=4, gap_tol=1e-2, scenario_intervals=10, certify_starts=0,
+                        certify_cold_starts="nominal,theta_ub", certify_extra_starts=0).build(pr)
+    alone = built.br.solve(np.zeros(6), sol.t, sol.u, full=True)
+    assert alone.start_kinds == ["nominal", "theta_ub"]
+    assert sol.worst_case_cost == pytest.approx(alone.cost, rel=1e-9)
+
+
+def test_a_later_epigraph_extends_the_earlier_one():
+    # the warm start hands the previous round's multipliers on as a prefix: it needs the
+    # variables, parameters and rows of k scenarios to be the first ones of k + 1 scenarios'
+    built = make_solver("exchange", scenario_intervals=10, certify_starts=0).build(box_problem())
+    one, two = built._outer_nlp(1), built._outer_nlp(2, warm=True)
+    for layout in ("X", "P"):
+        assert all(two[layout].blocks[name] == where for name, where in one[layout].blocks.items())
+    n = one["lbg"].size
+    assert np.array_equal(two["lbg"][:n], one["lbg"]) and np.array_equal(two["ubg"][:n], one["ubg"])
+    rng = np.random.default_rng(3)
+    x2, p2 = rng.normal(size=two["X"].size) * 0.1, rng.normal(size=two["P"].size) * 0.1
+    g1 = ca.Function("g1", [one["nlp"]["x"], one["nlp"]["p"]], [one["nlp"]["g"]])
+    g2 = ca.Function("g2", [two["nlp"]["x"], two["nlp"]["p"]], [two["nlp"]["g"]])
+    a = np.asarray(g1(x2[: one["X"].size], p2[: one["P"].size])).ravel()
+    b = np.asarray(g2(x2, p2)).ravel()[:n]
+    assert np.abs(a).max() > 1e-3 and np.allclose(a, b, rtol=1e-12, atol=1e-12)
+    assert built._outer_nlp(2) is not two  # the cold IPOPT set-up of the same NLP is its own
+
+
+@pytest.mark.slow
+def test_a_warm_started_epigraph_reaches_the_same_rounds():
+    pr = box_problem()
+    kw = dict(max_rounds=3, gap_tol=1e-3, contact_gap="bound", scenario_intervals=10, certify_starts=0,
+              certify_cold_starts="nominal,theta_ub", certify_extra_starts=0)
+    cold = make_solver("exchange", **kw).build(pr).solve(np.zeros(6))
+    warm = make_solver("exchange", epigraph_warm_start=True, **kw).build(pr).solve(np.zeros(6))
+    for c, w in zip(cold.extras["timing"]["rounds"], warm.extras["timing"]["rounds"], strict=True):
+        assert w["tau"] == pytest.approx(c["tau"], rel=1e-5)
+        assert w["best_response"] == pytest.approx(c["best_response"], rel=1e-5)
+    assert [e["status"] for e in warm.extras["timing"]["epigraphs"]] == ["Solve_Succeeded"] * 3
 
 
 def test_shooting_conditions_check_both_ends_of_a_piece():
@@ -208,7 +302,8 @@ def test_a_nominal_contact_plan_seeds_the_epigraph_once_with_its_own_states_and_
     assert np.allclose(lam.T, interpolate(nom.t, nom.extras["raw"]["LAM"].T, g_.starts + g_.dt / 2))
     assert 10.0 * lam[0].mean() == pytest.approx(G, rel=0.05)  # the plan's ground carries the weight
     sol = built.solve(x0, warm_start=nom)
-    assert sol.status == "not_certified" and sol.message.startswith("contact: gap"), sol.message
+    assert sol.status == "not_certified", sol.message
+    assert sol.message.startswith("contact: the compliant-ground best response is within"), sol.message
 
 
 def test_single_shooting_best_response_ends_the_exchange_alike(solved):

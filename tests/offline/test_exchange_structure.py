@@ -118,7 +118,7 @@ def test_pieces_hessian_solves_the_contact_problem_like_the_exact_one():
 
 def test_later_options_keep_the_canonical_settings_at_their_defaults():
     spec = make_solver("exchange")
-    later = {"control_bounds", "best_response"}
+    later = {"control_bounds", "best_response", "epigraph_warm_start", "contact_gap"}
     assert not later & set(spec.canonical())
     assert set(spec.canonical()) == set(type(spec).model_fields) - later
     other = make_solver("exchange", control_bounds="bernstein")
@@ -127,5 +127,9 @@ def test_later_options_keep_the_canonical_settings_at_their_defaults():
     single = make_solver("exchange", best_response="single-shooting")
     assert single.canonical()["best_response"] == "single-shooting"
     assert config_hash(single.canonical()) != config_hash(spec.canonical())
+    for name, value in (("epigraph_warm_start", True), ("contact_gap", "bound")):
+        changed = make_solver("exchange", **{name: value})
+        assert changed.canonical()[name] == value
+        assert config_hash(changed.canonical()) != config_hash(spec.canonical())
     # the hash of the default exchange settings before control_bounds existed
     assert config_hash(spec.canonical()) == "b9521d23ee4a48c0dd8978c46dbbba0ce392244b39639fb126e0d302908c4cfd"
