@@ -37,11 +37,13 @@ def main() -> None:
     ap.add_argument("--budget", type=float, default=600.0)
     ap.add_argument("--open-loop", action="store_true")
     ap.add_argument("--torque-weight", type=float, default=1e-6, help="R on every joint torque")
+    ap.add_argument("--terminal", type=float, default=1.0,
+                    help="scale of the plan's Riccati terminal cost (AtlasNominalRHC's terminal); 0: none")
     ap.add_argument("--out", type=Path, default=Path(__file__).with_name("results") / "atlas15_rhc.json")
     args = ap.parse_args()
     t0, c0 = time.perf_counter(), time.process_time()
     ctrl = AtlasNominalRHC(horizon=args.horizon, nodes=args.nodes, replan_period=args.replan,
-                           feedback=not args.open_loop, torque_weight=args.torque_weight)
+                           feedback=not args.open_loop, torque_weight=args.torque_weight, terminal=args.terminal)
     build = (time.perf_counter() - t0, time.process_time() - c0)
     print(f"build {build[0]:.1f} s wall ({build[1]:.1f} s CPU)", flush=True)
     sc = get_scenario("atlas15-push").with_(pushes=[{"t": args.t_push, "impulse": [args.push, 0.0, 0.0], "link": "torso"}],

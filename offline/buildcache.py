@@ -145,6 +145,8 @@ def problem_fingerprint(problem) -> dict | None:
         try:
             for m in problem.models:
                 arrays = b"".join(np.ascontiguousarray(a, float).tobytes() for a in (m.x_lb, m.x_ub, m.P, m.lift))
+                if m.x_ref is not None:  # (absent from the bytes otherwise: earlier keys stand)
+                    arrays += b"x_ref" + np.ascontiguousarray(m.x_ref, float).tobytes()
                 f, h = m.f.serialize(), m.h.serialize()
                 for text in (f, h):  # a Python callback serialises but cannot be read back
                     ca.Function.deserialize(text)

@@ -158,6 +158,7 @@ class Model:
     signal of time, as for the "true plant" models of thesis §5.5.
     ``lift`` maps the nominal initial state to this model's initial state
     (x0_α = lift @ x0): added filter or delay states start at zero.
+    The terminal cost is ½ (x − x_ref)ᵀ P (x − x_ref); ``x_ref`` None means 0.
     """
 
     name: str
@@ -169,6 +170,7 @@ class Model:
     P: np.ndarray
     lift: np.ndarray
     uses_theta: bool = True
+    x_ref: np.ndarray | None = field(default=None, compare=False)
 
     @property
     def nx(self) -> int:
@@ -243,7 +245,8 @@ class RobustProblem:
         return 0.5 * (ca.dot(z, ca.mtimes(self.Q, z)) + ca.dot(u, ca.mtimes(self.R, u)) - self.gamma**2 * ca.dot(w, w))
 
     def terminal_cost(self, model: Model, x):
-        return 0.5 * ca.dot(x, ca.mtimes(self.spec.P_scale * model.P, x))
+        d = x if model.x_ref is None else x - ca.DM(model.x_ref)
+        return 0.5 * ca.dot(d, ca.mtimes(self.spec.P_scale * model.P, d))
 
     def check_x0(self, x0) -> np.ndarray:
         """Validate an initial state of the nominal model; raise naming the field."""

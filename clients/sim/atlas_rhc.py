@@ -8,6 +8,13 @@ plan. Between replans the controller plays the plan's control plus, with ``feedb
 double-support LQR gain on the deviation from the plan's states,
 u = u_plan(s) − K (P(q − q_plan(s)), P(q̇ − q̇_plan(s))) (:class:`clients.sim.atlas_push.BalanceLQR`'s
 K and projection P), clipped to the torque limits. Before the first plan it plays the LQR.
+
+The plan's terminal cost (``terminal`` > 0) is that many times the LQR value function of the
+plan's own cost at the stand, ½ (x − x_stand)ᵀ Tᵀ S T (x − x_stand): S solves the Riccati
+equation of the double-support linearisation with the problem's Q (in the tangent
+coordinates) and R, T is the LQR's projection onto them (:func:`riccati_terminal`). Without
+it a short plan lets the chain's unstable modes grow towards its end, which a replan every
+horizon then plays.
 """
 
 from __future__ import annotations
@@ -34,25 +41,49 @@ def rigid_state(x: np.ndarray) -> np.ndarray:
     return x
 
 
+def riccati_terminal(problem, lqr: BalanceLQR, scale: float = 1.0):
+    """``problem`` with every model's terminal cost ½ (x − x_stand)ᵀ P (x − x_stand), P =
+    scale · Tᵀ S T (module docstring)."""
+    import dataclasses
+
+    from scipy.linalg import solve_continuous_are
+
+    from clients.sim.atlas_push import double_support_linearisation
+
+    A, B, N, _ = double_support_linearisation()
+    n, r = lqr.Pz.shape[1], N.shape[1]
+    Q = np.asarray(problem.spec.Q, float)
+    Qz = np.block([[N.T @ np.diag(Q[:n]) @ N, np.zeros((r, r))], [np.zeros((r, r)), N.T @ np.diag(Q[n:]) @ N]])
+    S = solve_continuous_are(A, B, Qz, np.diag(problem.spec.R))
+    T = np.block([[lqr.Pz, np.zeros_like(lqr.Pz)], [np.zeros_like(lqr.Pz), lqr.Pz]])
+    P = scale * T.T @ S @ T
+    xs = np.asarray(problem.extras["x_stand"], float)
+    models = tuple(dataclasses.replace(m, P=0.5 * (P + P.T), x_ref=xs) for m in problem.models)
+    extras = {k: v for k, v in problem.extras.items() if k != "_build_fingerprint"}
+    return dataclasses.replace(problem, models=models, extras=extras)
+
+
 class AtlasNominalRHC(Controller):
     """Nominal RHC on the ``contact`` variant (module docstring)."""
 
     name = "atlas-nominal-rhc"
 
     def __init__(self, horizon: float = 0.1, nodes: int = 6, intervals: int = 1, replan_period: float = 0.1,
-                 torque_weight: float = 1e-6, max_iter: int = 150, feedback: bool = True):
+                 torque_weight: float = 1e-6, max_iter: int = 150, feedback: bool = True, terminal: float = 1.0):
         super().__init__()
         from clients.threads import default_blas_threads
         from offline.solvers import make_solver
         from offline.systems import atlas15
 
         default_blas_threads()
+        self.lqr = BalanceLQR()
         self.problem = atlas15.SYSTEM.problem("contact", horizon=horizon, nodes=nodes, intervals=intervals,
                                               R=[torque_weight] * atlas15.N)
+        if terminal > 0:
+            self.problem = riccati_terminal(self.problem, self.lqr, terminal)
         self.built = make_solver("nominal", certify=False, max_iter=max_iter).build(self.problem)
         self.replan_period = replan_period
         self.feedback = feedback
-        self.lqr = BalanceLQR()
         self.n = atlas15.N
 
     def reset(self, t0, x0):

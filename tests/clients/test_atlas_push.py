@@ -168,3 +168,35 @@ def test_the_sole_projection_is_the_closest_supportable_torque(plant):
     u_ok = pl.stand_torques(x[:n], plant)
     if plant.stance_margin(x, u_ok) >= margin:
         assert np.array_equal(ap.sole_projection(plant, x, u_ok, margin), u_ok)
+
+
+def test_the_rhc_terminal_cost_is_the_lqr_value_of_the_plans_own_cost():
+    from clients.sim.atlas_rhc import riccati_terminal
+    from offline.buildcache import problem_fingerprint
+    from offline.systems import atlas15
+
+    lqr = ap.BalanceLQR()
+    pr = atlas15.SYSTEM.problem("contact", horizon=0.1, nodes=6, intervals=1, R=[1e-6] * atlas15.N)
+    term = riccati_terminal(pr, lqr)
+    A, B, N, _ = ap.double_support_linearisation()
+    n, r = atlas15.N, N.shape[1]
+    Q = np.asarray(pr.spec.Q)
+    Qz = sla.block_diag(N.T @ np.diag(Q[:n]) @ N, N.T @ np.diag(Q[n:]) @ N)
+    R = np.diag(pr.spec.R)
+    rng = np.random.default_rng(1)
+    xs = pr.extras["x_stand"]
+    m = term.nominal
+    assert float(term.terminal_cost(m, xs)) == pytest.approx(0.0, abs=1e-12)
+    # on a tangent displacement (q = q_stand + N a, q̇ = N b) it is ½ zᵀ S z with z = (a, b), S the
+    # value of the LQR problem: ż = A z + B v, cost ½∫ zᵀ Qz z + vᵀ R v
+    a, b = rng.normal(size=r) * 1e-2, rng.normal(size=r) * 1e-2
+    z = np.concatenate([a, b])
+    x = xs + np.concatenate([N @ a, N @ b])
+    V = float(term.terminal_cost(m, x))
+    S = sla.solve_continuous_are(A, B, Qz, R)
+    assert V == pytest.approx(0.5 * z @ S @ z, rel=1e-6)
+    # S is that value: along the optimal closed loop V̇ = −½ (zᵀ Qz z + vᵀ R v)
+    K = np.linalg.solve(R, B.T @ S)
+    v = -K @ z
+    assert z @ S @ ((A - B @ K) @ z) == pytest.approx(-0.5 * (z @ Qz @ z + v @ R @ v), rel=1e-6)
+    assert problem_fingerprint(term) != problem_fingerprint(pr)  # another build than the plain problem's

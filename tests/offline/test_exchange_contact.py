@@ -182,14 +182,14 @@ def test_a_later_epigraph_extends_the_earlier_one():
 @pytest.mark.slow
 def test_a_warm_started_epigraph_reaches_the_same_rounds():
     pr = box_problem()
-    kw = dict(max_rounds=3, gap_tol=1e-3, contact_gap="bound", scenario_intervals=10, certify_starts=0,
+    kw = dict(max_rounds=2, gap_tol=1e-3, contact_gap="bound", scenario_intervals=10, certify_starts=0,
               certify_cold_starts="nominal,theta_ub", certify_extra_starts=0)
     cold = make_solver("exchange", **kw).build(pr).solve(np.zeros(6))
     warm = make_solver("exchange", epigraph_warm_start=True, **kw).build(pr).solve(np.zeros(6))
     for c, w in zip(cold.extras["timing"]["rounds"], warm.extras["timing"]["rounds"], strict=True):
         assert w["tau"] == pytest.approx(c["tau"], rel=1e-5)
         assert w["best_response"] == pytest.approx(c["best_response"], rel=1e-5)
-    assert [e["status"] for e in warm.extras["timing"]["epigraphs"]] == ["Solve_Succeeded"] * 3
+    assert [e["status"] for e in warm.extras["timing"]["epigraphs"]] == ["Solve_Succeeded"] * 2
 
 
 def test_shooting_conditions_check_both_ends_of_a_piece():

@@ -77,3 +77,27 @@ def test_theta_pieces_is_kept_at_its_default():
     five = toy.spec(theta_pieces=5)
     assert '"theta_pieces":5' in five.canonical_json()
     assert five.config_hash() != base.config_hash()
+
+
+def test_a_terminal_reference_shifts_the_terminal_cost_and_the_build_key():
+    import dataclasses
+
+    import casadi as ca
+    import numpy as np
+
+    from offline.buildcache import problem_fingerprint
+
+    pr = build_problem(get_system("toy2d").default_spec("single"))
+    m = pr.nominal
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(m.nx, m.nx))
+    P, ref, x = A @ A.T, rng.normal(size=m.nx), rng.normal(size=m.nx)
+    shifted = dataclasses.replace(pr, models=(dataclasses.replace(m, P=P, x_ref=ref),) + pr.models[1:], extras={})
+    plain = dataclasses.replace(pr, models=(dataclasses.replace(m, P=P),) + pr.models[1:], extras={})
+    d = x - ref
+    assert float(shifted.terminal_cost(shifted.nominal, ca.DM(x))) == pytest.approx(0.5 * d @ P @ d, rel=1e-12)
+    assert float(plain.terminal_cost(plain.nominal, ca.DM(x))) == pytest.approx(0.5 * x @ P @ x, rel=1e-12)
+    # a build with the reference is another build; without one the key is what it was
+    assert problem_fingerprint(shifted) != problem_fingerprint(plain)
+    again = dataclasses.replace(pr, models=(dataclasses.replace(m, P=P, x_ref=None),) + pr.models[1:], extras={})
+    assert problem_fingerprint(again) == problem_fingerprint(plain)
