@@ -15,7 +15,8 @@ Controllers, both about the stand x_stand with the feedforward u_eq
 * ``atlas-lqr-sole`` — the LQR's torque projected onto what the stance foot can transmit
   (:func:`sole_projection`: the closest torque in the M(q)⁻¹ metric whose stance ground
   wrench keeps every support row ≥ 20 N at the current state), then clipped;
-* ``atlas-nominal-rhc`` — :mod:`clients.sim.atlas_rhc` (registered there).
+* ``atlas-nominal-rhc``, ``atlas-nominal-rhc-sole`` (its torque projected as the LQR's above) —
+  :mod:`clients.sim.atlas_rhc` (registered there).
 
 Metrics (:func:`push_metrics`, which set the run's verdict): the torso pitch excursion, the
 CoM height drop, the swing sole's horizontal slide, the stance foot's support margin (the

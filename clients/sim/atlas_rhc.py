@@ -121,6 +121,27 @@ class AtlasNominalRHC(Controller):
         return np.clip(u, self.lqr.u_lo, self.lqr.u_hi)
 
 
+class AtlasNominalRHCSole(AtlasNominalRHC):
+    """:class:`AtlasNominalRHC` with its played torque projected onto what the stance foot can
+    transmit (:func:`clients.sim.atlas_push.sole_projection`, the margin of
+    :class:`clients.sim.atlas_push.BalanceLQRSole`), then clipped to the torque limits."""
+
+    name = "atlas-nominal-rhc-sole"
+
+    def __init__(self, **kw):
+        super().__init__(**kw)
+        self.p = plant()
+
+    def control(self, t, x):
+        from clients.sim.atlas_push import BalanceLQRSole, sole_projection
+
+        u = super().control(t, x)
+        return np.clip(sole_projection(self.p, x, u, BalanceLQRSole.margin), self.lqr.u_lo, self.lqr.u_hi)
+
+
 def register(registry) -> None:
-    """The ``atlas-nominal-rhc`` controller (replanning on the scenario's ``replan_period``)."""
+    """The ``atlas-nominal-rhc`` and ``atlas-nominal-rhc-sole`` controllers (replanning on the
+    scenario's ``replan_period``)."""
     registry.add_controller("atlas-nominal-rhc", lambda sc, ctx: AtlasNominalRHC(replan_period=sc.replan_period))
+    registry.add_controller("atlas-nominal-rhc-sole",
+                            lambda sc, ctx: AtlasNominalRHCSole(replan_period=sc.replan_period))

@@ -22,7 +22,7 @@ ControllerName = Literal[
     "mm-filter-nominal-rhc", "library-rhc", "library-rhc-step", "library-rhc-lqr", "library-rhc-solve",
     "library-rhc-track", "warm-rhc", "feedback-rhc", "feedback-nominal-rhc", "feedback-mm-filter-rhc",
     "value-function", "osc",
-    "atlas-pd", "atlas-lqr", "atlas-lqr-sole", "atlas-nominal-rhc",
+    "atlas-pd", "atlas-lqr", "atlas-lqr-sole", "atlas-nominal-rhc", "atlas-nominal-rhc-sole",
 ]
 CONTROLLERS: tuple[str, ...] = ControllerName.__args__  # type: ignore[attr-defined]
 

@@ -200,3 +200,17 @@ def test_the_rhc_terminal_cost_is_the_lqr_value_of_the_plans_own_cost():
     v = -K @ z
     assert z @ S @ ((A - B @ K) @ z) == pytest.approx(-0.5 * (z @ Qz @ z + v @ R @ v), rel=1e-6)
     assert problem_fingerprint(term) != problem_fingerprint(pr)  # another build than the plain problem's
+
+
+def test_the_projected_rhc_keeps_the_stance_foot_supported_right_after_a_push(plant):
+    from clients.sim.atlas_rhc import AtlasNominalRHC, AtlasNominalRHCSole
+
+    x = plant.impulse(plant.x_stand, (0.0,), "torso", np.array([20.0, 0.0, 0.0]))
+    ctrl = AtlasNominalRHCSole()
+    ctrl.reset(0.0, x)
+    u = ctrl.control(0.0, x)  # plans from the pushed state
+    plain = AtlasNominalRHC.control(ctrl, 0.0, x)  # the same plan, not projected
+    assert plant.stance_margin(x, plain) < 0  # what the plain RHC asks of the foot cannot be held
+    assert plant.stance_margin(x, u) >= 0
+    assert np.allclose(u, np.clip(ap.sole_projection(plant, x, plain, ap.BalanceLQRSole.margin), ctrl.lqr.u_lo,
+                                  ctrl.lqr.u_hi))
