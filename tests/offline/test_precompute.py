@@ -322,7 +322,9 @@ def _kill_pool_workers(proc) -> int:
 @pytest.mark.slow
 def test_a_killed_worker_costs_its_points_an_attempt_and_the_run_goes_on(tmp_path):
     db = str(tmp_path / "w.sqlite")
-    args = [*ARGS, "--workers", "1", "--grid", "tensor:6", "--db", db, "--name", "lib"]
+    # 64 points: a window of several seconds to see the run under way and kill its worker, also
+    # when this process gets little of a loaded machine
+    args = [*ARGS, "--workers", "1", "--grid", "tensor:8", "--db", db, "--name", "lib"]
     proc = _start(args, tmp_path)
     log = tmp_path / "precompute.log"
     try:
@@ -339,13 +341,13 @@ def test_a_killed_worker_costs_its_points_an_attempt_and_the_run_goes_on(tmp_pat
         assert proc.wait(timeout=240) == 0, log.read_text()
     finally:
         _reap(proc)
-    assert_each_point_once(db, "tensor:6")
+    assert_each_point_once(db, "tensor:8")
     eng = make_engine(db)
     with Session(eng) as s:
         attempts = [a for (a,) in s.execute(select(Trajectory.attempts))]
     eng.dispose()
     assert max(attempts) == 2  # the points the dead worker held were solved again
-    assert "36 done, 0 failed" in log.read_text()
+    assert "64 done, 0 failed" in log.read_text()
 
 
 @pytest.mark.slow
