@@ -148,7 +148,8 @@ class BalanceLQR(Controller):
         super().__init__()
         from offline.systems import atlas15
 
-        self.K, _, _, N, self.u0 = lqr_design()
+        self.K, self.A, self.B, N, self.u0 = lqr_design()
+        self.N = N  # (A, B, N): the linearisation the gain was designed on
         M = stand_mass_matrix()
         self.Pz = np.linalg.solve(N.T @ M @ N, N.T @ M)  # M-orthogonal projection onto the tangent space
         self.q0 = plant().x_stand[: atlas15.N]

@@ -43,14 +43,12 @@ def rigid_state(x: np.ndarray) -> np.ndarray:
 
 def riccati_terminal(problem, lqr: BalanceLQR, scale: float = 1.0):
     """``problem`` with every model's terminal cost ½ (x − x_stand)ᵀ P (x − x_stand), P =
-    scale · Tᵀ S T (module docstring)."""
+    scale · Tᵀ S T (module docstring), on the linearisation ``lqr`` was designed on."""
     import dataclasses
 
     from scipy.linalg import solve_continuous_are
 
-    from clients.sim.atlas_push import double_support_linearisation
-
-    A, B, N, _ = double_support_linearisation()
+    A, B, N = lqr.A, lqr.B, lqr.N
     n, r = lqr.Pz.shape[1], N.shape[1]
     Q = np.asarray(problem.spec.Q, float)
     Qz = np.block([[N.T @ np.diag(Q[:n]) @ N, np.zeros((r, r))], [np.zeros((r, r)), N.T @ np.diag(Q[n:]) @ N]])
