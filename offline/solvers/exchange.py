@@ -177,6 +177,12 @@ class Exchange(SolverSpec):
         "(IPOPT's warm_start_init_point with a small initial barrier; the new scenario's rows start with zero "
         "multipliers) instead of from its primal point alone.",
     )
+    cold_start: Literal["zero", "nominal"] = Field(
+        "zero",
+        description="Without a warm start, the first round starts from zero controls ('zero') or from a nominal "
+        "solve of the same problem (w = 0, θ nominal; 'nominal': a robot with contacts collapses under zero "
+        "torque, so its first round has no useful guess).",
+    )
     certify_extra_starts: int = Field(
         3, ge=0, le=50,
         description="The certificate's best response also starts from this many of the latest scenarios "
@@ -194,7 +200,7 @@ class Exchange(SolverSpec):
     #: options added after libraries were stored with exchange: left out of the canonical
     #: settings at their defaults, so that those libraries keep their config hashes
     _LATER_OPTIONS: ClassVar[tuple[str, ...]] = ("control_bounds", "best_response", "epigraph_warm_start",
-                                                 "contact_gap")
+                                                 "contact_gap", "cold_start")
 
     def canonical(self) -> dict:
         out = super().canonical()
@@ -248,6 +254,7 @@ class ExchangeSolver:
         self._outer: dict[int, dict] = {}
         self._warm = None  # a contact warm start's plan on the scenario grid (:meth:`_warm_contact`)
         self._last_run: tuple | None = None  # (key, CompliantRun) of the last :meth:`_compliant` call
+        self._nominal = None  # the nominal solver of ``cold_start="nominal"``, built on first use
         self._sym = ca.SX if self.graph == "sx" else ca.MX
         self._timing: dict = {"build_s": 0.0}  # a solve's timings (reset by :meth:`solve`)
         self.build_time_s = time.perf_counter() - t_build
@@ -617,6 +624,19 @@ class ExchangeSolver:
                                                "start_kinds": best.start_kinds})
         return best
 
+    def _nominal_start(self, x0) -> Solution | None:
+        """A nominal solve of the problem from x0 (its solver built once), or None if it fails."""
+        from offline.solvers import make_solver
+
+        t0, c0 = time.perf_counter(), time.process_time()
+        if self._nominal is None:
+            opts = {"certify": False, "max_iter": max(self.spec.max_iter, 500)}
+            self._nominal = make_solver("nominal", **opts).build(self.problem)
+        sol = self._nominal.solve(x0)
+        self._timing["nominal_start_s"] = time.perf_counter() - t0
+        self._timing["nominal_start_cpu_s"] = time.process_time() - c0
+        return sol if sol.success else None
+
     # -- solve --------------------------------------------------------------------------------
     def solve(self, x0, warm_start: Solution | None = None, sensitivity: bool = False) -> Solution:
         pr = self.problem
@@ -628,6 +648,8 @@ class ExchangeSolver:
         self._timing["best_responses"] = []  # per call: wall and CPU seconds, cost, iterations, starts
         self._timing["epigraphs"] = []  # per round: wall and CPU seconds, iterations, IPOPT's status
         self._timing["rounds"] = []  # per round: τ, each scenario's cost in the epigraph and on the plant, best response
+        if (warm_start is None or not warm_start.success) and self.spec.cold_start == "nominal":
+            warm_start = self._nominal_start(x0)
         scenarios, found = self._initial_scenarios(warm_start)  # on the scenario grid; found: on the fine grid
         self._warm = self._warm_contact(warm_start, x0)
         if warm_start is not None and warm_start.success:

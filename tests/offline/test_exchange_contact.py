@@ -192,6 +192,20 @@ def test_a_warm_started_epigraph_reaches_the_same_rounds():
     assert [e["status"] for e in warm.extras["timing"]["epigraphs"]] == ["Solve_Succeeded"] * 2
 
 
+def test_a_nominal_cold_start_is_the_solve_warm_started_from_the_nominal_plan():
+    pr = box_problem()
+    kw = dict(max_rounds=1, gap_tol=1e-2, scenario_intervals=10, certify_starts=0,
+              certify_cold_starts="nominal,theta_ub", certify_extra_starts=0)
+    nominal = make_solver("nominal", certify=False, max_iter=500).build(pr).solve(np.zeros(6))
+    assert nominal.status == "optimal"
+    given = make_solver("exchange", **kw).build(pr).solve(np.zeros(6), warm_start=nominal)
+    own = make_solver("exchange", cold_start="nominal", **kw).build(pr).solve(np.zeros(6))
+    assert own.extras["timing"]["nominal_start_s"] > 0 and "nominal_start_s" not in given.extras["timing"]
+    assert own.cost == pytest.approx(given.cost, rel=1e-9)
+    np.testing.assert_allclose(own.u, given.u, rtol=1e-9, atol=1e-9)
+    assert own.extras["timing"]["epigraphs"][0]["iterations"] == given.extras["timing"]["epigraphs"][0]["iterations"]
+
+
 def test_shooting_conditions_check_both_ends_of_a_piece():
     pr = box_problem()
     c = pr.extras["contact"]

@@ -118,7 +118,7 @@ def test_pieces_hessian_solves_the_contact_problem_like_the_exact_one():
 
 def test_later_options_keep_the_canonical_settings_at_their_defaults():
     spec = make_solver("exchange")
-    later = {"control_bounds", "best_response", "epigraph_warm_start", "contact_gap"}
+    later = {"control_bounds", "best_response", "epigraph_warm_start", "contact_gap", "cold_start"}
     assert not later & set(spec.canonical())
     assert set(spec.canonical()) == set(type(spec).model_fields) - later
     other = make_solver("exchange", control_bounds="bernstein")
@@ -127,7 +127,7 @@ def test_later_options_keep_the_canonical_settings_at_their_defaults():
     single = make_solver("exchange", best_response="single-shooting")
     assert single.canonical()["best_response"] == "single-shooting"
     assert config_hash(single.canonical()) != config_hash(spec.canonical())
-    for name, value in (("epigraph_warm_start", True), ("contact_gap", "bound")):
+    for name, value in (("epigraph_warm_start", True), ("contact_gap", "bound"), ("cold_start", "nominal")):
         changed = make_solver("exchange", **{name: value})
         assert changed.canonical()[name] == value
         assert config_hash(changed.canonical()) != config_hash(spec.canonical())
