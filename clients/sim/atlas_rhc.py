@@ -28,7 +28,10 @@ from clients.sim.controllers import Controller, plan_values
 
 def rigid_state(x: np.ndarray) -> np.ndarray:
     """x with the swing sole's corners on the ground (Gauss–Newton on their heights, least
-    norm in q) and their velocities removed (least norm in q̇)."""
+    norm in q) and their velocities removed by a plastic impact at the corners,
+    q̇ − M⁻¹J_cᵀ(J_c M⁻¹J_cᵀ)⁺J_c q̇ (the least change in kinetic energy; a least-norm change
+    in q̇ would also take momentum from the body, e.g. most of the CoM velocity of a pushed
+    stand whose sole still rocks on the ground springs)."""
     p = plant()
     n = p.n
     x = np.asarray(x, float).copy()
@@ -37,7 +40,10 @@ def rigid_state(x: np.ndarray) -> np.ndarray:
         J = p.contact_jacobian(x[:n], loaded_only=False)[2::3]
         x[:n] -= np.linalg.pinv(J) @ pos[:, 2]
     Jc = p.contact_jacobian(x[:n], loaded_only=False)
-    x[n:] -= np.linalg.pinv(Jc) @ (Jc @ x[n:])
+    m, d = p.model_for((0.0,))
+    M = p.pin.crba(m, d, x[:n])
+    Minv = np.linalg.inv(np.triu(M) + np.triu(M, 1).T)
+    x[n:] -= Minv @ Jc.T @ np.linalg.pinv(Jc @ Minv @ Jc.T, rcond=1e-10) @ (Jc @ x[n:])
     return x
 
 

@@ -214,3 +214,29 @@ def test_the_projected_rhc_keeps_the_stance_foot_supported_right_after_a_push(pl
     assert plant.stance_margin(x, u) >= 0
     assert np.allclose(u, np.clip(ap.sole_projection(plant, x, plain, ap.BalanceLQRSole.margin), ctrl.lqr.u_lo,
                                   ctrl.lqr.u_hi))
+
+
+def test_rigid_state_removes_the_soles_motion_by_a_plastic_impact(plant):
+    from clients.sim.atlas_rhc import rigid_state
+
+    p = plant
+    n = p.n
+    x = p.impulse(p.x_stand, (0.0,), "torso", np.array([20.0, 0.0, 0.0]))
+    np.testing.assert_allclose(rigid_state(x), x, atol=1e-9)  # consistent already: left alone
+    Jc = p.contact_jacobian(x[:n], loaded_only=False)
+    rng = np.random.default_rng(2)
+    y = x.copy()
+    y[n:] += np.linalg.pinv(Jc) @ rng.normal(0, 0.05, Jc.shape[0])  # the sole rocking on its springs
+    r = rigid_state(y)
+    assert np.abs(Jc @ r[n:]).max() < 1e-9
+    m, d = p.model_for((0.0,))
+    M = p.pin.crba(m, d, y[:n])
+    M = np.triu(M) + np.triu(M, 1).T
+    # the least kinetic-energy change among the velocities that keep the sole still, e.g. less
+    # than the least-norm change in q̇
+    least_norm = y[n:] - np.linalg.pinv(Jc) @ (Jc @ y[n:])
+    dist = lambda v: (v - y[n:]) @ M @ (v - y[n:])  # noqa: E731
+    assert dist(r[n:]) < dist(least_norm)
+    for _ in range(5):
+        other = r[n:] + (np.eye(n) - np.linalg.pinv(Jc) @ Jc) @ rng.normal(0, 1e-3, n)
+        assert dist(r[n:]) <= dist(other)
