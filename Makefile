@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench clean venv library-biped3 library-biped3-mm library-biped3-fb library-biped3-mm-fb library-kr5-robust library-kr5-mm
+.PHONY: demo test bench clean venv library-biped3 library-biped3-mm library-biped3-fb library-biped3-mm-fb library-kr5-robust library-kr5-mm library-atlas15
 
 venv: $(STAMP)
 
@@ -131,3 +131,16 @@ library-kr5-robust-g%: $(KR5_POINTS)
 
 library-kr5-mm-g%: $(KR5_POINTS)
 	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-kr5-mm-g$*.toml
+
+# The atlas15 push-recovery libraries (configs/library-atlas15-robust.toml, -nominal.toml): the
+# quiet stand and 12 states 2–100 ms after forward torso pushes under atlas-lqr-sole (recorded
+# once into build/), then robust (exchange) and nominal plans of them (resumable).
+ATLAS_POINTS := build/atlas15-points.npy
+$(ATLAS_POINTS): | $(STAMP)
+	@mkdir -p build
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(PY) -m clients.sim.atlas_library \
+	    --impulses 10 20 30 37.5 --delays 0.002 0.05 0.1 --out $@
+
+library-atlas15: $(ATLAS_POINTS)
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-atlas15-nominal.toml
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-atlas15-robust.toml

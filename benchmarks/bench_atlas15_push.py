@@ -11,6 +11,9 @@ The search follows the strict verdict, then continues for the posture verdict.
 
     PYTHONPATH=. nice -n 5 .venv/bin/python benchmarks/bench_atlas15_push.py --controllers atlas-pd atlas-lqr
 
+The library controllers (``atlas-library-rhc``, ``-sole``) play a library of ``--db``
+(``--library NAME``), served by the real server on a loopback port for the whole sweep.
+
 Prints a table and writes benchmarks/results/atlas15_push.json. ``--figure PNG --from JSON…``
 instead reruns, per controller, its largest survived push of the first push time (both
 verdicts) and plots torso pitch and CoM over time.
@@ -29,6 +32,10 @@ import numpy as np
 RESULTS = Path(__file__).with_name("results")
 
 
+#: the context the runs share (a library client when --db and --library are given)
+CONTEXT: dict = {}
+
+
 def run_push(controller: str, P: float, t_p: float, max_step: float | None = None):
     from clients.sim.catalog import get_scenario
     from clients.sim.context import Context
@@ -38,7 +45,7 @@ def run_push(controller: str, P: float, t_p: float, max_step: float | None = Non
     changes = {"pushes": [{"t": t_p, "impulse": [P, 0.0, 0.0], "link": "torso"}], "duration": round(t_p + 2.0, 6)}
     if max_step is not None:
         changes["max_step"] = max_step
-    return run(sc.with_(**changes), controller, Context())
+    return run(sc.with_(**changes), controller, Context(**CONTEXT))
 
 
 def verdicts(m: dict) -> tuple[bool, bool]:
@@ -125,7 +132,23 @@ def main(argv=None) -> None:
     ap.add_argument("--out", type=Path, default=RESULTS / "atlas15_push.json")
     ap.add_argument("--figure", type=Path, default=None, help="write this PNG from --from results instead of sweeping")
     ap.add_argument("--from", dest="sources", type=Path, nargs="*", default=[])
+    ap.add_argument("--db", type=Path, default=None, help="library database served to the library controllers")
+    ap.add_argument("--library", default=None, help="library name in --db")
     args = ap.parse_args(argv)
+    if (args.db is None) != (args.library is None):
+        ap.error("--db and --library: give both or neither")
+    if args.db is not None:
+        from clients.client import LibraryClient
+        from clients.sim.serverproc import ServerProcess
+
+        with ServerProcess(args.db) as srv, LibraryClient(srv.url) as client:
+            CONTEXT.update(client=client, library=args.library)
+            sweep(args)
+        return
+    sweep(args)
+
+
+def sweep(args) -> None:
     if args.figure is not None:
         figure(args.sources, args.figure)
         return

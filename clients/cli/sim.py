@@ -12,7 +12,7 @@ CONTROLLER_HELP = (
     "Controller (repeatable): lqr, nominal-rhc, robust-rhc, robust-rhc-cold, mm-theta-rhc, mm-filter-rhc, "
     "mm-filter-nominal-rhc, feedback-rhc, feedback-nominal-rhc, feedback-mm-filter-rhc, library-rhc, library-rhc-step, "
     "library-rhc-lqr, library-rhc-solve, library-rhc-track, warm-rhc, value-function (toy2d, biped3), osc (kr5), atlas-pd, atlas-lqr, "
-    "atlas-lqr-sole, atlas-nominal-rhc, atlas-nominal-rhc-sole (atlas15)."
+    "atlas-lqr-sole, atlas-nominal-rhc, atlas-nominal-rhc-sole, atlas-library-rhc, atlas-library-rhc-sole (atlas15)."
 )
 
 

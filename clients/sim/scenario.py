@@ -23,6 +23,7 @@ ControllerName = Literal[
     "library-rhc-track", "warm-rhc", "feedback-rhc", "feedback-nominal-rhc", "feedback-mm-filter-rhc",
     "value-function", "osc",
     "atlas-pd", "atlas-lqr", "atlas-lqr-sole", "atlas-nominal-rhc", "atlas-nominal-rhc-sole",
+    "atlas-library-rhc", "atlas-library-rhc-sole",
 ]
 CONTROLLERS: tuple[str, ...] = ControllerName.__args__  # type: ignore[attr-defined]
 

@@ -7,7 +7,7 @@ metrics or figures of its own) and one line here.
 
 from __future__ import annotations
 
-from clients.sim import atlas_push, atlas_rhc, kr5_tracking
+from clients.sim import atlas_library, atlas_push, atlas_rhc, kr5_tracking
 from clients.sim.builders import register_shared_controllers
 from clients.sim.plants import Toy2dPlant
 from clients.sim.plots import plot_com_phase
@@ -35,4 +35,5 @@ def default_registry() -> Registry:
     kr5_tracking.register(registry)
     atlas_push.register(registry)
     atlas_rhc.register(registry)
+    atlas_library.register(registry)
     return registry
