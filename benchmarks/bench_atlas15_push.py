@@ -12,7 +12,9 @@ The search follows the strict verdict, then continues for the posture verdict.
     PYTHONPATH=. nice -n 5 .venv/bin/python benchmarks/bench_atlas15_push.py --controllers atlas-pd atlas-lqr
 
 The library controllers (``atlas-library-rhc``, ``-sole``) play a library of ``--db``
-(``--library NAME``), served by the real server on a loopback port for the whole sweep.
+(``--library NAME``), served by the real server on a loopback port for the whole sweep;
+``--serve-uncertified`` serves its not_certified plans too (every robust plan with contacts
+is: its best response runs on the compliant ground, its bound on the rigid one).
 
 Prints a table and writes benchmarks/results/atlas15_push.json. ``--figure PNG --from JSON…``
 instead reruns, per controller, its largest survived push of the first push time (both
@@ -36,6 +38,10 @@ RESULTS = Path(__file__).with_name("results")
 CONTEXT: dict = {}
 
 
+#: the true torso mass offset (kg) of the plant, constant (--theta)
+THETA: list[float] = [0.0]
+
+
 def run_push(controller: str, P: float, t_p: float, max_step: float | None = None):
     from clients.sim.catalog import get_scenario
     from clients.sim.context import Context
@@ -45,6 +51,8 @@ def run_push(controller: str, P: float, t_p: float, max_step: float | None = Non
     changes = {"pushes": [{"t": t_p, "impulse": [P, 0.0, 0.0], "link": "torso"}], "duration": round(t_p + 2.0, 6)}
     if max_step is not None:
         changes["max_step"] = max_step
+    if THETA[0]:
+        changes["theta"] = {"kind": "constant", "value": [THETA[0]]}
     return run(sc.with_(**changes), controller, Context(**CONTEXT))
 
 
@@ -134,14 +142,19 @@ def main(argv=None) -> None:
     ap.add_argument("--from", dest="sources", type=Path, nargs="*", default=[])
     ap.add_argument("--db", type=Path, default=None, help="library database served to the library controllers")
     ap.add_argument("--library", default=None, help="library name in --db")
+    ap.add_argument("--theta", type=float, default=0.0,
+                    help="true torso mass offset of the plant, kg (constant; the controllers assume 0)")
+    ap.add_argument("--serve-uncertified", action="store_true", help="the server also serves not_certified plans")
     args = ap.parse_args(argv)
+    THETA[0] = args.theta
     if (args.db is None) != (args.library is None):
         ap.error("--db and --library: give both or neither")
     if args.db is not None:
         from clients.client import LibraryClient
         from clients.sim.serverproc import ServerProcess
 
-        with ServerProcess(args.db) as srv, LibraryClient(srv.url) as client:
+        settings = {"serve_uncertified": True} if args.serve_uncertified else {}
+        with ServerProcess(args.db, settings=settings) as srv, LibraryClient(srv.url) as client:
             CONTEXT.update(client=client, library=args.library)
             sweep(args)
         return
@@ -161,7 +174,7 @@ def sweep(args) -> None:
         for t_p in times:
             results.append(search(c, t_p, args.step, args.tol, args.p_max, lambda s: print(s, flush=True)))
             args.out.parent.mkdir(parents=True, exist_ok=True)
-            args.out.write_text(json.dumps({"times": times, "results": results, "load": os.getloadavg()}, indent=1))
+            args.out.write_text(json.dumps({"times": times, "theta_kg": args.theta, "library": args.library, "results": results, "load": os.getloadavg()}, indent=1))
     print()
     print("| controller | t_p s | largest P N·s (strict) | ΔvCoM m/s | first failed, why | largest P N·s (posture) | ΔvCoM m/s |")
     print("|---|---|---|---|---|---|---|")
