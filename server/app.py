@@ -99,6 +99,10 @@ EntryDep = Annotated[Entry, Depends(get_entry)]
 async def get_index(name: Annotated[str, Path(description="Library name.")], request: Request) -> LibraryIndex:
     entry = _lookup(request, name)
     if entry.index is None:
+        if entry.n_unserved:
+            raise HTTPException(404, detail=f"name: library {entry.info.name!r} has no served trajectories: its "
+                                f"{entry.n_unserved} usable ones are not_certified, which this server does not serve "
+                                "(rtlib serve --serve-uncertified, or RTLIB_SERVE_UNCERTIFIED=1)")
         raise HTTPException(
             404, detail=f"name: library {entry.info.name!r} has no usable trajectories yet ({entry.info.n_failed} failed)"
         )

@@ -33,6 +33,7 @@ class Entry:
     index: LibraryIndex | None
     n_trajectories: int
     token: tuple[int, int]  # (revision, max trajectory id) it was built from
+    n_unserved: int = 0  # usable trajectories of a status this server does not serve (not_certified)
 
 
 @dataclass(frozen=True)
@@ -62,6 +63,7 @@ class Registry:
         from library_db.models import OK_STATUSES, SERVED_STATUSES
 
         self.statuses = OK_STATUSES if serve_uncertified else SERVED_STATUSES
+        self.unserved = tuple(s for s in OK_STATUSES if s not in self.statuses)  # usable, yet not served
         self.engine = engine
         self.options = options or IndexOptions()
         self.names = None if names is None else set(names)
@@ -100,7 +102,9 @@ class Registry:
                         entries[name] = prev
                     continue
                 self.errors.pop(name, None)
-                entries[name] = Entry(info=info, index=index, n_trajectories=int(data.n_trajectories), token=(revision, max_id))
+                unserved = sum(int(n) for st, n in (data.status_counts or {}).items() if st in self.unserved)
+                entries[name] = Entry(info=info, index=index, n_trajectories=int(data.n_trajectories),
+                                      token=(revision, max_id), n_unserved=unserved)
                 log.info(
                     "indexed library %r: %d trajectories in %.1f ms", name, data.n_trajectories, 1e3 * (time.perf_counter() - started)
                 )

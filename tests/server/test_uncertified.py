@@ -44,3 +44,29 @@ def test_the_setting_reaches_the_app(tmp_path):
         with TestClient(app) as client:
             assert client.get("/libraries/syn").json()["n_trajectories"] == n
     engine.dispose()
+
+
+def test_a_library_of_only_not_certified_rows_says_why_it_is_not_served(tmp_path):
+    from fastapi.testclient import TestClient
+
+    from server.app import create_app
+
+    engine = init_db(make_engine(tmp_path / "lib.sqlite"))
+    write_library(engine, "uncert", tensor_grid(2, 2))
+    with writer_session(engine) as s, s.begin():
+        s.execute(update(Trajectory).values(status="not_certified"))
+    default = Registry(engine)
+    default.refresh()
+    assert default.get("uncert").index is None and default.get("uncert").n_unserved == 4
+    for flag in (False, True):
+        app = create_app(Settings(db=str(tmp_path / "lib.sqlite"), reload_interval_s=0, serve_uncertified=flag))
+        with TestClient(app) as client:
+            r = client.post("/libraries/uncert/query", json={"state": [0.0, 0.0]})
+            if flag:
+                assert r.status_code == 200
+            else:
+                assert r.status_code == 404
+                assert r.json()["detail"].startswith("name: library 'uncert' has no served trajectories: its 4 usable "
+                                                     "ones are not_certified")
+                assert "--serve-uncertified" in r.json()["detail"]
+    engine.dispose()
