@@ -132,15 +132,24 @@ library-kr5-robust-g%: $(KR5_POINTS)
 library-kr5-mm-g%: $(KR5_POINTS)
 	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-kr5-mm-g$*.toml
 
-# The atlas15 push-recovery libraries (configs/library-atlas15-robust.toml, -nominal.toml): the
-# quiet stand and 12 states 2–100 ms after forward torso pushes under atlas-lqr-sole (recorded
-# once into build/), then robust (exchange) and nominal plans of them (resumable).
+# The atlas15 push-recovery libraries (configs/library-atlas15-robust.toml, -nominal.toml), in
+# two rounds of points (each recorded once into build/): the quiet stand and 12 states 2–100 ms
+# after forward torso pushes under atlas-lqr-sole, robust (exchange) plans of them; then 8 states
+# 50–200 ms after pushes of 42.5 and 47.5 N·s under atlas-library-rhc-sole on that library
+# appended, and robust and nominal plans of all 21 (resumable).
 ATLAS_POINTS := build/atlas15-points.npy
+ATLAS_POINTS_2 := build/atlas15-points-2.npy
+ATLAS_ENV := OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1
 $(ATLAS_POINTS): | $(STAMP)
 	@mkdir -p build
-	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(PY) -m clients.sim.atlas_library \
-	    --impulses 10 20 30 37.5 --delays 0.002 0.05 0.1 --out $@
+	$(ATLAS_ENV) $(PY) -m clients.sim.atlas_library --impulses 10 20 30 37.5 --delays 0.002 0.05 0.1 --out $@
 
-library-atlas15: $(ATLAS_POINTS)
-	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-atlas15-nominal.toml
-	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-atlas15-robust.toml
+$(ATLAS_POINTS_2): $(ATLAS_POINTS)
+	$(ATLAS_ENV) nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-atlas15-robust.toml --grid points:$<
+	$(ATLAS_ENV) $(PY) -m clients.sim.atlas_library --grow $< --controller atlas-library-rhc-sole \
+	    --db build/atlas15.sqlite --library atlas15-robust --serve-uncertified \
+	    --impulses 42.5 47.5 --delays 0.05 0.1 0.15 0.2 --out $@
+
+library-atlas15: $(ATLAS_POINTS_2)
+	$(ATLAS_ENV) nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-atlas15-robust.toml
+	$(ATLAS_ENV) nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-atlas15-nominal.toml

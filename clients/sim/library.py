@@ -12,7 +12,7 @@ def build_library(db: str | Path, name: str, *, system: str = "toy2d", variant: 
                   solver: str = "exchange", solver_options: dict[str, Any] | None = None,
                   problem: dict[str, Any] | None = None, grid: str = "tensor:11", workers: int = 2,
                   low: list[float] | None = None, high: list[float] | None = None, sensitivity: bool = True,
-                  progress: bool = True):
+                  progress: bool = True, state_scale: list[float] | None = None):
     """Precompute (or resume) library ``name`` in ``db``; returns the PrecomputeReport.
 
     Re-running with the same arguments solves nothing new (the jobs table says every
@@ -26,7 +26,7 @@ def build_library(db: str | Path, name: str, *, system: str = "toy2d", variant: 
     spec = get_system(system).spec(variant, **(problem or {}))
     solver_spec = make_solver(solver, **(solver_options or {}))
     settings = PrecomputeSettings(name=name, db=str(db), grid=grid, workers=workers, low=low, high=high,
-                                  sensitivity=sensitivity)
+                                  sensitivity=sensitivity, state_scale=state_scale)
     return run_precompute(spec, solver_spec, settings, progress=progress)
 
 

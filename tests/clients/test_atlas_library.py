@@ -19,6 +19,9 @@ from offline.systems import atlas15
 
 NAME = "atlas15-test"
 PROBLEM = {"horizon": 0.05, "nodes": 4, "intervals": 2}
+#: the libraries' state metric (configs/library-atlas15-*.toml): 0.01 rad ≙ 0.1 rad/s; scaled by
+#: the box instead, a pushed state 2 ms on is nearer the stand than its speed says
+SCALE = [0.01] * atlas15.N + [0.1] * atlas15.N
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +38,7 @@ def client(tmp_path_factory, points):
     rep = build_library(d / "lib.sqlite", NAME, system="atlas15", variant="contact", solver="nominal",
                         solver_options={"certify": False, "max_iter": 500}, problem=PROBLEM,
                         grid=f"points:{d / 'points.npy'}", workers=1, sensitivity=False, progress=False,
-                        low=low.tolist(), high=high.tolist())
+                        low=low.tolist(), high=high.tolist(), state_scale=SCALE)
     assert rep.done == 2 and rep.failed == 0
     with ServerProcess(d / "lib.sqlite", settings={"reload_interval_s": 0}) as srv, LibraryClient(srv.url) as c:
         yield c
@@ -107,3 +110,18 @@ def test_the_library_controllers_need_a_library(tmp_path):
     with pytest.raises(ValueError, match="plays a library; give --server URL and --library NAME"):
         build_controller("atlas-library-rhc", get_scenario("atlas15-push"), Context())
 
+
+
+def test_a_library_controllers_runs_give_the_next_round_of_points(client, points):
+    from clients.sim.context import Context
+
+    grown = push_states([20.0], [0.002, 0.02], controller="atlas-library-rhc-sole",
+                        ctx=Context(client=client, library=NAME), stand=False)
+    assert grown.shape == (2, 2 * atlas15.N)
+    from clients.sim.atlas_plant import plant
+
+    # 2 ms after the same push, under another controller: the CoM moves forward, the joints otherwise
+    p = plant()
+    assert p.com(grown[0])[1][0] > 0.5 * 20.0 / p.total_mass
+    assert not np.allclose(grown[0], points[1], atol=1e-6)
+    assert np.linalg.norm(grown[1] - grown[0]) > 1e-3  # 18 ms later the body has moved on
