@@ -7,8 +7,9 @@ rigid contact of the ``contact`` problem (:func:`clients.sim.atlas_rhc.rigid_sta
 as a ``points:FILE.npy`` grid by :func:`main`. The library itself is an ordinary precompute
 of those points (``configs/library-atlas15-*.toml``).
 
-Controller (:class:`AtlasLibraryRHC`, ``atlas-library-rhc``): every ``replan_period`` the
-plan served for the rigid-consistent measured state, tracked by the double-support LQR,
+Controller (:class:`AtlasLibraryRHC`, ``atlas-library-rhc``): every ``replan_period``
+(default 10 ms: a query, not a solve) the plan served for the rigid-consistent measured
+state, tracked by the double-support LQR,
 
     u = clip(u_plan(s) − K (P(q − q_plan(s)), P(q̇ − q̇_plan(s))), u_lb, u_ub),
 
@@ -107,21 +108,21 @@ def register(registry) -> None:
     """``atlas-library-rhc`` and ``atlas-library-rhc-sole`` (they need a library server: the
     context's client and library)."""
 
-    def factory(cls):
+    def factory(name, cls):
         def build(sc, ctx):
             if ctx.client is None or ctx.library is None:
-                raise ValueError(f"controller: {cls.__name__} plays a library; give --server URL and --library NAME")
+                raise ValueError(f"controller: {name!r} plays a library; give --server URL and --library NAME")
             return cls(ctx.client, ctx.library)
 
         return build
 
-    registry.add_controller("atlas-library-rhc", factory(AtlasLibraryRHC))
-    registry.add_controller("atlas-library-rhc-sole", factory(AtlasLibraryRHCSole))
+    registry.add_controller("atlas-library-rhc", factory("atlas-library-rhc", AtlasLibraryRHC))
+    registry.add_controller("atlas-library-rhc-sole", factory("atlas-library-rhc-sole", AtlasLibraryRHCSole))
 
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--impulses", nargs="+", type=float, default=[10.0, 20.0, 30.0, 40.0], help="N·s")
+    ap.add_argument("--impulses", nargs="+", type=float, default=[10.0, 20.0, 30.0, 37.5], help="N·s")
     ap.add_argument("--delays", nargs="+", type=float, default=[0.002, 0.05, 0.1], help="s after the push")
     ap.add_argument("--t-push", type=float, default=PUSH_TIME)
     ap.add_argument("--controller", default="atlas-lqr-sole", help="whose runs the states come from")

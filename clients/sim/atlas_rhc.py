@@ -29,9 +29,8 @@ from clients.sim.controllers import Controller, plan_values
 def rigid_state(x: np.ndarray) -> np.ndarray:
     """x with the swing sole's corners on the ground (Gauss–Newton on their heights, least
     norm in q) and their velocities removed by a plastic impact at the corners,
-    q̇ − M⁻¹J_cᵀ(J_c M⁻¹J_cᵀ)⁺J_c q̇ (the least change in kinetic energy; a least-norm change
-    in q̇ would also take momentum from the body, e.g. most of the CoM velocity of a pushed
-    stand whose sole still rocks on the ground springs)."""
+    q̇ − M⁻¹J_cᵀ(J_c M⁻¹J_cᵀ)⁺J_c q̇: the least change of kinetic energy, which keeps the body's
+    momentum where a least-norm change in q̇ would not."""
     p = plant()
     n = p.n
     x = np.asarray(x, float).copy()

@@ -107,7 +107,7 @@ def test_the_library_controllers_need_a_library(tmp_path):
     from clients.sim.context import Context
     from clients.sim.runner import build_controller
 
-    with pytest.raises(ValueError, match="plays a library; give --server URL and --library NAME"):
+    with pytest.raises(ValueError, match="'atlas-library-rhc' plays a library; give --server URL and --library NAME"):
         build_controller("atlas-library-rhc", get_scenario("atlas15-push"), Context())
 
 
