@@ -142,11 +142,11 @@ ATLAS_POINTS_2 := build/atlas15-points-2.npy
 ATLAS_ENV := OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1
 $(ATLAS_POINTS): | $(STAMP)
 	@mkdir -p build
-	$(ATLAS_ENV) $(PY) -m clients.sim.atlas_library --impulses 10 20 30 37.5 --delays 0.002 0.05 0.1 --out $@
+	$(ATLAS_ENV) $(PY) -m clients.sim.atlas_points --impulses 10 20 30 37.5 --delays 0.002 0.05 0.1 --out $@
 
 $(ATLAS_POINTS_2): $(ATLAS_POINTS)
 	$(ATLAS_ENV) nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-atlas15-robust.toml --grid points:$<
-	$(ATLAS_ENV) $(PY) -m clients.sim.atlas_library --grow $< --controller atlas-library-rhc-sole \
+	$(ATLAS_ENV) $(PY) -m clients.sim.atlas_points --grow $< --controller atlas-library-rhc-sole \
 	    --db build/atlas15.sqlite --library atlas15-robust --serve-uncertified \
 	    --impulses 42.5 47.5 --delays 0.05 0.1 0.15 0.2 --out $@
 

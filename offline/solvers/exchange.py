@@ -626,12 +626,11 @@ class ExchangeSolver:
 
     def _nominal_start(self, x0) -> Solution | None:
         """A nominal solve of the problem from x0 (its solver built once), or None if it fails."""
-        from offline.solvers import make_solver
+        from offline.solvers.nominal import Nominal
 
         t0, c0 = time.perf_counter(), time.process_time()
         if self._nominal is None:
-            opts = {"certify": False, "max_iter": max(self.spec.max_iter, 500)}
-            self._nominal = make_solver("nominal", **opts).build(self.problem)
+            self._nominal = Nominal(certify=False, max_iter=max(self.spec.max_iter, 500)).build(self.problem)
         sol = self._nominal.solve(x0)
         self._timing["nominal_start_s"] = time.perf_counter() - t0
         self._timing["nominal_start_cpu_s"] = time.process_time() - c0

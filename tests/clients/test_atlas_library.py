@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from clients.client import LibraryClient
-from clients.sim.atlas_library import AtlasLibraryRHC, AtlasLibraryRHCSole, push_states
+from clients.sim.atlas_library import AtlasLibraryRHC, AtlasLibraryRHCSole
+from clients.sim.atlas_points import push_states
 from clients.sim.atlas_rhc import rigid_state
 from clients.sim.controllers import plan_values
 from clients.sim.library import build_library
