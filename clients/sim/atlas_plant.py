@@ -219,13 +219,22 @@ class Atlas15Plant(Plant):
         m, d = self.model_for(theta)
         M = pin.crba(m, d, q)
         M = np.triu(M) + np.triu(M, 1).T
-        Minv = np.linalg.inv(M)
-        dv = Minv @ self.push_jacobian(q, theta).T @ np.asarray(p, float).reshape(3)
-        Jc = self.contact_jacobian(q, theta)
-        if Jc.size:  # the held corners' velocities do not jump
-            dv = dv - Minv @ Jc.T @ np.linalg.pinv(Jc @ Minv @ Jc.T, rcond=1e-10) @ (Jc @ dv)
-        x[n:] += dv
+        dv = np.linalg.solve(M, self.push_jacobian(q, theta).T @ np.asarray(p, float).reshape(3))
+        x[n:] += self.hold_corners(q, dv, theta)  # the held corners' velocities do not jump
         return x
+
+    def hold_corners(self, q, v, theta=(0.0,), loaded_only: bool = True) -> np.ndarray:
+        """v less the velocity of the sole corners (those within 1 mm of the ground, or all
+        with ``loaded_only`` False) by a plastic impact at them: v − M⁻¹J_cᵀ(J_c M⁻¹J_cᵀ)⁺J_c v,
+        the change of least kinetic energy that leaves those corners still."""
+        m, d = self.model_for(theta)
+        q, v = np.asarray(q, float), np.asarray(v, float)
+        Jc = self.contact_jacobian(q, theta, loaded_only=loaded_only)
+        if not Jc.size:
+            return v.copy()
+        M = self.pin.crba(m, d, q)
+        Minv = np.linalg.inv(np.triu(M) + np.triu(M, 1).T)
+        return v - Minv @ Jc.T @ np.linalg.pinv(Jc @ Minv @ Jc.T, rcond=1e-10) @ (Jc @ v)
 
     # -- what the metrics read --------------------------------------------------------------
     def com(self, x, theta=(0.0,)) -> tuple[np.ndarray, np.ndarray]:

@@ -28,8 +28,8 @@ from clients.sim.controllers import Controller, plan_values
 
 def rigid_state(x: np.ndarray) -> np.ndarray:
     """x with the swing sole's corners on the ground (Gauss–Newton on their heights, least
-    norm in q) and their velocities removed by a plastic impact at the corners,
-    q̇ − M⁻¹J_cᵀ(J_c M⁻¹J_cᵀ)⁺J_c q̇: the least change of kinetic energy, which keeps the body's
+    norm in q) and their velocities removed by a plastic impact at the corners
+    (:meth:`~clients.sim.atlas_plant.Atlas15Plant.hold_corners`), which keeps the body's
     momentum where a least-norm change in q̇ would not."""
     p = plant()
     n = p.n
@@ -38,11 +38,7 @@ def rigid_state(x: np.ndarray) -> np.ndarray:
         pos, _ = p.corners(x[:n], np.zeros(n))
         J = p.contact_jacobian(x[:n], loaded_only=False)[2::3]
         x[:n] -= np.linalg.pinv(J) @ pos[:, 2]
-    Jc = p.contact_jacobian(x[:n], loaded_only=False)
-    m, d = p.model_for((0.0,))
-    M = p.pin.crba(m, d, x[:n])
-    Minv = np.linalg.inv(np.triu(M) + np.triu(M, 1).T)
-    x[n:] -= Minv @ Jc.T @ np.linalg.pinv(Jc @ Minv @ Jc.T, rcond=1e-10) @ (Jc @ x[n:])
+    x[n:] = p.hold_corners(x[:n], x[n:], loaded_only=False)
     return x
 
 
