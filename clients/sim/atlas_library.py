@@ -53,10 +53,10 @@ class AtlasLibraryRHCSole(AtlasLibraryRHC):
         self.p = plant()
 
     def control(self, t, x):
-        from clients.sim.atlas_push import BalanceLQRSole, sole_projection
+        from clients.sim.atlas_push import BalanceLQRSole, sole_limited
 
-        u = super().control(t, x)
-        return np.clip(sole_projection(self.p, x, u, BalanceLQRSole.margin), self.balance.u_lo, self.balance.u_hi)
+        lq = self.balance
+        return sole_limited(self.p, x, super().control(t, x), lq.u_lo, lq.u_hi, BalanceLQRSole.margin)
 
 
 def register(registry) -> None:

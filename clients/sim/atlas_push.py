@@ -204,6 +204,13 @@ def sole_projection(p: Atlas15Plant, x, u, margin: float = 0.0, metric: np.ndarr
     return u - AH.T @ lam
 
 
+def sole_limited(p: Atlas15Plant, x, u, u_lo, u_hi, margin: float) -> np.ndarray:
+    """``u`` projected onto what the stance foot transmits with ``margin`` N to spare
+    (:func:`sole_projection`), then clipped to [u_lo, u_hi]: the torque every ``-sole``
+    controller plays."""
+    return np.clip(sole_projection(p, x, u, margin), u_lo, u_hi)
+
+
 class BalanceLQRSole(BalanceLQR):
     """The double-support LQR with its torque projected onto what the stance foot can
     transmit (:func:`sole_projection`, margin :attr:`margin` N), then clipped to the
@@ -217,8 +224,7 @@ class BalanceLQRSole(BalanceLQR):
         self.p = plant()
 
     def control(self, t, x):
-        u = super().control(t, x)
-        return np.clip(sole_projection(self.p, x, u, self.margin), self.u_lo, self.u_hi)
+        return sole_limited(self.p, x, super().control(t, x), self.u_lo, self.u_hi, self.margin)
 
 
 # ---------------------------------------------------------------------------- metrics

@@ -132,10 +132,9 @@ class AtlasNominalRHCSole(AtlasNominalRHC):
         self.p = plant()
 
     def control(self, t, x):
-        from clients.sim.atlas_push import BalanceLQRSole, sole_projection
+        from clients.sim.atlas_push import BalanceLQRSole, sole_limited
 
-        u = super().control(t, x)
-        return np.clip(sole_projection(self.p, x, u, BalanceLQRSole.margin), self.lqr.u_lo, self.lqr.u_hi)
+        return sole_limited(self.p, x, super().control(t, x), self.lqr.u_lo, self.lqr.u_hi, BalanceLQRSole.margin)
 
 
 def register(registry) -> None:

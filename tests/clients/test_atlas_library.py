@@ -103,7 +103,7 @@ def test_the_projected_library_rhc_keeps_the_stance_foot_supported_after_a_push(
                                                sole.balance.u_lo, sole.balance.u_hi), rtol=1e-12, atol=1e-9)
 
 
-def test_the_library_controllers_need_a_library(tmp_path):
+def test_the_library_controllers_need_a_library():
     from clients.sim.catalog import get_scenario
     from clients.sim.context import Context
     from clients.sim.runner import build_controller
