@@ -294,16 +294,17 @@ def kill_after_done(proc, db: str, done: int, log) -> None:
 @pytest.mark.slow
 def test_kill_9_mid_run_then_rerun_stores_every_point_exactly_once(tmp_path):
     db = str(tmp_path / "k.sqlite")
-    args = [*ARGS, "--grid", "tensor:4", "--db", db, "--name", "lib"]
+    # 36 points: on a loaded machine 16 could all finish between two polls before the kill
+    args = [*ARGS, "--grid", "tensor:6", "--db", db, "--name", "lib"]
     kill_after_done(_start(args, tmp_path), db, 3, tmp_path / "precompute.log")
     states = job_states(db)
-    assert 3 <= states.get("done", 0) < 16, states
-    assert sum(states.values()) == 16  # every point was queued before the kill
+    assert 3 <= states.get("done", 0) < 36, states
+    assert sum(states.values()) == 36  # every point was queued before the kill
 
     rerun = subprocess.run(_cli(args), cwd=REPO, env=dict(os.environ, PYTHONPATH=REPO), capture_output=True, text=True, timeout=600)
     assert rerun.returncode == 0, rerun.stderr
     assert f"{states['done']} were already done" in rerun.stdout
-    assert_each_point_once(db, "tensor:4")
+    assert_each_point_once(db, "tensor:6")
 
 
 def _kill_pool_workers(proc) -> int:
