@@ -1,7 +1,7 @@
 """Why atlas15's compliant ground cannot be integrated by RK4 at the exchange solver's steps.
 
 From the stand after a forward torso impulse ``--push`` (N·s), under the stand torques
-(:func:`clients.sim.atlas_plant.stand_torques`, constant) and under zero torques, over
+(:func:`offline.systems.atlas15.stand_torques`, constant) and under zero torques, over
 ``--horizon`` seconds, the compliant plant of the atlas15 contact problem
 (:func:`offline.models.contact.compliant_problem`):
 
@@ -28,7 +28,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from clients.sim.atlas_plant import stand_load, stand_torques
+from offline.systems.atlas15 import stand_load, stand_torques
 from clients.sim.atlas_strategies import impulse_state
 from offline.models.contact import RK4_REAL_LIMIT, compliant_problem, compliant_run
 from offline.systems import atlas15

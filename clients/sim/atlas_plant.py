@@ -17,9 +17,9 @@ an impulse on the lumped torso COM: q̇ jumps by the chain's impulsive response 
 loaded sole corners held (the projection of :func:`clients.sim.atlas_strategies.impulse_state`,
 at the current state).
 
-The stand: x_stand of :mod:`offline.systems.atlas15` with the feedforward u_eq(q) = g(q) − J_cᵀf
-(:func:`stand_torques`), f a swing-sole load that puts the stance foot's centre of pressure at
-its sole's centre in y (:func:`stand_load`).
+The stand: x_stand of :mod:`offline.systems.atlas15` with its feedforward u_eq(q) = g(q) − J_cᵀf
+(:func:`offline.systems.atlas15.stand_torques`), f a swing-sole load that puts the stance foot's
+centre of pressure at its sole's centre in y.
 """
 
 from __future__ import annotations
@@ -290,44 +290,15 @@ def plant() -> Atlas15Plant:
 
 
 # ------------------------------------------------------------------------ the stand
-def stand_load(p: Atlas15Plant | None = None) -> np.ndarray:
-    """Vertical corner forces (4,) at the stand: the swing sole carries the share of the
-    weight that puts the stance foot's centre of pressure at its sole's centre in y, at the
-    CoM's x, spread over the corners by least norm."""
-    p = p or plant()
-    q = p.x_stand[: p.n]
-    c, _ = p.com(p.x_stand)
-    s = p.stance
-    pos, _ = p.corners(q, np.zeros(p.n))
-    y_r, y_l = 0.5 * (s.y_min + s.y_max), pos[:, 1].mean()
-    weight = (p.total_mass + s.foot_mass) * 9.81
-    F_l = weight * (c[1] - y_r) / (y_l - y_r)
-    # corners: Σf = F_l, Σf·x = F_l·c_x, Σf·y = F_l·y_l, least norm
-    A = np.vstack([np.ones(4), pos[:, 0], pos[:, 1]])
-    return np.linalg.lstsq(A, F_l * np.array([1.0, c[0], y_l]), rcond=None)[0]
-
-
-def stand_torques(q, p: Atlas15Plant | None = None, load: np.ndarray | None = None) -> np.ndarray:
-    """u_eq(q) = g(q) − J_cᵀ f: gravity of the chain less the swing-sole load ``load``
-    (vertical per corner; default :func:`stand_load`)."""
-    p = p or plant()
-    load = stand_load(p) if load is None else load
-    m, d = p.model_for((0.0,))
-    g = p.pin.computeGeneralizedGravity(m, d, np.asarray(q, float))
-    Jc = p.contact_jacobian(np.asarray(q, float), loaded_only=False)
-    F = np.zeros((4, 3))
-    F[:, 2] = load
-    return g - Jc.T @ F.ravel()
-
-
 def settled_stand(p: Atlas15Plant | None = None) -> np.ndarray:
-    """x_stand lowered into the ground by the static penetration of :func:`stand_load` (the
-    swing sole's corners sit where the ground springs carry that load; a start without the
-    initial transient of a sole resting on the surface)."""
+    """x_stand lowered into the ground by the static penetration of the stand's swing-sole load
+    (:func:`offline.systems.atlas15.stand_load`): the swing sole's corners sit where the
+    ground springs carry that load, a start without the transient of a sole resting on the
+    surface."""
     p = p or plant()
     n = p.n
     x = p.x_stand.copy()
-    load = stand_load(p)
+    load = p.a.stand_load()
     # penetration per corner δ with k·δ = load (softplus widths are negligible at this load)
     target = -load / p.k
     for _ in range(5):  # Gauss–Newton on the corner heights, swing-leg joints only
@@ -336,10 +307,3 @@ def settled_stand(p: Atlas15Plant | None = None) -> np.ndarray:
         x[:n] += np.linalg.pinv(J) @ (target - pos[:, 2])
     return x
 
-
-def stand_mass_matrix(p: Atlas15Plant | None = None) -> np.ndarray:
-    """M(q_stand), symmetric."""
-    p = p or plant()
-    m, d = p.model_for((0.0,))
-    M = p.pin.crba(m, d, p.x_stand[: p.n])
-    return np.triu(M) + np.triu(M, 1).T

@@ -2,7 +2,7 @@
 the push metrics and figure, and the registration (plant: :mod:`clients.sim.atlas_plant`).
 
 Controllers, both about the stand x_stand with the feedforward u_eq
-(:func:`clients.sim.atlas_plant.stand_torques`):
+(:func:`offline.systems.atlas15.stand_torques`):
 
 * ``atlas-pd`` — u = u_eq(q) + K_p(q_stand − q) − K_d q̇ with u_eq at the current q (exact
   gravity compensation) and K_p = ω²M, K_d = 2ζωM, M = M(q_stand) (:func:`pd_gains`);
@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from clients.sim.atlas_plant import Atlas15Plant, plant, stand_load, stand_mass_matrix, stand_torques
+from clients.sim.atlas_plant import Atlas15Plant, plant
 from clients.sim.controllers import Controller
 
 #: success bounds over the whole run: torso pitch excursion (rad), CoM height drop (m),
@@ -44,63 +44,14 @@ PD_GAINS = {"omega": 6.0, "zeta": 1.0}
 
 
 # ------------------------------------------------------------------ linearisation and LQR
-def constrained_acceleration(p: Atlas15Plant, q, v, u) -> np.ndarray:
-    """q̈ with the swing sole held rigidly (6-D foot constraint; J̇q̇ dropped, zero at v = 0)."""
-    pin = p.pin
-    m, d = p.model_for((0.0,))
-    M = pin.crba(m, d, q)
-    M = np.triu(M) + np.triu(M, 1).T
-    b = pin.rnea(m, d, q, v, np.zeros(p.n))
-    pin.computeJointJacobians(m, d, q)
-    pin.updateFramePlacements(m, d)
-    J = pin.getFrameJacobian(m, d, p.sole_frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-    Minv = np.linalg.inv(M)
-    a_free = Minv @ (u - b)
-    lam = -np.linalg.solve(J @ Minv @ J.T, J @ a_free)
-    return a_free + Minv @ J.T @ lam
-
-
-def double_support_linearisation(p: Atlas15Plant | None = None, eps: float = 1e-6):
-    """(A, B, N, u_eq): ż = A z + B (u − u_eq) on z = (Nᵀ(q − q_stand), Nᵀq̇), N (15 × 9) an
-    orthonormal basis of the swing sole's constraint tangent space (central differences)."""
-    import scipy.linalg as sla
-
-    p = p or plant()
-    pin, n = p.pin, p.n
-    q0 = p.x_stand[:n]
-    m, d = p.model_for((0.0,))
-    pin.computeJointJacobians(m, d, q0)
-    pin.updateFramePlacements(m, d)
-    J = pin.getFrameJacobian(m, d, p.sole_frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-    N = sla.null_space(J)
-    r = N.shape[1]
-    u0 = stand_torques(q0, p)
-    v0 = np.zeros(n)
-
-    def acc(z, dz, du):
-        return N.T @ constrained_acceleration(p, q0 + N @ z, N @ dz, u0 + du)
-
-    K_q, K_v, K_u = np.zeros((r, r)), np.zeros((r, r)), np.zeros((r, n))
-    for i in range(r):
-        e = np.zeros(r)
-        e[i] = eps
-        K_q[:, i] = (acc(e, np.zeros(r), v0) - acc(-e, np.zeros(r), v0)) / (2 * eps)
-        K_v[:, i] = (acc(np.zeros(r), e, v0) - acc(np.zeros(r), -e, v0)) / (2 * eps)
-    for i in range(n):
-        e = np.zeros(n)
-        e[i] = eps
-        K_u[:, i] = (acc(np.zeros(r), np.zeros(r), e) - acc(np.zeros(r), np.zeros(r), -e)) / (2 * eps)
-    A = np.block([[np.zeros((r, r)), np.eye(r)], [K_q, K_v]])
-    B = np.vstack([np.zeros((r, n)), K_u])
-    return A, B, N, u0
-
-
 @lru_cache(maxsize=4)
 def lqr_design(q_weight: float = 100.0, v_weight: float = 1.0, r_weight: float = 1e-4):
     """(K, A, B, N, u_eq) of the double-support LQR (weights as the atlas15 problem's)."""
     from scipy.linalg import solve_continuous_are
 
-    A, B, N, u0 = double_support_linearisation()
+    from offline.systems import atlas15
+
+    A, B, N, u0 = atlas15.double_support_linearisation()
     r = N.shape[1]
     Q = np.block([[q_weight * np.eye(r), np.zeros((r, r))], [np.zeros((r, r)), v_weight * np.eye(r)]])
     R = r_weight * np.eye(B.shape[1])
@@ -109,11 +60,13 @@ def lqr_design(q_weight: float = 100.0, v_weight: float = 1.0, r_weight: float =
     return K, A, B, N, u0
 
 
-def pd_gains(p: Atlas15Plant | None = None, omega: float = PD_GAINS["omega"], zeta: float = PD_GAINS["zeta"]):
+def pd_gains(omega: float = PD_GAINS["omega"], zeta: float = PD_GAINS["zeta"]):
     """(K_p, K_d) = (ω² M, 2ζω M) with M = M(q_stand): every joint-space mode of the free
     chain gets the same ω and ζ (gains scaled joint by joint, diag M, let the light modes of
     the closed chain through the sampled D term)."""
-    M = stand_mass_matrix(p)
+    from offline.systems import atlas15
+
+    M = atlas15.mass_matrix(atlas15.stand_state()[: atlas15.N])
     return omega**2 * M, 2 * zeta * omega * M
 
 
@@ -127,15 +80,16 @@ class BalancePD(Controller):
         from offline.systems import atlas15
 
         self.p = plant()
-        self.Kp, self.Kd = pd_gains(self.p, omega, zeta)
+        self.Kp, self.Kd = pd_gains(omega, zeta)
         self.q0 = self.p.x_stand[: self.p.n]
-        self.load = stand_load(self.p)
+        self.load = atlas15.stand_load()
+        self.stand_torques = atlas15.stand_torques
         self.u_lo, self.u_hi = -atlas15.efforts(), atlas15.efforts()
 
     def control(self, t, x):
         n = self.p.n
         q, v = x[:n], x[n:]
-        u = stand_torques(q, self.p, self.load) + self.Kp @ (self.q0 - q) - self.Kd @ v
+        u = self.stand_torques(q, self.load) + self.Kp @ (self.q0 - q) - self.Kd @ v
         return np.clip(u, self.u_lo, self.u_hi)
 
 
@@ -150,8 +104,7 @@ class BalanceLQR(Controller):
 
         self.K, self.A, self.B, N, self.u0 = lqr_design()
         self.N = N  # (A, B, N): the linearisation the gain was designed on
-        M = stand_mass_matrix()
-        self.Pz = np.linalg.solve(N.T @ M @ N, N.T @ M)  # M-orthogonal projection onto the tangent space
+        self.Pz = atlas15.tangent_projection()  # M-orthogonal projection onto the tangent space
         self.q0 = plant().x_stand[: atlas15.N]
         self.n = atlas15.N
         self.u_lo, self.u_hi = -atlas15.efforts(), atlas15.efforts()

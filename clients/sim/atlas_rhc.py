@@ -9,12 +9,10 @@ double-support LQR gain on the deviation from the plan's states,
 u = u_plan(s) − K (P(q − q_plan(s)), P(q̇ − q̇_plan(s))) (:class:`clients.sim.atlas_push.BalanceLQR`'s
 K and projection P), clipped to the torque limits. Before the first plan it plays the LQR.
 
-The plan's terminal cost (``terminal`` > 0) is that many times the LQR value function of the
-plan's own cost at the stand, ½ (x − x_stand)ᵀ Tᵀ S T (x − x_stand): S solves the Riccati
-equation of the double-support linearisation with the problem's Q (in the tangent
-coordinates) and R, T is the LQR's projection onto them (:func:`riccati_terminal`). Without
-it a short plan lets the chain's unstable modes grow towards its end, which a replan every
-horizon then plays.
+The plan's terminal cost (``terminal`` > 0) is the problem's ``terminal`` option: that many
+times the LQR value function of the plan's own cost at the stand
+(:func:`offline.systems.atlas15.terminal_weight`). Without it a short plan lets the chain's
+unstable modes grow towards its end, which a replan every horizon then plays.
 """
 
 from __future__ import annotations
@@ -42,26 +40,6 @@ def rigid_state(x: np.ndarray) -> np.ndarray:
     return x
 
 
-def riccati_terminal(problem, lqr: BalanceLQR, scale: float = 1.0):
-    """``problem`` with every model's terminal cost ½ (x − x_stand)ᵀ P (x − x_stand), P =
-    scale · Tᵀ S T (module docstring), on the linearisation ``lqr`` was designed on."""
-    import dataclasses
-
-    from scipy.linalg import solve_continuous_are
-
-    A, B, N = lqr.A, lqr.B, lqr.N
-    n, r = lqr.Pz.shape[1], N.shape[1]
-    Q = np.asarray(problem.spec.Q, float)
-    Qz = np.block([[N.T @ np.diag(Q[:n]) @ N, np.zeros((r, r))], [np.zeros((r, r)), N.T @ np.diag(Q[n:]) @ N]])
-    S = solve_continuous_are(A, B, Qz, np.diag(problem.spec.R))
-    T = np.block([[lqr.Pz, np.zeros_like(lqr.Pz)], [np.zeros_like(lqr.Pz), lqr.Pz]])
-    P = scale * T.T @ S @ T
-    xs = np.asarray(problem.extras["x_stand"], float)
-    models = tuple(dataclasses.replace(m, P=0.5 * (P + P.T), x_ref=xs) for m in problem.models)
-    extras = {k: v for k, v in problem.extras.items() if k != "_build_fingerprint"}
-    return dataclasses.replace(problem, models=models, extras=extras)
-
-
 class AtlasNominalRHC(Controller):
     """Nominal RHC on the ``contact`` variant (module docstring)."""
 
@@ -76,10 +54,9 @@ class AtlasNominalRHC(Controller):
 
         default_blas_threads()
         self.lqr = BalanceLQR()
+        options = {**atlas15.DEFAULT_OPTIONS, "terminal": terminal} if terminal > 0 else None
         self.problem = atlas15.SYSTEM.problem("contact", horizon=horizon, nodes=nodes, intervals=intervals,
-                                              R=[torque_weight] * atlas15.N)
-        if terminal > 0:
-            self.problem = riccati_terminal(self.problem, self.lqr, terminal)
+                                              R=[torque_weight] * atlas15.N, options=options)
         self.built = make_solver("nominal", certify=False, max_iter=max_iter).build(self.problem)
         self.replan_period = replan_period
         self.feedback = feedback

@@ -20,12 +20,17 @@ variant the swing foot is free and may pass through the ground, and the weld car
 wrench.
 
 Cost: h(x) = x − x_stand with x_stand the knee-bent double-support pose
-(:func:`stand_state`), Q = 100 on q and 1 on q̇, R = 10⁻⁴; horizon 1 s. Joint bounds from
+(:func:`stand_state`), Q = 100 on q and 1 on q̇, R = 10⁻⁴; horizon 1 s; no terminal cost,
+or with ``options.terminal`` = s > 0 (contact variant) ½ (x − x_stand)ᵀ P (x − x_stand),
+P = s · Tᵀ S T (:func:`terminal_weight`): the LQR value of the same Q and R on the
+double-support linearisation (:func:`double_support_linearisation`, the swing sole held), so
+that a short plan's end is worth what balancing from there still costs. Joint bounds from
 thesis Table 6.5, |q̇| ≤ 12 rad/s. Domain of initial states: x_stand ± (0.02 rad, 0.2 rad/s).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from functools import lru_cache
 from pathlib import Path
 
@@ -49,6 +54,8 @@ SWING_FOOT = "l_foot"
 V_MAX = src.VELOCITY
 KNEE_BEND = 0.3  # rad of hip and ankle pitch in the stand pose (knee twice that)
 DEFAULT_OPTIONS = {"mu": 0.7, "relax": 1e-4, "force_scale": 1000.0, "stance_support": 1.0}
+#: options known but left out of the default spec (so the default problem's hash stays as it was)
+LATER_OPTIONS = {"terminal": 0.0}
 N = len(JOINTS)
 
 
@@ -203,18 +210,27 @@ def build(spec: ProblemSpec) -> RobustProblem:
     if len(spec.R) != N or len(spec.w_lb) != 2 or len(spec.theta_lb) != 1:
         raise SpecError("R/w_lb/theta_lb: atlas15 has 15 controls, 2 disturbances (push x, y in N) and 1 parameter "
                         "(torso mass offset, kg)")
-    o = {**DEFAULT_OPTIONS, **spec.options}
-    unknown = set(spec.options) - set(DEFAULT_OPTIONS)
+    known = {**DEFAULT_OPTIONS, **LATER_OPTIONS}
+    o = {**known, **spec.options}
+    unknown = set(spec.options) - set(known)
     if unknown:
-        raise SpecError(f"options.{sorted(unknown)[0]}: unknown atlas15 option; known: {', '.join(DEFAULT_OPTIONS)}")
+        raise SpecError(f"options.{sorted(unknown)[0]}: unknown atlas15 option; known: {', '.join(known)}")
     ms = multi_model(nominal_model(), [], spec.aggregate)
     xs = stand_state()
+    models = ms.models
+    terminal = float(o["terminal"])
+    if terminal < 0 or (terminal > 0 and spec.variant != "contact"):
+        raise SpecError(f"options.terminal: the stand's Riccati terminal weight needs the contact variant and a "
+                        f"scale ≥ 0, got {terminal} on variant {spec.variant!r}")
+    if terminal > 0:
+        P = terminal_weight(spec.Q, spec.R, terminal)
+        models = tuple(dataclasses.replace(m, P=P, x_ref=xs) for m in models)
     span = np.concatenate([np.full(N, 0.02), np.full(N, 0.2)])
     extras = {"x_stand": xs, "com": com_function()}
     if spec.variant == "contact":
         extras["contact"] = swing_contact(o)
     return RobustProblem(
-        spec=spec, models=ms.models, control_names=tuple(f"tau_{j}" for j in JOINTS),
+        spec=spec, models=models, control_names=tuple(f"tau_{j}" for j in JOINTS),
         disturbance_names=("push_x", "push_y"), theta_names=("torso_mass_offset",),
         domain_low=xs - span, domain_high=xs + span, extras=extras,
     )
@@ -227,6 +243,147 @@ def com_function() -> ca.Function:
     c = dyn.center_of_mass(x[:N], {f"mass:{TORSO}": torso_mass() + th[0]})
     v = ca.mtimes(ca.jacobian(c, x[:N]), x[N:])
     return ca.Function("com", [x, th], [c, v], ["x", "theta"], ["c", "v"])
+
+
+
+# ---------------------------------------------------------------- the stand in double support
+# The swing (left) sole carries a vertical load f at its four corners (stand_load: the share
+# of the weight that puts the stance foot's centre of pressure at its sole's centre in y, at
+# the CoM's x), the joints the feedforward u_eq(q) = g(q) − J_cᵀ f (stand_torques). With the
+# swing sole held rigidly the chain keeps 9 tangent coordinates z = (Nᵀ(q − q_stand), Nᵀq̇).
+SWING_FOOT_JOINT = "l_leg_akx"
+
+
+@lru_cache(maxsize=1)
+def _chain():
+    """(pin, model, data, corner frame ids, sole-centre frame id) of the nominal chain."""
+    import pinocchio as pin
+
+    m = pin.Model(dynamics().model)
+    jid = m.getJointId(SWING_FOOT_JOINT)
+    points = [p.point for p in sole_points("l")]
+    corners = [m.addFrame(pin.Frame(f"corner{i}", jid, pin.SE3(np.eye(3), np.array(c, float)), pin.FrameType.OP_FRAME))
+               for i, c in enumerate(points)]
+    sole = m.addFrame(pin.Frame("l_sole", jid, pin.SE3(np.eye(3), np.mean(points, axis=0)), pin.FrameType.OP_FRAME))
+    return pin, m, m.createData(), corners, sole
+
+
+def _jacobian(q, frame: int) -> np.ndarray:
+    pin, m, d, _, _ = _chain()
+    pin.computeJointJacobians(m, d, np.asarray(q, float))
+    pin.updateFramePlacements(m, d)
+    return pin.getFrameJacobian(m, d, frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+
+
+def corner_positions(q) -> np.ndarray:
+    """World positions (4 × 3) of the swing sole's corners."""
+    pin, m, d, corners, _ = _chain()
+    pin.framesForwardKinematics(m, d, np.asarray(q, float))
+    return np.array([d.oMf[f].translation for f in corners])
+
+
+def corner_jacobian(q) -> np.ndarray:
+    """Stacked world linear Jacobians (12 × 15) of the four corners."""
+    return np.vstack([_jacobian(q, f)[:3] for f in _chain()[3]])
+
+
+def mass_matrix(q) -> np.ndarray:
+    pin, m, d, _, _ = _chain()
+    M = pin.crba(m, d, np.asarray(q, float))
+    return np.triu(M) + np.triu(M, 1).T
+
+
+def total_mass() -> float:
+    """Mass of the moving bodies (the welded stance foot is not one of them)."""
+    return float(sum(Y.mass for Y in _chain()[1].inertias[1:]))
+
+
+@lru_cache(maxsize=1)
+def _stand_load() -> np.ndarray:
+    pin, m, d, _, _ = _chain()
+    q = stand_state()[: N]
+    pin.centerOfMass(m, d, q)
+    c = d.com[1]  # the subtree of the first joint: every moving body
+    s = stance_support(DEFAULT_OPTIONS["mu"])
+    pos = corner_positions(q)
+    y_r, y_l = 0.5 * (s.y_min + s.y_max), pos[:, 1].mean()
+    F_l = (total_mass() + s.foot_mass) * 9.81 * (c[1] - y_r) / (y_l - y_r)
+    # corners: Σf = F_l, Σf·x = F_l·c_x, Σf·y = F_l·y_l, least norm
+    A = np.vstack([np.ones(4), pos[:, 0], pos[:, 1]])
+    return np.linalg.lstsq(A, F_l * np.array([1.0, c[0], y_l]), rcond=None)[0]
+
+
+def stand_load() -> np.ndarray:
+    """Vertical corner forces (4,) of the ground on the swing sole at the stand."""
+    return _stand_load().copy()
+
+
+def stand_torques(q, load: np.ndarray | None = None) -> np.ndarray:
+    """u_eq(q) = g(q) − J_cᵀ f: the chain's gravity torques less the swing-sole load ``load``
+    (vertical per corner, N; default :func:`stand_load`)."""
+    pin, m, d, _, _ = _chain()
+    q = np.asarray(q, float)
+    F = np.zeros((4, 3))
+    F[:, 2] = stand_load() if load is None else load
+    return pin.computeGeneralizedGravity(m, d, q) - corner_jacobian(q).T @ F.ravel()
+
+
+def constrained_acceleration(q, v, u) -> np.ndarray:
+    """q̈ under the torques u with the swing sole held rigidly (J̇q̇ dropped: zero at q̇ = 0)."""
+    pin, m, d, _, sole = _chain()
+    q, v = np.asarray(q, float), np.asarray(v, float)
+    Minv = np.linalg.inv(mass_matrix(q))
+    a_free = Minv @ (np.asarray(u, float) - pin.rnea(m, d, q, v, np.zeros(N)))
+    J = _jacobian(q, sole)
+    return a_free - Minv @ J.T @ np.linalg.solve(J @ Minv @ J.T, J @ a_free)
+
+
+@lru_cache(maxsize=2)
+def double_support_linearisation(eps: float = 1e-6):
+    """(A, B, N, u_eq): ż = A z + B (u − u_eq) on z = (Nᵀ(q − q_stand), Nᵀq̇), N (15 × 9) an
+    orthonormal basis of the swing sole's constraint tangent space (central differences).
+    Cached: treat the arrays as read-only."""
+    import scipy.linalg as sla
+
+    q0 = stand_state()[:N]
+    Nb = sla.null_space(_jacobian(q0, _chain()[4]))
+    r = Nb.shape[1]
+    u0 = stand_torques(q0)
+
+    def acc(z, dz, du):
+        return Nb.T @ constrained_acceleration(q0 + Nb @ z, Nb @ dz, u0 + du)
+
+    zr, zn = np.zeros(r), np.zeros(N)
+    K_q = np.column_stack([(acc(e, zr, zn) - acc(-e, zr, zn)) / (2 * eps) for e in eps * np.eye(r)])
+    K_v = np.column_stack([(acc(zr, e, zn) - acc(zr, -e, zn)) / (2 * eps) for e in eps * np.eye(r)])
+    K_u = np.column_stack([(acc(zr, zr, e) - acc(zr, zr, -e)) / (2 * eps) for e in eps * np.eye(N)])
+    A = np.block([[np.zeros((r, r)), np.eye(r)], [K_q, K_v]])
+    B = np.vstack([np.zeros((r, N)), K_u])
+    return A, B, Nb, u0
+
+
+def tangent_projection() -> np.ndarray:
+    """T_q (9 × 15) = (NᵀMN)⁻¹NᵀM at the stand: the projection onto the tangent coordinates
+    that is orthogonal in the mass matrix M(q_stand)."""
+    Nb = double_support_linearisation()[2]
+    M = mass_matrix(stand_state()[: N])
+    return np.linalg.solve(Nb.T @ M @ Nb, Nb.T @ M)
+
+
+def terminal_weight(Q, R, scale: float = 1.0) -> np.ndarray:
+    """P (30 × 30) = scale · Tᵀ S T, S the stabilising solution of the continuous Riccati
+    equation of the linearisation with the state weights ``Q`` (30, diagonal, on x − x_stand)
+    taken to the tangent coordinates and the torque weights ``R`` (15, diagonal)."""
+    from scipy.linalg import block_diag, solve_continuous_are
+
+    A, B, Nb, _ = double_support_linearisation()
+    Q = np.asarray(Q, float)
+    Qz = block_diag(Nb.T @ np.diag(Q[:N]) @ Nb, Nb.T @ np.diag(Q[N:]) @ Nb)
+    S = solve_continuous_are(A, B, Qz, np.diag(np.asarray(R, float)))
+    Tq = tangent_projection()
+    T = block_diag(Tq, Tq)
+    P = scale * T.T @ S @ T
+    return 0.5 * (P + P.T)
 
 
 SYSTEM = System(

@@ -11,6 +11,7 @@ from clients.sim import atlas_push as ap  # noqa: E402
 from clients.sim.catalog import get_scenario  # noqa: E402
 from clients.sim.context import Context  # noqa: E402
 from clients.sim.runner import run  # noqa: E402
+from offline.systems import atlas15  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -20,9 +21,9 @@ def plant():
 
 def test_the_stand_load_puts_the_stance_centre_of_pressure_inside_and_the_wrench_matches_the_solvers(plant):
     x = pl.settled_stand(plant)
-    u = pl.stand_torques(x[: plant.n], plant)
+    u = atlas15.stand_torques(x[: plant.n])
     pos, vel = plant.corners(x[: plant.n], x[plant.n:])
-    assert np.allclose(plant.ground_forces(pos, vel)[:, 2], pl.stand_load(plant), rtol=1e-3)
+    assert np.allclose(plant.ground_forces(pos, vel)[:, 2], atlas15.stand_load(), rtol=1e-3)
     assert plant.stance_margin(x, u) > 20.0
     # the stance wrench against the contact model's CasADi ground wrench (the solver's rows)
     n, c = plant.n, plant.contact
@@ -39,7 +40,7 @@ def test_the_semi_implicit_step_converges_to_rk4_on_a_stiff_contact_transient(pl
 
     x0 = plant.x_stand.copy()
     n = plant.n
-    u = pl.stand_torques(x0[:n], plant)
+    u = atlas15.stand_torques(x0[:n])
     x_rk = rk4_numeric(lambda s, y: plant.f(y, u, np.zeros(2), (0.0,), s), 0.0, x0, 1e-5, 1000)
     d = np.abs(x_rk - x0)
     errors = []
@@ -73,7 +74,7 @@ def test_the_push_jump_is_impulse_states_and_moves_the_com_by_the_impulse_over_t
     dv = plant.com(x)[1] - plant.com(plant.x_stand)[1]
     assert abs(plant.total_mass * dv[0] - P) < 0.05 * P  # the feet take little horizontal impulse
     # constraint impulses do no work: kinetic energy = ½ Pᵀ v_push⁺ (Kelvin)
-    M = pl.stand_mass_matrix(plant)
+    M = atlas15.mass_matrix(plant.x_stand[: plant.n])
     ke = 0.5 * x[plant.n:] @ M @ x[plant.n:]
     assert ke == pytest.approx(0.5 * P * (plant.push_jacobian(x[: plant.n]) @ x[plant.n:])[0], rel=1e-9)
     with pytest.raises(ValueError, match="pushes.link: atlas15 is pushed at its torso"):
@@ -84,7 +85,7 @@ def test_a_short_force_pulse_gives_the_impulse_jump(plant):
     """The same impulse as a 2 ms force w on the compliant plant (no projection involved)."""
     P, tau = 20.0, 2e-3
     x = pl.settled_stand(plant)
-    u = pl.stand_torques(x[: plant.n], plant)
+    u = atlas15.stand_torques(x[: plant.n])
     v0 = plant.com(x)[1]
     h = 2.5e-5
     for i in range(int(round(tau / h))):
@@ -144,8 +145,6 @@ def test_the_sole_projection_is_the_closest_supportable_torque(plant):
     wrench evaluated afresh at every trial torque)."""
     from scipy.optimize import minimize
 
-    from offline.systems import atlas15
-
     x = plant.impulse(pl.settled_stand(plant), (0.0,), "torso", np.array([20.0, 0.0, 0.0]))
     u = ap.BalanceLQR().control(0.0, x) - 300.0 * np.eye(plant.n)[atlas15.JOINTS.index("r_leg_aky")]
     assert plant.stance_margin(x, u) < -10.0
@@ -165,20 +164,19 @@ def test_the_sole_projection_is_the_closest_supportable_torque(plant):
     assert cost(up - u) == pytest.approx(cost(res.x), rel=1e-4)
     assert np.allclose(up, u + res.x, atol=1e-3 * np.abs(up - u).max())
     # a torque that already meets the rows is left alone
-    u_ok = pl.stand_torques(x[:n], plant)
+    u_ok = atlas15.stand_torques(x[:n])
     if plant.stance_margin(x, u_ok) >= margin:
         assert np.array_equal(ap.sole_projection(plant, x, u_ok, margin), u_ok)
 
 
 def test_the_rhc_terminal_cost_is_the_lqr_value_of_the_plans_own_cost():
-    from clients.sim.atlas_rhc import riccati_terminal
     from offline.buildcache import problem_fingerprint
-    from offline.systems import atlas15
+    from offline.problem import SpecError
 
-    lqr = ap.BalanceLQR()
     pr = atlas15.SYSTEM.problem("contact", horizon=0.1, nodes=6, intervals=1, R=[1e-6] * atlas15.N)
-    term = riccati_terminal(pr, lqr)
-    A, B, N, _ = ap.double_support_linearisation()
+    term = atlas15.SYSTEM.problem("contact", horizon=0.1, nodes=6, intervals=1, R=[1e-6] * atlas15.N,
+                                  options={"terminal": 1.0})
+    A, B, N, _ = atlas15.double_support_linearisation()
     n, r = atlas15.N, N.shape[1]
     Q = np.asarray(pr.spec.Q)
     Qz = sla.block_diag(N.T @ np.diag(Q[:n]) @ N, N.T @ np.diag(Q[n:]) @ N)
@@ -200,6 +198,9 @@ def test_the_rhc_terminal_cost_is_the_lqr_value_of_the_plans_own_cost():
     v = -K @ z
     assert z @ S @ ((A - B @ K) @ z) == pytest.approx(-0.5 * (z @ Qz @ z + v @ R @ v), rel=1e-6)
     assert problem_fingerprint(term) != problem_fingerprint(pr)  # another build than the plain problem's
+    assert float(pr.terminal_cost(pr.nominal, x)) == 0.0
+    with pytest.raises(SpecError, match="options.terminal"):
+        atlas15.SYSTEM.problem("single", options={"terminal": 1.0})
 
 
 def test_the_projected_rhc_keeps_the_stance_foot_supported_right_after_a_push(plant):
