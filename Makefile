@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench clean venv library-biped3 library-biped3-mm library-biped3-fb library-biped3-mm-fb library-kr5-robust library-kr5-mm library-atlas15
+.PHONY: demo test bench clean venv library-biped3 library-biped3-mm library-biped3-fb library-biped3-mm-fb library-kr5-robust library-kr5-mm library-atlas15 library-atlas15-terminal
 
 venv: $(STAMP)
 
@@ -153,3 +153,11 @@ $(ATLAS_POINTS_2): $(ATLAS_POINTS)
 library-atlas15: $(ATLAS_POINTS_2)
 	$(ATLAS_ENV) nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-atlas15-robust.toml
 	$(ATLAS_ENV) nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-atlas15-nominal.toml
+
+# The same 21 points and problems with the stand's Riccati terminal cost (atlas15 option
+# `terminal`), robust plans of the first 13 points first, then of all 21 (resumable).
+library-atlas15-terminal: $(ATLAS_POINTS_2)
+	$(ATLAS_ENV) nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-atlas15-nominal-terminal.toml
+	$(ATLAS_ENV) nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-atlas15-robust-terminal.toml \
+	    --grid points:$(ATLAS_POINTS)
+	$(ATLAS_ENV) nice -n 5 $(VENV)/bin/rtlib precompute --config configs/library-atlas15-robust-terminal.toml

@@ -56,6 +56,20 @@ def run_push(controller: str, P: float, t_p: float, max_step: float | None = Non
     return run(sc.with_(**changes), controller, Context(**CONTEXT))
 
 
+def quiet_stand(controller: str, duration: float) -> dict:
+    """One run of ``controller`` without a push: how far the stand creeps."""
+    from clients.sim.catalog import get_scenario
+    from clients.sim.context import Context
+    from clients.sim.runner import run
+
+    changes = {"pushes": [], "duration": duration}
+    if THETA[0]:
+        changes["theta"] = {"kind": "constant", "value": [THETA[0]]}
+    m = run(get_scenario("atlas15-push").with_(**changes), controller, Context(**CONTEXT)).metrics
+    return {"duration_s": duration, "success": bool(m["success"]), "reason": m["reason"],
+            **{k: m[k] for k in ("com_shift_m", "final_com_speed_mps", "torso_pitch_excursion_rad") if k in m}}
+
+
 def verdicts(m: dict) -> tuple[bool, bool]:
     from clients.sim.atlas_push import SUCCESS
 
@@ -145,6 +159,8 @@ def main(argv=None) -> None:
     ap.add_argument("--theta", type=float, default=0.0,
                     help="true torso mass offset of the plant, kg (constant; the controllers assume 0)")
     ap.add_argument("--serve-uncertified", action="store_true", help="the server also serves not_certified plans")
+    ap.add_argument("--quiet", type=float, default=3.0,
+                    help="also run each controller this long without a push (s; 0: not) and report its creep")
     args = ap.parse_args(argv)
     THETA[0] = args.theta
     if (args.db is None) != (args.library is None):
@@ -169,12 +185,15 @@ def sweep(args) -> None:
     if args.at:
         times = sorted(args.at)
     t0 = time.perf_counter()
-    results = []
+    results, quiet = [], {}
     for c in args.controllers:
+        if args.quiet > 0:
+            quiet[c] = quiet_stand(c, args.quiet)
         for t_p in times:
             results.append(search(c, t_p, args.step, args.tol, args.p_max, lambda s: print(s, flush=True)))
             args.out.parent.mkdir(parents=True, exist_ok=True)
-            args.out.write_text(json.dumps({"times": times, "theta_kg": args.theta, "library": args.library, "results": results, "load": os.getloadavg()}, indent=1))
+            args.out.write_text(json.dumps({"times": times, "theta_kg": args.theta, "library": args.library, "results": results, "quiet": quiet,
+                                            "load": os.getloadavg()}, indent=1))
     print()
     print("| controller | t_p s | largest P N·s (strict) | ΔvCoM m/s | first failed, why | largest P N·s (posture) | ΔvCoM m/s |")
     print("|---|---|---|---|---|---|---|")
@@ -183,6 +202,13 @@ def sweep(args) -> None:
         dv = lambda d: f"{d['com_velocity_change_mps'][0]:.3f}" if d["com_velocity_change_mps"] else "—"  # noqa: E731
         print(f"| {r['controller']} | {r['t_p']:.3f} | {s['largest_survived']:g} | {dv(s)} | {s['first_failed']} "
               f"({s['failed_reason']}) | {p['largest_survived']:g} | {dv(p)} |")
+    if quiet:
+        print(f"\nWithout a push, {args.quiet:g} s:\n")
+        print("| controller | CoM shift m | final CoM speed m/s | torso pitch rad | verdict |")
+        print("|---|---|---|---|---|")
+        for c, q in quiet.items():
+            print(f"| {c} | {q['com_shift_m']:.4f} | {q['final_com_speed_mps']:.4f} | {q['torso_pitch_excursion_rad']:.4f} "
+                  f"| {q['reason']} |")
     print(f"\nwall {time.perf_counter() - t0:.0f} s, load {os.getloadavg()}; JSON: {args.out}")
 
 
