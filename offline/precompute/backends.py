@@ -8,7 +8,8 @@ variables the user has not set:
 
 * local pool: the forkserver is started with it in its environment, so every worker it
   forks has it before anything loads CasADi's BLAS, and the pool initializer sets it
-  again in case the forkserver was already running;
+  again in case the forkserver was already running (it also ends a worker whose
+  coordinator has died, :func:`~offline.precompute.worker.start_pool_worker`);
 * Dask ``LocalCluster``: passed to the nannies as the workers' environment;
 * a Dask scheduler address: the workers belong to the user, so :func:`solve_task` sets
   it before its first build. A worker process that had already built an IPOPT solver
@@ -22,7 +23,7 @@ import sys
 from contextlib import contextmanager
 
 from offline.precompute.settings import PrecomputeSettings
-from offline.precompute.worker import SOLVER_ENV, limit_blas_threads
+from offline.precompute.worker import SOLVER_ENV, start_pool_worker
 from offline.problem import SpecError
 
 #: Modules the forkserver imports once, so forked workers start with them loaded.
@@ -63,7 +64,9 @@ class LocalBackend:
                 forkserver.ensure_running()
         else:  # pragma: no cover - spawned workers inherit the environment at start
             ctx = mp.get_context("spawn")
-        self._new_pool = lambda: ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=limit_blas_threads)
+        coordinator = os.getpid()
+        self._new_pool = lambda: ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=start_pool_worker,
+                                                     initargs=(coordinator,))
         self.pool = self._new_pool()
 
     def submit(self, fn, *args):

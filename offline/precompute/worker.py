@@ -35,6 +35,38 @@ def limit_blas_threads() -> None:
         os.environ.setdefault(key, value)
 
 
+def start_pool_worker(coordinator: int) -> None:
+    """Initializer of a local pool worker: :func:`limit_blas_threads`, and end this process
+    as soon as the ``coordinator`` process is gone. A forkserver's worker is not the
+    coordinator's child and would otherwise finish its solve for nobody (the coordinator
+    stores results; a rerun solves the point again)."""
+    import threading
+
+    limit_blas_threads()
+    threading.Thread(target=_exit_when_gone, args=(coordinator,), name="coordinator-watch", daemon=True).start()
+
+
+def _exit_when_gone(pid: int) -> None:
+    import select
+
+    try:
+        fd = os.pidfd_open(pid)  # readable once the process has ended (Linux ≥ 5.3)
+    except (AttributeError, OSError):
+        fd = None
+    if fd is not None:
+        select.select([fd], [], [])
+    else:  # pragma: no cover - no pidfd: poll
+        while True:
+            time.sleep(1.0)
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                break
+            except PermissionError:
+                pass
+    os._exit(1)
+
+
 @dataclass(frozen=True)
 class WorkerConfig:
     """What a worker needs to build its solver: JSON texts, cheap to ship to any host."""
@@ -137,4 +169,4 @@ def solve_task(cfg: WorkerConfig, task: Task) -> TaskResult:
     return result(sol, None, build, c1)
 
 
-__all__ = ["SOLVER_ENV", "limit_blas_threads", "WorkerConfig", "Task", "TaskResult", "built_solver", "lost_worker_result", "solve_task"]
+__all__ = ["SOLVER_ENV", "limit_blas_threads", "start_pool_worker", "WorkerConfig", "Task", "TaskResult", "built_solver", "lost_worker_result", "solve_task"]

@@ -227,7 +227,9 @@ cfg = WorkerConfig("k", spec.canonical_json(), make_solver("nominal", certify_st
 pool = LocalBackend(1)
 seen = pool.submit(os.getenv, "OPENBLAS_NUM_THREADS").result()
 res = pool.submit(solve_task, cfg, Task(0, np.array([0.3, -0.2]), 1, None, "cold")).result()
-threads = len(pool.submit(os.listdir, "/proc/self/task").result())  # the same worker, after IPOPT loaded its BLAS
+native = len(pool.submit(os.listdir, "/proc/self/task").result())  # the same worker, after IPOPT loaded its BLAS
+import threading
+threads = native - (pool.submit(threading.active_count).result() - 1)  # less Python's own threads besides the main one
 pool.close()
 print(res.solution.status, seen, threads, os.environ.get("OPENBLAS_NUM_THREADS", "unset"))
 """
@@ -247,6 +249,39 @@ def test_local_pool_workers_start_with_one_blas_thread_unless_the_user_chose(use
     elif (os.cpu_count() or 1) >= 2:
         assert int(threads) > 1  # OpenBLAS caps its threads at the cores it sees
     assert parent == (user_value or "unset")  # the coordinator's own environment is left as it was
+
+
+BUSY_POOL = """
+import os, sys, time
+from offline.precompute.backends import LocalBackend
+backend = LocalBackend(1)
+future = backend.submit(time.sleep, 120.0)  # a worker busy with a long solve
+import psutil
+while True:
+    workers = [w for c in psutil.Process().children() for w in c.children()]
+    if workers:
+        break
+    time.sleep(0.05)
+print(workers[0].pid, flush=True)
+time.sleep(300)
+"""
+
+
+def test_a_pool_worker_ends_with_its_coordinator():
+    import psutil
+
+    env = dict(os.environ, PYTHONPATH=REPO)
+    coord = subprocess.Popen([sys.executable, "-c", BUSY_POOL], cwd=REPO, env=env, stdout=subprocess.PIPE, text=True,
+                             start_new_session=True)
+    try:
+        worker = psutil.Process(int(coord.stdout.readline()))
+        assert worker.is_running() and worker.status() != psutil.STATUS_ZOMBIE
+        coord.kill()  # SIGKILL: no shutdown of the pool; the worker is the forkserver's child, not the coordinator's
+        coord.wait(timeout=30)
+        gone, alive = psutil.wait_procs([worker], timeout=20)
+        assert not alive, "the pool worker outlived its coordinator"
+    finally:
+        _reap(coord)
 
 
 def _cli(args: list[str]) -> list[str]:
