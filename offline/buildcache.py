@@ -153,6 +153,8 @@ def problem_fingerprint(problem) -> dict | None:
                 models.append({"name": m.name, "uses_theta": m.uses_theta, "states": list(m.state_names),
                                "f": _fingerprint(f), "h": _fingerprint(h), "arrays": _fingerprint(arrays)})
             memo = {"spec": problem.spec.model_dump(mode="json"), "models": models}
+            if problem.u_ref is not None:  # (absent otherwise: earlier keys stand)
+                memo["u_ref"] = np.asarray(problem.u_ref, float).tolist()
         except RuntimeError:  # a model function CasADi cannot store
             memo = None
         problem.extras["_build_fingerprint"] = memo

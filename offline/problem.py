@@ -193,6 +193,8 @@ class RobustProblem:
     domain_low: np.ndarray
     domain_high: np.ndarray
     extras: dict = field(default_factory=dict, compare=False)
+    #: the control the stage cost weighs u against, ‖u − u_ref‖²_R; None means 0
+    u_ref: np.ndarray | None = field(default=None, compare=False)
 
     @property
     def nominal(self) -> Model:
@@ -240,9 +242,10 @@ class RobustProblem:
         return np.asarray(self.spec.theta_nominal, dtype=float)
 
     def stage_cost(self, model: Model, x, u, w):
-        """½(‖h(x)‖²_Q + ‖u‖²_R − γ²‖w‖²), CasADi or numeric."""
+        """½(‖h(x)‖²_Q + ‖u − u_ref‖²_R − γ²‖w‖²), CasADi or numeric."""
         z = model.h(x)
-        return 0.5 * (ca.dot(z, ca.mtimes(self.Q, z)) + ca.dot(u, ca.mtimes(self.R, u)) - self.gamma**2 * ca.dot(w, w))
+        du = u if self.u_ref is None else u - ca.DM(self.u_ref)
+        return 0.5 * (ca.dot(z, ca.mtimes(self.Q, z)) + ca.dot(du, ca.mtimes(self.R, du)) - self.gamma**2 * ca.dot(w, w))
 
     def terminal_cost(self, model: Model, x):
         d = x if model.x_ref is None else x - ca.DM(model.x_ref)

@@ -24,7 +24,9 @@ Cost: h(x) = x − x_stand with x_stand the knee-bent double-support pose
 or with ``options.terminal`` = s > 0 (contact variant) ½ (x − x_stand)ᵀ P (x − x_stand),
 P = s · Tᵀ S T (:func:`terminal_weight`): the LQR value of the same Q and R on the
 double-support linearisation (:func:`double_support_linearisation`, the swing sole held), so
-that a short plan's end is worth what balancing from there still costs. Joint bounds from
+that a short plan's end is worth what balancing from there still costs. With
+``options.stand_torque`` = 1 (contact variant) R weighs u − u_eq, u_eq the torques that hold
+the stand (:func:`stand_torques`), so that the stand is a rest point of the cost. Joint bounds from
 thesis Table 6.5, |q̇| ≤ 12 rad/s. Domain of initial states: x_stand ± (0.02 rad, 0.2 rad/s).
 """
 
@@ -55,7 +57,7 @@ V_MAX = src.VELOCITY
 KNEE_BEND = 0.3  # rad of hip and ankle pitch in the stand pose (knee twice that)
 DEFAULT_OPTIONS = {"mu": 0.7, "relax": 1e-4, "force_scale": 1000.0, "stance_support": 1.0}
 #: options known but left out of the default spec (so the default problem's hash stays as it was)
-LATER_OPTIONS = {"terminal": 0.0}
+LATER_OPTIONS = {"terminal": 0.0, "stand_torque": 0.0}
 N = len(JOINTS)
 
 
@@ -225,6 +227,10 @@ def build(spec: ProblemSpec) -> RobustProblem:
     if terminal > 0:
         P = terminal_weight(spec.Q, spec.R, terminal)
         models = tuple(dataclasses.replace(m, P=P, x_ref=xs) for m in models)
+    if o["stand_torque"] not in (0.0, 1.0) or (o["stand_torque"] and spec.variant != "contact"):
+        raise SpecError(f"options.stand_torque: 0 (R weighs u) or 1 (R weighs u − u_eq, the stand's torques; contact "
+                        f"variant), got {o['stand_torque']} on variant {spec.variant!r}")
+    u_ref = stand_torques(xs[:N]) if o["stand_torque"] else None
     span = np.concatenate([np.full(N, 0.02), np.full(N, 0.2)])
     extras = {"x_stand": xs, "com": com_function()}
     if spec.variant == "contact":
@@ -232,7 +238,7 @@ def build(spec: ProblemSpec) -> RobustProblem:
     return RobustProblem(
         spec=spec, models=models, control_names=tuple(f"tau_{j}" for j in JOINTS),
         disturbance_names=("push_x", "push_y"), theta_names=("torso_mass_offset",),
-        domain_low=xs - span, domain_high=xs + span, extras=extras,
+        domain_low=xs - span, domain_high=xs + span, extras=extras, u_ref=u_ref,
     )
 
 

@@ -157,3 +157,28 @@ def test_registry_spec_and_errors():
         sys_.problem(Q=[1.0] * 6)
     with pytest.raises(SpecError, match="options.bogus"):
         sys_.problem("contact", options={"bogus": 1.0})
+
+
+def test_the_stand_torques_and_load_hold_the_stand_in_the_symbolic_dynamics():
+    """u_eq and the swing-sole load make x_stand a rest point of the CasADi model (contact
+    forces through J_cᵀ), and with ``stand_torque`` the stage cost is zero there."""
+    xs = atlas15.stand_state()
+    q = xs[: atlas15.N]
+    F = np.zeros((4, 3))
+    F[:, 2] = atlas15.stand_load()
+    tau_c = atlas15.corner_jacobian(q).T @ F.ravel()
+    u = atlas15.stand_torques(q)
+    x, uu, tc = ca.SX.sym("x", 2 * atlas15.N), ca.SX.sym("u", atlas15.N), ca.SX.sym("tc", atlas15.N)
+    f = ca.Function("f", [x, uu, tc], [atlas15.rhs(x, uu, ca.DM.zeros(2), ca.DM([0.0]), 0.0, tc)])
+    acc = np.asarray(f(xs, u, tau_c)).ravel()
+    assert np.abs(acc).max() < 1e-8
+    assert (F[:, 2] > 0).all()  # the ground pushes at every corner, it never pulls
+    tau0 = atlas15.stand_torques(q, np.zeros(4))
+    assert np.abs(np.asarray(f(xs, tau0, np.zeros(atlas15.N))).ravel()).max() < 1e-8  # gravity alone, no load
+    pr = atlas15.SYSTEM.problem("contact", horizon=0.05, nodes=4, intervals=2, options={"stand_torque": 1.0})
+    plain = atlas15.SYSTEM.problem("contact", horizon=0.05, nodes=4, intervals=2)
+    assert float(pr.stage_cost(pr.nominal, xs, u, np.zeros(2))) == pytest.approx(0.0, abs=1e-12)
+    assert float(plain.stage_cost(plain.nominal, xs, u, np.zeros(2))) == pytest.approx(
+        0.5 * float(u @ np.diag(plain.spec.R) @ u), rel=1e-12)
+    with pytest.raises(SpecError, match="options.stand_torque"):
+        atlas15.SYSTEM.problem("single", options={"stand_torque": 1.0})
