@@ -61,6 +61,7 @@ def main() -> None:
     ap.add_argument("--nodes", type=int, default=4)
     ap.add_argument("--intervals", type=int, default=2)
     ap.add_argument("--push", type=float, default=10.0)
+    ap.add_argument("--gamma", type=float, default=None, help="the game's γ (default: the atlas15 problem's, 5)")
     ap.add_argument("--fine", type=int, default=150)
     ap.add_argument("--substeps", type=int, default=6, help="RK4 steps per fine piece (see the module docstring)")
     ap.add_argument("--scenario-intervals", type=int, default=10)
@@ -101,6 +102,8 @@ def main() -> None:
     opts = {} if args.relax is None else {"options": {**atlas15.DEFAULT_OPTIONS, "relax": args.relax}}
     if args.theta_pieces:
         opts["theta_pieces"] = args.theta_pieces
+    if args.gamma is not None:
+        opts["gamma"] = args.gamma
     rows, prev, nominal = [], None, None
     if args.warm_nominal:
         pr = atlas15.SYSTEM.problem("contact", horizon=args.horizon, nodes=args.nodes, intervals=args.intervals, **opts)
