@@ -251,7 +251,6 @@ def com_function() -> ca.Function:
     return ca.Function("com", [x, th], [c, v], ["x", "theta"], ["c", "v"])
 
 
-
 # ---------------------------------------------------------------- the stand in double support
 # The swing (left) sole carries a vertical load f at its four corners (stand_load: the share
 # of the weight that puts the stance foot's centre of pressure at its sole's centre in y, at
@@ -294,6 +293,7 @@ def corner_jacobian(q) -> np.ndarray:
 
 
 def mass_matrix(q) -> np.ndarray:
+    """M(q) of the nominal chain, symmetric."""
     pin, m, d, _, _ = _chain()
     M = pin.crba(m, d, np.asarray(q, float))
     return np.triu(M) + np.triu(M, 1).T
