@@ -69,16 +69,12 @@ class Atlas15Plant(Plant):
         self.control_names = tuple(f"tau_{j}" for j in atlas15.JOINTS)
         self.n = atlas15.N
         self.x_stand = atlas15.stand_state()
-        base = pin.Model(atlas15.dynamics().model)
-        self.foot_joint = base.getJointId("l_leg_akx")
+        base = pin.Model(atlas15.framed_model())
+        self.foot_joint = base.getJointId(atlas15.SWING_FOOT_JOINT)
         self.torso_joint = base.getJointId("back_bkx")
-        self.corner_frames = [base.addFrame(pin.Frame(p.name, self.foot_joint, pin.SE3(np.eye(3), np.array(p.point)),
-                                                      pin.FrameType.OP_FRAME)) for p in atlas15.sole_points("l")]
-        sole = np.mean([p.point for p in atlas15.sole_points("l")], axis=0)
-        self.sole_frame = base.addFrame(pin.Frame("l_sole", self.foot_joint, pin.SE3(np.eye(3), sole),
-                                                  pin.FrameType.OP_FRAME))
-        self.push_frame = base.addFrame(pin.Frame("push_point", self.torso_joint,
-                                                  pin.SE3(np.eye(3), atlas15.push_point()), pin.FrameType.OP_FRAME))
+        self.corner_frames = [base.getFrameId(p.name) for p in atlas15.sole_points("l")]
+        self.sole_frame = base.getFrameId("l_sole")
+        self.push_frame = base.getFrameId("push_point")
         r = np.array([p.point for p in atlas15.sole_points("l")], float)
         self._corner_skew = np.array([[[0.0, -c[2], c[1]], [c[2], 0.0, -c[0]], [-c[1], c[0], 0.0]] for c in r])
         self._push_point = np.asarray(atlas15.push_point(), float)
@@ -86,7 +82,7 @@ class Atlas15Plant(Plant):
         self.base = base
         self._models: dict[float, tuple] = {}
         self.stance = contact.stance
-        self.total_mass = float(sum(Y.mass for Y in base.inertias[1:]))  # the moving bodies (the welded foot is the universe's)
+        self.total_mass = atlas15.total_mass()  # the moving bodies (the welded foot is the universe's)
 
     # -- models ---------------------------------------------------------------------------
     def model_for(self, theta) -> tuple:

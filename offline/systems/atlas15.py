@@ -53,6 +53,7 @@ JOINTS = ("r_leg_akx", "r_leg_aky", "r_leg_kny", "r_leg_hpy", "r_leg_hpx", "r_le
 STATE_NAMES = tuple(f"q_{j}" for j in JOINTS) + tuple(f"dq_{j}" for j in JOINTS)
 TORSO = "utorso"
 SWING_FOOT = "l_foot"
+SWING_FOOT_JOINT = "l_leg_akx"
 V_MAX = src.VELOCITY
 KNEE_BEND = 0.3  # rad of hip and ankle pitch in the stand pose (knee twice that)
 DEFAULT_OPTIONS = {"mu": 0.7, "relax": 1e-4, "force_scale": 1000.0, "stance_support": 1.0}
@@ -69,6 +70,24 @@ def dynamics() -> RigidBodyDynamics:
     if dyn.joint_names != JOINTS:
         raise SpecError(f"model: atlas15 joints are {dyn.joint_names}, expected {JOINTS}")
     return dyn
+
+
+@lru_cache(maxsize=1)
+def framed_model():
+    """The Pinocchio model of :func:`dynamics` with operational frames at the left sole's four
+    corners (named as :func:`sole_points`), its centre ``l_sole`` and the push point
+    ``push_point`` on the torso; copy it (``pin.Model(framed_model())``) before changing it."""
+    import pinocchio as pin
+
+    m = pin.Model(dynamics().model)
+    foot, torso = m.getJointId(SWING_FOOT_JOINT), m.getJointId("back_bkx")
+    points = sole_points("l")
+    for c in points:
+        m.addFrame(pin.Frame(c.name, foot, pin.SE3(np.eye(3), np.array(c.point, float)), pin.FrameType.OP_FRAME))
+    sole = np.mean([c.point for c in points], axis=0)
+    m.addFrame(pin.Frame("l_sole", foot, pin.SE3(np.eye(3), sole), pin.FrameType.OP_FRAME))
+    m.addFrame(pin.Frame("push_point", torso, pin.SE3(np.eye(3), push_point()), pin.FrameType.OP_FRAME))
+    return m
 
 
 def torso_mass() -> float:
@@ -120,9 +139,8 @@ class PinAtlas:
         import pinocchio as pin
 
         self.pin = pin
-        base = pin.Model(dynamics().model)
-        jid = base.getJointId("back_bkx")
-        self.frame = base.addFrame(pin.Frame("push_point", jid, pin.SE3(np.eye(3), push_point()), pin.FrameType.OP_FRAME))
+        base = pin.Model(framed_model())
+        self.frame = base.getFrameId("push_point")
         self.base = base
         self._models: dict[float, tuple] = {}
 
@@ -256,7 +274,6 @@ def com_function() -> ca.Function:
 # of the weight that puts the stance foot's centre of pressure at its sole's centre in y, at
 # the CoM's x), the joints the feedforward u_eq(q) = g(q) − J_cᵀ f (stand_torques). With the
 # swing sole held rigidly the chain keeps 9 tangent coordinates z = (Nᵀ(q − q_stand), Nᵀq̇).
-SWING_FOOT_JOINT = "l_leg_akx"
 
 
 @lru_cache(maxsize=1)
@@ -264,13 +281,8 @@ def _chain():
     """(pin, model, data, corner frame ids, sole-centre frame id) of the nominal chain."""
     import pinocchio as pin
 
-    m = pin.Model(dynamics().model)
-    jid = m.getJointId(SWING_FOOT_JOINT)
-    points = [p.point for p in sole_points("l")]
-    corners = [m.addFrame(pin.Frame(f"corner{i}", jid, pin.SE3(np.eye(3), np.array(c, float)), pin.FrameType.OP_FRAME))
-               for i, c in enumerate(points)]
-    sole = m.addFrame(pin.Frame("l_sole", jid, pin.SE3(np.eye(3), np.mean(points, axis=0)), pin.FrameType.OP_FRAME))
-    return pin, m, m.createData(), corners, sole
+    m = framed_model()
+    return pin, m, m.createData(), [m.getFrameId(c.name) for c in sole_points("l")], m.getFrameId("l_sole")
 
 
 def _jacobian(q, frame: int) -> np.ndarray:
