@@ -47,16 +47,11 @@ PD_GAINS = {"omega": 6.0, "zeta": 1.0}
 @lru_cache(maxsize=4)
 def lqr_design(q_weight: float = 100.0, v_weight: float = 1.0, r_weight: float = 1e-4):
     """(K, A, B, N, u_eq) of the double-support LQR (weights as the atlas15 problem's)."""
-    from scipy.linalg import solve_continuous_are
-
     from offline.systems import atlas15
 
     A, B, N, u0 = atlas15.double_support_linearisation()
-    r = N.shape[1]
-    Q = np.block([[q_weight * np.eye(r), np.zeros((r, r))], [np.zeros((r, r)), v_weight * np.eye(r)]])
-    R = r_weight * np.eye(B.shape[1])
-    P = solve_continuous_are(A, B, Q, R)
-    K = np.linalg.solve(R, B.T @ P)
+    n = atlas15.N
+    K = atlas15.stand_lqr([q_weight] * n + [v_weight] * n, [r_weight] * n)[0]
     return K, A, B, N, u0
 
 

@@ -40,6 +40,7 @@ import casadi as ca
 import numpy as np
 
 from offline.dynamics import RigidBodyDynamics
+from offline.gain import lti_gain
 from offline.models.contact import ContactModel, ContactPoint, StanceSupport, contact_model
 from offline.models.multi_model import multi_model
 from offline.models.robot import RobotModel
@@ -388,20 +389,57 @@ def tangent_projection() -> np.ndarray:
     return np.linalg.solve(Nb.T @ M @ Nb, Nb.T @ M)
 
 
-def terminal_weight(Q, R, scale: float = 1.0) -> np.ndarray:
-    """P (30 × 30) = scale · Tᵀ S T, S the stabilising solution of the continuous Riccati
-    equation of the linearisation with the state weights ``Q`` (30, diagonal, on x − x_stand)
-    taken to the tangent coordinates and the torque weights ``R`` (15, diagonal)."""
+def stand_lqr(Q, R) -> tuple[np.ndarray, np.ndarray]:
+    """(K, S) of the double-support LQR u = u_eq − K z on the tangent coordinates z of
+    :func:`double_support_linearisation`: S the stabilising solution of the continuous
+    Riccati equation with the state weights ``Q`` (30, diagonal, on x − x_stand) taken to z
+    and the torque weights ``R`` (15, diagonal), K = R⁻¹BᵀS."""
     from scipy.linalg import block_diag, solve_continuous_are
 
     A, B, Nb, _ = double_support_linearisation()
     Q = np.asarray(Q, float)
+    R = np.diag(np.asarray(R, float))
     Qz = block_diag(Nb.T @ np.diag(Q[:N]) @ Nb, Nb.T @ np.diag(Q[N:]) @ Nb)
-    S = solve_continuous_are(A, B, Qz, np.diag(np.asarray(R, float)))
+    S = solve_continuous_are(A, B, Qz, R)
+    return np.linalg.solve(R, B.T @ S), S
+
+
+def terminal_weight(Q, R, scale: float = 1.0) -> np.ndarray:
+    """P (30 × 30) = scale · Tᵀ S T, S of :func:`stand_lqr` (the stand's LQR value in the
+    tangent coordinates) and T the projection onto them (:func:`tangent_projection`)."""
+    from scipy.linalg import block_diag
+
+    S = stand_lqr(Q, R)[1]
     Tq = tangent_projection()
     T = block_diag(Tq, Tq)
     P = scale * T.T @ S @ T
     return 0.5 * (P + P.T)
+
+
+def push_gain(horizon: float, Q, R, r_scale: float | None = None, steps: int = 200) -> float:
+    """L2 gain over ``horizon`` (:func:`offline.gain.lti_gain`) from the torso push
+    w = (w_x, w_y) (N) to the output of the stage cost ½(‖x − x_stand‖²_Q + ‖δu‖²_R), on
+    the double-support linearisation at the stand: open loop (the plan's torques held,
+    δu = 0) with ``r_scale`` None, else under the LQR :func:`stand_lqr` of (Q, r_scale · R),
+    whose torques δu = −Kz the cost weighs with R.
+
+    The game's inner max_w ½∫(… − γ²‖w‖²) is concave near the stand, its push inside the
+    bound, for γ above this gain; below it the adversary pushes out to the bound."""
+    from scipy.linalg import block_diag
+
+    A, B, Nb, _ = double_support_linearisation()
+    q0 = stand_state()[:N]
+    Bw = B @ PinAtlas().push_jacobian(q0)[:2].T
+    Q = np.asarray(Q, float)
+    Qz = block_diag(Nb.T @ np.diag(Q[:N]) @ Nb, Nb.T @ np.diag(Q[N:]) @ Nb)
+    C = np.linalg.cholesky(Qz).T
+    if r_scale is not None:
+        if not r_scale > 0:
+            raise SpecError(f"r_scale: must be > 0, got {r_scale}")
+        K = stand_lqr(Q, r_scale * np.asarray(R, float))[0]
+        A = A - B @ K
+        C = np.vstack([C, -np.sqrt(np.asarray(R, float))[:, None] * K])
+    return lti_gain(A, Bw, C, horizon, steps)
 
 
 SYSTEM = System(

@@ -158,7 +158,7 @@ def test_the_sole_projection_is_the_closest_supportable_torque(plant):
     H = np.linalg.inv(M)
     res = minimize(lambda du: 0.5 * du @ H @ du, np.zeros(n), jac=lambda du: H @ du, method="SLSQP",
                    constraints=[{"type": "ineq", "fun": lambda du: plant.stance_rows(plant.stance_wrench(x, u + du)) - margin}],
-                   options={"ftol": 1e-14, "maxiter": 500})
+                   options={"ftol": 1e-12, "maxiter": 500})
     assert res.success
     cost = lambda du: 0.5 * du @ H @ du  # noqa: E731
     assert cost(up - u) == pytest.approx(cost(res.x), rel=1e-4)

@@ -182,3 +182,48 @@ def test_the_stand_torques_and_load_hold_the_stand_in_the_symbolic_dynamics():
         0.5 * float(u @ np.diag(plain.spec.R) @ u), rel=1e-12)
     with pytest.raises(SpecError, match="options.stand_torque"):
         atlas15.SYSTEM.problem("single", options={"stand_torque": 1.0})
+
+
+def test_stand_lqr_stabilises_the_stand_and_its_value_is_the_terminal_weight():
+    spec = atlas15.default_spec("contact")
+    Q, R = np.asarray(spec.Q), np.asarray(spec.R)
+    A, B, Nb, _ = atlas15.double_support_linearisation()
+    K, S = atlas15.stand_lqr(Q, R)
+    assert np.linalg.eigvals(A).real.max() > 0  # the held stand falls without feedback
+    assert np.linalg.eigvals(A - B @ K).real.max() < 0
+    Qz = np.block([[Nb.T @ np.diag(Q[:15]) @ Nb, np.zeros((9, 9))], [np.zeros((9, 9)), Nb.T @ np.diag(Q[15:]) @ Nb]])
+    res = A.T @ S + S @ A - S @ B @ np.linalg.solve(np.diag(R), B.T @ S) + Qz  # the Riccati equation
+    assert np.abs(res).max() < 1e-6 * np.abs(Qz).max()
+    T = np.kron(np.eye(2), atlas15.tangent_projection())
+    assert np.allclose(atlas15.terminal_weight(Q, R, 0.1), 0.1 * T.T @ S @ T, rtol=1e-10, atol=1e-12)
+
+
+def test_push_gain_bounds_a_simulated_push():
+    """push_gain is the largest ratio over pushes: a constant forward push through the same
+    linearisation (Radau, with the cost's own output) reaches at most the gain, and under the
+    LQR over 0.5 s within 10 % of it; the held stand's gain grows with the horizon and the
+    LQR's stays orders below it."""
+    from scipy.integrate import solve_ivp
+
+    spec = atlas15.default_spec("contact")
+    Q, R = np.asarray(spec.Q), np.asarray(spec.R)
+    A, B, Nb, _ = atlas15.double_support_linearisation()
+    Bw = B @ atlas15.PinAtlas().push_jacobian(atlas15.stand_state()[:15])[:2].T
+    Qz = np.block([[Nb.T @ np.diag(Q[:15]) @ Nb, np.zeros((9, 9))], [np.zeros((9, 9)), Nb.T @ np.diag(Q[15:]) @ Nb]])
+
+    def ratio(T, K):
+        def f(t, s):
+            z, u = s[:18], -K @ s[:18]
+            return np.concatenate([(A - B @ K) @ z + Bw @ [1.0, 0.0], [z @ Qz @ z + u @ (R * u)]])
+        sol = solve_ivp(f, (0.0, T), np.zeros(19), method="Radau", rtol=1e-10, atol=1e-12)
+        return np.sqrt(sol.y[-1, -1] / T)
+
+    held = [atlas15.push_gain(T, Q, R) for T in (0.1, 0.25)]
+    assert held[1] > 10 * held[0]
+    assert ratio(0.25, np.zeros((15, 18))) <= held[1]
+    g = atlas15.push_gain(0.5, Q, R, r_scale=1.0)
+    r = ratio(0.5, atlas15.stand_lqr(Q, R)[0])
+    assert 0.9 * g <= r <= g
+    assert g < 1e-2 * atlas15.push_gain(0.5, Q, R)
+    with pytest.raises(SpecError, match="r_scale"):
+        atlas15.push_gain(0.5, Q, R, r_scale=0.0)
