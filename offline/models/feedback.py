@@ -33,6 +33,13 @@ on zᵢ = (xᵢ, x̄) from zᵢ(0) = (Lᵢx0, x0), each model's cost ½∫(‖h�
 Each model carries its own copy of x̄ (the transcription keeps models apart); the copies
 obey the same equation from the same start, so they are one trajectory. Model 0 is
 transformed exactly as a single-model problem's.
+
+:func:`with_tracking` is the other way to put a gain under a fixed plan: the reference is
+the plan's own state trajectory x_ref(t), passed with v as the control (no x̄ state), and
+the played control u = sat(v + K(x − x_ref)) is what a library controller applies. Where
+the plant is not the plan's model (a compliant ground under a rigid-contact plan) and
+unstable without feedback, x̄ integrated under v drifts off with x and the feedback follows
+it; x_ref does not move.
 """
 
 from __future__ import annotations
@@ -282,3 +289,71 @@ def with_feedback(problem: RobustProblem, K: np.ndarray | None = None, r_scale: 
     )
     return FeedbackProblem(**base, K=K, plant=problem,
                            plant_parts={f"{a.name}+feedback": parts[a.name] for a in problem.models[1:]})
+
+
+@dataclass(frozen=True)
+class TrackingProblem(RobustProblem):
+    """A problem made by :func:`with_tracking`: control c = (v, x_ref), played control
+    u = sat(v + K(x − x_ref)), the plant's own state x. ``plant`` is the original problem."""
+
+    K: np.ndarray = field(default=None, compare=False)
+    plant: RobustProblem = field(default=None, compare=False, repr=False)
+
+    def played(self, x, c):
+        """u = sat(v + K(x − x_ref)) for the tracking control c = (v, x_ref) (CasADi)."""
+        nu, lo, hi = self.plant.nu, *self.plant.bounds("u")
+        u = c[:nu] + ca.mtimes(ca.DM(self.K), x - c[nu:])
+        return ca.fmin(ca.fmax(u, ca.DM(lo)), ca.DM(hi))
+
+    def stage_cost(self, model: Model, x, u, w):
+        """The original stage cost of the played control."""
+        return super().stage_cost(model, x, self.played(x, u), w)
+
+    def bounds(self, which):
+        """"u": v in the plant's control box, x_ref in its state box; "w", "theta" as the plant's."""
+        if which != "u":
+            return self.plant.bounds(which)
+        lo, hi = self.plant.bounds("u")
+        m = self.plant.nominal
+        return np.concatenate([lo, m.x_lb]), np.concatenate([hi, m.x_ub])
+
+    def tracking_nodes(self, u_nodes, x_nodes) -> np.ndarray:
+        """Node values of c = (v, x_ref) for a plan's controls and states on its nodes."""
+        u, x = np.asarray(u_nodes, float), np.asarray(x_nodes, float)
+        if u.shape[0] != x.shape[0] or u.shape[1] != self.plant.nu or x.shape[1] != self.plant.nominal.nx:
+            raise SpecError(f"plan: expected u ({x.shape[0]}, {self.plant.nu}) and x (·, {self.plant.nominal.nx}) "
+                            f"on the same nodes, got {u.shape} and {x.shape}")
+        return np.hstack([u, x])
+
+
+def with_tracking(problem: RobustProblem, K: np.ndarray) -> TrackingProblem:
+    """The problem of a plan played through a tracking controller about its own states:
+    u = sat(v(t) + K(x − x_ref(t))), with the plan's (v, x_ref) passed as the control
+    (:meth:`TrackingProblem.tracking_nodes`), saturated at the control bounds as the
+    actuator does. A best response or certificate of it is the plan's worst case under the
+    controller a library plays; unlike :func:`with_feedback`, whose x̄ re-integrates the
+    nominal model under v, the reference cannot drift from the plan where the model
+    differs from the plan's own (rigid against compliant contact). Single-model problems."""
+    if isinstance(problem, (FeedbackProblem, TrackingProblem)):
+        raise SpecError("problem: already a feedback or tracking problem")
+    if len(problem.models) != 1:
+        raise SpecError(f"problem: tracking needs a single-model problem, got {len(problem.models)} models")
+    m = problem.nominal
+    K = np.asarray(K, float)
+    if K.shape != (problem.nu, m.nx):
+        raise SpecError(f"K: expected shape {(problem.nu, m.nx)} (controls × states), got {K.shape}")
+    if not np.all(np.isfinite(K)):
+        raise SpecError("K: values must be finite")
+    nu, n, nw = problem.nu, m.nx, problem.nw
+    nq = int(m.f.size1_in(3))
+    x, c = ca.SX.sym("x", n), ca.SX.sym("c", nu + n)
+    w, th, t = ca.SX.sym("w", nw), ca.SX.sym("theta", nq), ca.SX.sym("t")
+    lo, hi = problem.bounds("u")
+    u = ca.fmin(ca.fmax(c[:nu] + ca.mtimes(ca.DM(K), x - c[nu:]), ca.DM(lo)), ca.DM(hi))
+    f = ca.Function("f", [x, c, w, th, t], [m.f(x, u, w, th, t)], ["x", "u", "w", "theta", "t"], ["xdot"])
+    model = Model(name=f"{m.name}+tracking", f=f, h=m.h, state_names=m.state_names, x_lb=m.x_lb, x_ub=m.x_ub,
+                  P=m.P, lift=m.lift, uses_theta=m.uses_theta, x_ref=m.x_ref)
+    base = {f_.name: getattr(problem, f_.name) for f_ in fields(RobustProblem)}
+    base.update(models=(model,), control_names=problem.control_names + tuple(f"{s}_ref" for s in m.state_names),
+                extras={k: v for k, v in problem.extras.items() if not k.startswith("_")})
+    return TrackingProblem(**base, K=K, plant=problem)

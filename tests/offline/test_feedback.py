@@ -265,3 +265,47 @@ def test_lqr_gain_leaves_a_clock_out_and_is_zero_on_it():
     # a system without a clock keeps every state: the toy's gain is unchanged by the reduction
     toy = get_system("toy2d").problem("single", nodes=8)
     assert clock_states(*linearise(toy)[:2]).size == 0
+
+
+def test_tracking_best_response_is_the_plans_worst_case_under_its_tracking_gain(toy):
+    """A plan played as u = sat(v + K(x − x_ref)) about its own states: with K = 0 its best
+    response is the held plan's; with the LQR gain it is another one, and its cost on the
+    worst (w, θ) equals a direct closed-loop simulation of that controller (solve_ivp)."""
+    from offline.certify import BestResponse
+    from offline.models.feedback import TrackingProblem, with_tracking
+    from library_db.trajectory import interpolate
+
+    sol = make_solver("nominal", certify=False).build(toy).solve(X0)
+    assert sol.success
+    held = BestResponse(toy, intervals=150, substeps=2, method="single-shooting", cold_starts="nominal,theta_ub")
+    ref = held.solve(X0, sol.t, sol.u)
+    zero = with_tracking(toy, np.zeros((1, 2)))
+    assert isinstance(zero, TrackingProblem) and zero.nu == 3
+    br0 = BestResponse(zero, intervals=150, substeps=2, method="single-shooting", cold_starts="nominal,theta_ub")
+    got = br0.solve(X0, sol.t, zero.tracking_nodes(sol.u, sol.x[0]))
+    assert got.cost == pytest.approx(ref.cost, rel=1e-6)
+    K = lqr_gain(toy)
+    tr = with_tracking(toy, K)
+    br = BestResponse(tr, intervals=150, substeps=2, method="single-shooting", cold_starts="nominal,theta_ub")
+    worst = br.solve(X0, sol.t, tr.tracking_nodes(sol.u, sol.x[0]))
+    assert worst.cost < 0.99 * ref.cost  # the gain takes some of the worst case away
+    lo, hi = toy.bounds("u")
+    f, g = toy.nominal.f, br.grid
+    dt = toy.horizon / g.intervals
+
+    def rhs(t, s):
+        k = min(int(t / dt), g.intervals - 1)
+        w, th = worst.scenario.w[k], worst.scenario.theta[k]
+        x = s[:2]
+        x_ref = np.asarray(interpolate(sol.t, sol.x[0], t)).ravel()
+        u = np.clip(np.asarray(interpolate(sol.t, sol.u, t)).ravel() + K @ (x - x_ref), lo, hi)
+        xd = np.asarray(f(x, u, w, th, t)).ravel()
+        return np.concatenate([xd, [float(toy.stage_cost(toy.nominal, x, u, w))]])
+
+    out = solve_ivp(rhs, (0.0, toy.horizon), np.concatenate([X0, [0.0]]), rtol=1e-10, atol=1e-12, max_step=dt / 4)
+    direct = out.y[2, -1] + float(toy.terminal_cost(toy.nominal, out.y[:2, -1]))
+    assert worst.cost == pytest.approx(direct, rel=1e-5)
+    with pytest.raises(SpecError, match="K: expected shape"):
+        with_tracking(toy, np.zeros((2, 2)))
+    with pytest.raises(SpecError, match="already a feedback or tracking"):
+        with_tracking(tr, K)
