@@ -291,6 +291,13 @@ def with_feedback(problem: RobustProblem, K: np.ndarray | None = None, r_scale: 
                            plant_parts={f"{a.name}+feedback": parts[a.name] for a in problem.models[1:]})
 
 
+def _tracked_control(plant: RobustProblem, K: np.ndarray, x, c):
+    """sat(v + K(x − x_ref)) at ``plant``'s control bounds, c = (v, x_ref) (CasADi)."""
+    nu, (lo, hi) = plant.nu, plant.bounds("u")
+    u = c[:nu] + ca.mtimes(ca.DM(K), x - c[nu:])
+    return ca.fmin(ca.fmax(u, ca.DM(lo)), ca.DM(hi))
+
+
 @dataclass(frozen=True)
 class TrackingProblem(RobustProblem):
     """A problem made by :func:`with_tracking`: control c = (v, x_ref), played control
@@ -301,9 +308,7 @@ class TrackingProblem(RobustProblem):
 
     def played(self, x, c):
         """u = sat(v + K(x − x_ref)) for the tracking control c = (v, x_ref) (CasADi)."""
-        nu, lo, hi = self.plant.nu, *self.plant.bounds("u")
-        u = c[:nu] + ca.mtimes(ca.DM(self.K), x - c[nu:])
-        return ca.fmin(ca.fmax(u, ca.DM(lo)), ca.DM(hi))
+        return _tracked_control(self.plant, self.K, x, c)
 
     def stage_cost(self, model: Model, x, u, w):
         """The original stage cost of the played control."""
@@ -348,8 +353,7 @@ def with_tracking(problem: RobustProblem, K: np.ndarray) -> TrackingProblem:
     nq = int(m.f.size1_in(3))
     x, c = ca.SX.sym("x", n), ca.SX.sym("c", nu + n)
     w, th, t = ca.SX.sym("w", nw), ca.SX.sym("theta", nq), ca.SX.sym("t")
-    lo, hi = problem.bounds("u")
-    u = ca.fmin(ca.fmax(c[:nu] + ca.mtimes(ca.DM(K), x - c[nu:]), ca.DM(lo)), ca.DM(hi))
+    u = _tracked_control(problem, K, x, c)
     f = ca.Function("f", [x, c, w, th, t], [m.f(x, u, w, th, t)], ["x", "u", "w", "theta", "t"], ["xdot"])
     model = Model(name=f"{m.name}+tracking", f=f, h=m.h, state_names=m.state_names, x_lb=m.x_lb, x_ub=m.x_ub,
                   P=m.P, lift=m.lift, uses_theta=m.uses_theta, x_ref=m.x_ref)
