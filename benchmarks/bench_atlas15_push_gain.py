@@ -15,8 +15,9 @@ against the nominal plan of the quiet stand over T, played through the stand's L
 the plan's own states, u = sat(v + K(x − x_plan)) (``offline.models.feedback.with_tracking``,
 R scaled by ``--check-r-scale``): the mean |w_x| over the horizon against w̄ tells whether
 the push went to the bound. Also reported: the plan's unpushed cost on the compliant ground,
-held open loop and tracked (over 0.5 s the held plan falls; so does a reference re-integrated
-under the plan's torques, ``with_feedback``'s x̄, which is why the check tracks x_plan).
+held open loop, tracked, and in ``with_feedback``'s form (x̄ re-integrated under the plan's
+torques), with the first fine piece where that run is not finite (over 0.5 s the held plan
+falls, x̄ with it, which is why the check tracks x_plan).
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_atlas15_push_gain.py
     PYTHONPATH=. .venv/bin/python benchmarks/bench_atlas15_push_gain.py --check 0.1:0.01:20 --check 0.1:0.01:100
@@ -50,7 +51,7 @@ def check(T: float, gamma: float, wbar: float, r_scale: float, substeps: int, ma
     """Nonlinear best response against the tracked nominal plan (module docstring)."""
     from offline.certify import BestResponse, Scenario
     from offline.models.contact import compliant_problem
-    from offline.models.feedback import with_tracking
+    from offline.models.feedback import with_feedback, with_tracking
     from offline.solvers import make_solver
 
     x0 = atlas15.stand_state()
@@ -75,11 +76,17 @@ def check(T: float, gamma: float, wbar: float, r_scale: float, substeps: int, ma
     quiet = Scenario(np.zeros((150, pr.nw)), np.tile(pr.theta_nominal, (150, 1)))
     quiet_held = held.evaluate(x0, held.controls(sol.t, sol.u), quiet)[0]
     quiet_tracked = br.evaluate(x0, br.controls(sol.t, nodes), quiet)[0]
+    fp = with_feedback(plant, K=tp.K)  # the x̄ form: x̄ re-integrated under the plan's torques
+    fb = BestResponse(fp, intervals=150, substeps=substeps, method="single-shooting", cold_starts="theta_ub",
+                      max_iter=max_iter, graph="mx")
+    quiet_xbar, _, xbar_states = fb.evaluate(fp.lift_state(x0), fb.controls(sol.t, sol.u), quiet)
+    bad = np.flatnonzero(~np.isfinite(xbar_states[0]).all(axis=1))
     res = br.solve(x0, sol.t, nodes)
     w = res.scenario.w
     return {"T": T, "gamma": gamma, "wbar": wbar, "r_scale": r_scale, "substeps": substeps,
             "gain": atlas15.push_gain(T, Q, R, r_scale), "nominal_cost": sol.cost, "nominal_cpu_s": nominal_s,
             "unpushed_cost_held": quiet_held, "unpushed_cost_tracked": quiet_tracked,
+            "unpushed_cost_xbar_form": quiet_xbar, "xbar_form_first_nonfinite_piece": int(bad[0]) if bad.size else None,
             "worst_cost": res.cost, "best_response_cpu_s": time.process_time() - c,
             "iterations": res.per_start_iterations, "stop": [t.get("status") for t in res.per_start_times],
             "mean_abs_wx": float(np.abs(w[:, 0]).mean()), "share_at_bound": float(np.mean(np.abs(w[:, 0]) > 0.99 * wbar)),
