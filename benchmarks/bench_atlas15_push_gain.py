@@ -65,11 +65,10 @@ def check(T: float, gamma: float, wbar: float, r_scale: float, substeps: int, ma
     Q, R = np.asarray(pr.spec.Q), np.asarray(pr.spec.R)
     Kz = atlas15.stand_lqr(Q, r_scale * R)[0]
     Tq = atlas15.tangent_projection()
-    tp = with_tracking(compliant_problem(pr), -Kz @ block_diag(Tq, Tq))
     plant = compliant_problem(pr)
+    tp = with_tracking(plant, -Kz @ block_diag(Tq, Tq))
     held = BestResponse(plant, intervals=150, substeps=substeps, method="single-shooting", cold_starts="theta_ub",
                         max_iter=max_iter, graph="mx")
-    c = time.process_time()
     br = BestResponse(tp, intervals=150, substeps=substeps, method="single-shooting", cold_starts="theta_ub",
                       max_iter=max_iter, graph="mx")
     nodes = tp.tracking_nodes(sol.u, sol.x[0])
@@ -81,6 +80,7 @@ def check(T: float, gamma: float, wbar: float, r_scale: float, substeps: int, ma
                       max_iter=max_iter, graph="mx")
     quiet_xbar, _, xbar_states = fb.evaluate(fp.lift_state(x0), fb.controls(sol.t, sol.u), quiet)
     bad = np.flatnonzero(~np.isfinite(xbar_states[0]).all(axis=1))
+    c = time.process_time()
     res = br.solve(x0, sol.t, nodes)
     w = res.scenario.w
     return {"T": T, "gamma": gamma, "wbar": wbar, "r_scale": r_scale, "substeps": substeps,
