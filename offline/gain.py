@@ -54,7 +54,9 @@ def linear_gain(A: np.ndarray, B: np.ndarray, C: np.ndarray, dt: float,
     return float(np.linalg.svd(G, compute_uv=False)[0])
 
 
-def _psd_sqrt(P: np.ndarray) -> np.ndarray:
+def psd_sqrt(P: np.ndarray) -> np.ndarray:
+    """The symmetric square root of a positive semi-definite matrix (negative eigenvalues of
+    round-off clipped to 0)."""
     lam, V = np.linalg.eigh(0.5 * (P + P.T))
     return (V * np.sqrt(np.clip(lam, 0.0, None))) @ V.T
 
@@ -108,7 +110,7 @@ def open_loop_gain(problem: RobustProblem, t_nodes, x_nodes, u_nodes, steps: int
         B = Jw.reshape(nx, steps + 1, nw).transpose(1, 0, 2)[:-1]
         C = q_half[None, :, None] * Hx.reshape(-1, steps + 1, nx).transpose(1, 0, 2)
         P = problem.spec.P_scale * np.asarray(model.P, float)
-        stacked.append((A, B, C, _psd_sqrt(P) if np.any(P) else None))
+        stacked.append((A, B, C, psd_sqrt(P) if np.any(P) else None))
     if problem.spec.aggregate == "max" or len(stacked) == 1:
         return max(linear_gain(A, B, C, dt, Ph) for A, B, C, Ph in stacked)
     # one shared w: block-diagonal states, the same input columns

@@ -335,8 +335,8 @@ def with_tracking(problem: RobustProblem, K: np.ndarray) -> TrackingProblem:
     """The problem of a plan played through a tracking controller about its own states:
     u = sat(v(t) + K(x − x_ref(t))), with the plan's (v, x_ref) passed as the control
     (:meth:`TrackingProblem.tracking_nodes`), saturated at the control bounds as the
-    actuator does. A best response or certificate of it is the plan's worst case under the
-    controller a library plays; unlike :func:`with_feedback`, whose x̄ re-integrates the
+    actuator does. Its best response (:class:`offline.certify.BestResponse` on the tracking
+    nodes) is the plan's worst case under the controller a library plays; unlike :func:`with_feedback`, whose x̄ re-integrates the
     nominal model under v, the reference cannot drift from the plan where the model
     differs from the plan's own (rigid against compliant contact). Single-model problems."""
     if isinstance(problem, (FeedbackProblem, TrackingProblem)):

@@ -40,7 +40,7 @@ import casadi as ca
 import numpy as np
 
 from offline.dynamics import RigidBodyDynamics
-from offline.gain import lti_gain
+from offline.gain import lti_gain, psd_sqrt
 from offline.models.contact import ContactModel, ContactPoint, StanceSupport, contact_model
 from offline.models.multi_model import multi_model
 from offline.models.robot import RobotModel
@@ -389,18 +389,25 @@ def tangent_projection() -> np.ndarray:
     return np.linalg.solve(Nb.T @ M @ Nb, Nb.T @ M)
 
 
+def _tangent_weight(Q) -> np.ndarray:
+    """The state weights ``Q`` (30, diagonal, on x − x_stand) in the tangent coordinates z."""
+    from scipy.linalg import block_diag
+
+    Nb = double_support_linearisation()[2]
+    Q = np.asarray(Q, float)
+    return block_diag(Nb.T @ np.diag(Q[:N]) @ Nb, Nb.T @ np.diag(Q[N:]) @ Nb)
+
+
 def stand_lqr(Q, R) -> tuple[np.ndarray, np.ndarray]:
     """(K, S) of the double-support LQR u = u_eq − K z on the tangent coordinates z of
     :func:`double_support_linearisation`: S the stabilising solution of the continuous
     Riccati equation with the state weights ``Q`` (30, diagonal, on x − x_stand) taken to z
     and the torque weights ``R`` (15, diagonal), K = R⁻¹BᵀS."""
-    from scipy.linalg import block_diag, solve_continuous_are
+    from scipy.linalg import solve_continuous_are
 
-    A, B, Nb, _ = double_support_linearisation()
-    Q = np.asarray(Q, float)
+    A, B, _, _ = double_support_linearisation()
     R = np.diag(np.asarray(R, float))
-    Qz = block_diag(Nb.T @ np.diag(Q[:N]) @ Nb, Nb.T @ np.diag(Q[N:]) @ Nb)
-    S = solve_continuous_are(A, B, Qz, R)
+    S = solve_continuous_are(A, B, _tangent_weight(Q), R)
     return np.linalg.solve(R, B.T @ S), S
 
 
@@ -425,14 +432,9 @@ def push_gain(horizon: float, Q, R, r_scale: float | None = None, steps: int = 2
 
     The game's inner max_w ½∫(… − γ²‖w‖²) is concave near the stand, its push inside the
     bound, for γ above this gain; below it the adversary pushes out to the bound."""
-    from scipy.linalg import block_diag
-
-    A, B, Nb, _ = double_support_linearisation()
-    q0 = stand_state()[:N]
-    Bw = B @ PinAtlas().push_jacobian(q0)[:2].T
-    Q = np.asarray(Q, float)
-    Qz = block_diag(Nb.T @ np.diag(Q[:N]) @ Nb, Nb.T @ np.diag(Q[N:]) @ Nb)
-    C = np.linalg.cholesky(Qz).T
+    A, B, _, _ = double_support_linearisation()
+    Bw = B @ PinAtlas().push_jacobian(stand_state()[:N])[:2].T
+    C = psd_sqrt(_tangent_weight(Q))
     if r_scale is not None:
         if not r_scale > 0:
             raise SpecError(f"r_scale: must be > 0, got {r_scale}")

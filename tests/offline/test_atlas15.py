@@ -184,6 +184,12 @@ def test_the_stand_torques_and_load_hold_the_stand_in_the_symbolic_dynamics():
         atlas15.SYSTEM.problem("single", options={"stand_torque": 1.0})
 
 
+def _tangent_q(Q, Nb):
+    """The 30 diagonal state weights on the 9 + 9 tangent coordinates (q, q̇)."""
+    z = np.zeros((9, 9))
+    return np.block([[Nb.T @ np.diag(Q[:15]) @ Nb, z], [z, Nb.T @ np.diag(Q[15:]) @ Nb]])
+
+
 def test_stand_lqr_stabilises_the_stand_and_its_value_is_the_terminal_weight():
     spec = atlas15.default_spec("contact")
     Q, R = np.asarray(spec.Q), np.asarray(spec.R)
@@ -191,7 +197,7 @@ def test_stand_lqr_stabilises_the_stand_and_its_value_is_the_terminal_weight():
     K, S = atlas15.stand_lqr(Q, R)
     assert np.linalg.eigvals(A).real.max() > 0  # the held stand falls without feedback
     assert np.linalg.eigvals(A - B @ K).real.max() < 0
-    Qz = np.block([[Nb.T @ np.diag(Q[:15]) @ Nb, np.zeros((9, 9))], [np.zeros((9, 9)), Nb.T @ np.diag(Q[15:]) @ Nb]])
+    Qz = _tangent_q(Q, Nb)
     res = A.T @ S + S @ A - S @ B @ np.linalg.solve(np.diag(R), B.T @ S) + Qz  # the Riccati equation
     assert np.abs(res).max() < 1e-6 * np.abs(Qz).max()
     T = np.kron(np.eye(2), atlas15.tangent_projection())
@@ -209,7 +215,7 @@ def test_push_gain_bounds_a_simulated_push():
     Q, R = np.asarray(spec.Q), np.asarray(spec.R)
     A, B, Nb, _ = atlas15.double_support_linearisation()
     Bw = B @ atlas15.PinAtlas().push_jacobian(atlas15.stand_state()[:15])[:2].T
-    Qz = np.block([[Nb.T @ np.diag(Q[:15]) @ Nb, np.zeros((9, 9))], [np.zeros((9, 9)), Nb.T @ np.diag(Q[15:]) @ Nb]])
+    Qz = _tangent_q(Q, Nb)
 
     def ratio(T, K):
         def f(t, s):
