@@ -33,7 +33,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from scipy.linalg import block_diag, expm
+from scipy.linalg import expm
 
 from offline.systems import atlas15
 
@@ -63,10 +63,8 @@ def check(T: float, gamma: float, wbar: float, r_scale: float, substeps: int, ma
     if not sol.success:
         return {"T": T, "gamma": gamma, "wbar": wbar, "status": f"nominal plan: {sol.status}"}
     Q, R = np.asarray(pr.spec.Q), np.asarray(pr.spec.R)
-    Kz = atlas15.stand_lqr(Q, r_scale * R)[0]
-    Tq = atlas15.tangent_projection()
     plant = compliant_problem(pr)
-    tp = with_tracking(plant, -Kz @ block_diag(Tq, Tq))
+    tp = with_tracking(plant, atlas15.stand_gain(Q, r_scale * R))
     held = BestResponse(plant, intervals=150, substeps=substeps, method="single-shooting", cold_starts="theta_ub",
                         max_iter=max_iter, graph="mx")
     br = BestResponse(tp, intervals=150, substeps=substeps, method="single-shooting", cold_starts="theta_ub",

@@ -40,6 +40,37 @@ def worst(conds: list[dict]) -> dict:
     return {k: (min(c[k] for c in conds) if k.startswith("min") else max(c[k] for c in conds)) for k in keys}
 
 
+def closed_loop(pr, r_scale: float):
+    """``pr`` itself (``r_scale`` 0) or its feedforward under the stand's LQR with R × r_scale."""
+    if not r_scale:
+        return pr
+    from offline.models.state_feedback import with_state_feedback
+
+    K = atlas15.stand_gain(np.asarray(pr.spec.Q), r_scale * np.asarray(pr.spec.R))
+    return with_state_feedback(pr, K, atlas15.stand_state())
+
+
+def atlas15_kinematics():
+    from clients.sim.atlas_strategies import Kinematics
+
+    return Kinematics()
+
+
+def worst_case_motion(pr, sol, kin) -> dict:
+    """The strategy figures (clients.sim.atlas_strategies.metrics) of the plan's motion under
+    its worst case (the solution's states: the compliant plant under the best response's
+    push and θ), the worst push at the nodes and the played torques against the efforts."""
+    from clients.sim.atlas_strategies import metrics
+
+    m = metrics(sol, kin)
+    u = pr.played(sol.x[0], sol.u) if hasattr(pr, "played") else sol.u
+    wb = pr.bounds("w")[1][0]
+    return {**{k: v for k, v in m.items() if k not in ("com_x", "pitch", "t")},
+            "mean_push_x_N": float(sol.w[:, 0].mean()), "share_at_bound": float(np.mean(sol.w[:, 0] > 0.99 * wb)),
+            "theta_kg": float(sol.theta.mean()), "max_torque_ratio": float(np.max(np.abs(u) / atlas15.efforts())),
+            "t": sol.t.tolist(), "x": sol.x[0].tolist(), "w": sol.w.tolist()}
+
+
 def ipopt_extra(pairs: list[str]) -> dict:
     out = {}
     for pair in pairs:
@@ -95,6 +126,12 @@ def main() -> None:
                     help="what the best response is compared with to stop (exchange's contact_gap)")
     ap.add_argument("--epigraph-warm-start", action="store_true",
                     help="later rounds' epigraph NLPs start from the previous round's multipliers")
+    ap.add_argument("--stand-feedback", type=float, default=0.0, metavar="R_SCALE",
+                    help="plan the feedforward v under u = v + K(x − x_stand), K the stand's LQR with R × R_SCALE "
+                         "(offline.models.state_feedback); 0: the open-loop game")
+    ap.add_argument("--one-sided", action="store_true",
+                    help="forward pushes only: w_x in [0, w̄] (default [−w̄, w̄]); sideways ±w̄/4 either way")
+    ap.add_argument("--nominal-max-iter", type=int, default=500, help="IPOPT cap of the --warm-nominal solve")
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results" / "atlas15_robust.json")
     args = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
@@ -105,10 +142,12 @@ def main() -> None:
     if args.gamma is not None:
         opts["gamma"] = args.gamma
     rows, prev, nominal = [], None, None
+    kin = atlas15_kinematics() if args.stand_feedback else None
     if args.warm_nominal:
-        pr = atlas15.SYSTEM.problem("contact", horizon=args.horizon, nodes=args.nodes, intervals=args.intervals, **opts)
+        pr = closed_loop(atlas15.SYSTEM.problem("contact", horizon=args.horizon, nodes=args.nodes,
+                                                intervals=args.intervals, **opts), args.stand_feedback)
         t0, c0 = time.perf_counter(), time.process_time()
-        built = make_solver("nominal", certify=False, max_iter=500).build(pr)
+        built = make_solver("nominal", certify=False, max_iter=args.nominal_max_iter).build(pr)
         b_s, b_cpu = time.perf_counter() - t0, time.process_time() - c0
         t1, c1 = time.perf_counter(), time.process_time()
         prev = built.solve(x0)
@@ -121,8 +160,9 @@ def main() -> None:
     print(f"{'w̄ N':>6} {'build s':>8} {'solve s':>8} {'epi s':>7} {'br s':>7} {'rounds':>6} {'gap':>9} {'status':>14} "
           f"{'min gap m':>10} {'max φλ':>9} {'RSS GB':>6}")
     for wb in args.bounds:
-        pr = atlas15.SYSTEM.problem("contact", horizon=args.horizon, nodes=args.nodes, intervals=args.intervals,
-                                    w_lb=[-wb, -wb / 4], w_ub=[wb, wb / 4], **opts)
+        pr = closed_loop(atlas15.SYSTEM.problem("contact", horizon=args.horizon, nodes=args.nodes,
+                                                intervals=args.intervals, w_lb=[0.0 if args.one_sided else -wb, -wb / 4],
+                                                w_ub=[wb, wb / 4], **opts), args.stand_feedback)
         t0, c0 = time.perf_counter(), time.process_time()
         built = make_solver("exchange", intervals=args.fine, substeps=args.substeps,
                             scenario_intervals=args.scenario_intervals,
@@ -145,11 +185,19 @@ def main() -> None:
              "rounds": sol.extras.get("rounds"), "timing": tm, "conditions": c,
              "warm": warm is not None, "iterations": sol.iterations,
              "peak_rss_GB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6}
+        if kin is not None and sol.success:
+            r["worst_case"] = worst_case_motion(pr, sol, kin)
         rows.append(r)
         print(f"{wb:6g} {build_s:8.1f} {solve_s:8.1f} {tm.get('epigraph_s', np.nan):7.1f} "
               f"{tm.get('best_response_s', np.nan):7.1f} {r['rounds'] or 0:6d} {sol.gap:9.2e} {sol.status:>14} "
               f"{c.get('min_gap', np.nan):10.1e} {c.get('max_gap_force', np.nan):9.2e} {r['peak_rss_GB']:6.2f}",
               flush=True)
+        if "worst_case" in r:
+            m = r["worst_case"]
+            print(f"  worst case: push mean {m['mean_push_x_N']:.3g} N ({m['share_at_bound']:.0%} at the bound), "
+                  f"θ {m['theta_kg']:.3g} kg; CoM {m['com_shift_m']:.4f} m, torso {m['torso_pitch_rad']:.3f} rad, "
+                  f"hip bend {m['hip_bend_rad']:.3f} rad, step {m['step_length_m']:.3f} m, lift {m['foot_lift_m']:.4f} m: "
+                  f"{m['strategy']}; played |u|/effort ≤ {m['max_torque_ratio']:.2f}", flush=True)
         if sol.success:
             prev = sol
     out = args.out

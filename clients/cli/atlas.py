@@ -8,14 +8,14 @@ from typing import Annotated
 import typer
 
 
-def _impulses(text: str) -> tuple[float, ...]:
+def _impulses(text: str, hint: str = "--impulses") -> tuple[float, ...]:
     try:
         vals = tuple(float(v) for v in text.split(","))
     except ValueError:
         raise typer.BadParameter(f"expected comma-separated numbers like 10,25,40, got {text!r}",
-                                 param_hint="--impulses") from None
+                                 param_hint=hint) from None
     if not vals or any(v < 0 for v in vals):
-        raise typer.BadParameter(f"impulses must be ≥ 0 N·s, got {text!r}", param_hint="--impulses")
+        raise typer.BadParameter(f"values must be ≥ 0, got {text!r}", param_hint=hint)
     return vals
 
 
@@ -56,13 +56,42 @@ def atlas_strategies(
                                               "guess (swing foot lifted and placed this far ahead); 0: none.")] = 0.0,
     hold_swing: Annotated[bool, typer.Option(help="With --step-guess: hold the swing foot's forces at 0 inside the "
                                              "guess's swing window (a fixed contact sequence).")] = False,
+    robust_bounds: Annotated[str, typer.Option(help="Push bounds w̄, N (e.g. 25,50,100): the robust sweep instead, "
+                                               "one exchange solve per bound from the quiet stand, the push forward "
+                                               "over the whole horizon, the plan under the stand's LQR; labels from "
+                                               "the worst-case motion. --impulses, --torque-weight, --joint-weights, "
+                                               "--step-guess and --hold-swing do not apply.")] = "",
+    gamma: Annotated[float, typer.Option(min=1e-6, help="With --robust-bounds: the game's γ (below the push gain "
+                                         "under the LQR, so that the bound binds).")] = 0.005,
+    rounds: Annotated[int, typer.Option(min=1, max=20, help="With --robust-bounds: exchange round cap.")] = 4,
 ) -> None:
-    """Sweep the push size on the nominal contact solver (push = an initial impulse; the
-    robust sweep with w bounded is the documented next step) and write per push a keyframe
-    PNG and a GIF, a CoM/torso plot and a table beside the thesis's numbers."""
+    """Sweep the push size and write per push a keyframe PNG and a GIF, a CoM/torso plot
+    and a table beside the thesis's numbers. By default on the nominal contact solver, the
+    push an initial impulse; with --robust-bounds the robust sweep of the push bound."""
     from tqdm import tqdm
 
     from clients.sim.atlas_strategies import SweepSettings, sweep, table
+
+    if robust_bounds:
+        from clients.sim.atlas_robust_sweep import RobustSweepSettings, robust_sweep
+        from clients.sim.atlas_robust_sweep import table as robust_table
+
+        wbars = _impulses(robust_bounds, "--robust-bounds")
+        if min(wbars) <= 0:
+            raise typer.BadParameter(f"push bounds must be > 0 N, got {robust_bounds!r}", param_hint="--robust-bounds")
+        rs = RobustSweepSettings(bounds=wbars, gamma=gamma, horizon=horizon,
+                                 nodes=nodes, intervals=intervals, max_rounds=rounds, max_iter=max_iter)
+        import logging
+
+        # the exchange's per-round line (τ, best response, gap) is the progress within a bound
+        logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
+        logging.getLogger("offline.solvers.exchange").setLevel(logging.INFO)
+        typer.echo("one exchange solve per bound (tens of minutes each; reruns resume) …")
+        rows = robust_sweep(out, rs, progress=lambda xs: tqdm(xs, desc="bounds", unit="bound"))
+        text = robust_table(rows)
+        (out / "table.md").write_text(text + "\n")
+        typer.echo(text)
+        return
 
     settings = SweepSettings(impulses=_impulses(impulses), horizon=horizon, nodes=nodes, intervals=intervals,
                              max_iter=max_iter, cold_check=cold_check, torque_weight=torque_weight,

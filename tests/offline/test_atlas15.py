@@ -204,6 +204,20 @@ def test_stand_lqr_stabilises_the_stand_and_its_value_is_the_terminal_weight():
     assert np.allclose(atlas15.terminal_weight(Q, R, 0.1), 0.1 * T.T @ S @ T, rtol=1e-10, atol=1e-12)
 
 
+def test_stand_gain_is_the_lqr_on_the_full_state():
+    """On a perturbation in the swing sole's tangent space, x − x_stand = (N z, N ż), the
+    full-state gain plays the tangent LQR's −K_z (z, ż)."""
+    spec = atlas15.default_spec("contact")
+    Q, R = np.asarray(spec.Q), np.asarray(spec.R)
+    _, _, Nb, _ = atlas15.double_support_linearisation()
+    Kz = atlas15.stand_lqr(Q, R)[0]
+    K = atlas15.stand_gain(Q, R)
+    assert K.shape == (15, 30)
+    z = np.random.default_rng(1).normal(size=18)
+    dx = np.concatenate([Nb @ z[:9], Nb @ z[9:]])
+    np.testing.assert_allclose(K @ dx, -Kz @ z, rtol=1e-9, atol=1e-9 * np.abs(Kz @ z).max())
+
+
 def test_push_gain_bounds_a_simulated_push():
     """push_gain is the largest ratio over pushes: a constant forward push through the same
     linearisation (Radau, with the cost's own output) reaches at most the gain, and under the
