@@ -8,14 +8,14 @@ from typing import Annotated
 import typer
 
 
-def _impulses(text: str, hint: str = "--impulses") -> tuple[float, ...]:
+def _impulses(text: str, hint: str = "--impulses", unit: str = "N·s") -> tuple[float, ...]:
     try:
         vals = tuple(float(v) for v in text.split(","))
     except ValueError:
         raise typer.BadParameter(f"expected comma-separated numbers like 10,25,40, got {text!r}",
                                  param_hint=hint) from None
     if not vals or any(v < 0 for v in vals):
-        raise typer.BadParameter(f"values must be ≥ 0, got {text!r}", param_hint=hint)
+        raise typer.BadParameter(f"values must be ≥ 0 {unit}, got {text!r}", param_hint=hint)
     return vals
 
 
@@ -76,7 +76,7 @@ def atlas_strategies(
         from clients.sim.atlas_robust_sweep import RobustSweepSettings, robust_sweep
         from clients.sim.atlas_robust_sweep import table as robust_table
 
-        wbars = _impulses(robust_bounds, "--robust-bounds")
+        wbars = _impulses(robust_bounds, "--robust-bounds", "N")
         if min(wbars) <= 0:
             raise typer.BadParameter(f"push bounds must be > 0 N, got {robust_bounds!r}", param_hint="--robust-bounds")
         rs = RobustSweepSettings(bounds=wbars, gamma=gamma, horizon=horizon,

@@ -33,8 +33,11 @@ class RobustSweepSettings:
     nodes: int = 6
     intervals: int = 5
     r_scale: float = 100.0  # the LQR's torque weight, × the problem's R
-    scenario_intervals: int = 50
-    fine: int = 400
+    #: pieces of the epigraph's scenario grid; 0: one per 10 ms (RK4 under the LQR stays stable)
+    scenario_intervals: int = 0
+    #: pieces of the best response's fine grid, 20 RK4 steps each; 0: eight per scenario piece
+    #: (62.5 µs steps on the 0.5 s horizon, inside RK4's limit on the loaded compliant sole), at least 150
+    fine: int = 0
     substeps: int = 20
     max_rounds: int = 4
     max_iter: int = 300
@@ -53,11 +56,18 @@ def robust_problem(settings: RobustSweepSettings, wbar: float):
     return with_state_feedback(pr, K, atlas15.stand_state())
 
 
+def grids(settings: RobustSweepSettings) -> tuple[int, int]:
+    """(scenario pieces, fine pieces) of the exchange (see :class:`RobustSweepSettings`)."""
+    scen = settings.scenario_intervals or max(1, round(settings.horizon / 0.01))
+    return scen, settings.fine or scen * max(8, -(-150 // scen))  # the exchange takes ≥ 150
+
+
 def exchange(settings: RobustSweepSettings):
     from offline.solvers import make_solver
 
-    return make_solver("exchange", intervals=settings.fine, substeps=settings.substeps,
-                       scenario_intervals=settings.scenario_intervals, scenario_substeps=1,
+    scen, fine = grids(settings)
+    return make_solver("exchange", intervals=fine, substeps=settings.substeps,
+                       scenario_intervals=scen, scenario_substeps=1,
                        max_rounds=settings.max_rounds, gap_tol=1e-2, graph="mx", certify_starts=0,
                        certify_cold_starts="nominal,theta_ub", certify_extra_starts=1, hessian="pieces",
                        control_bounds="bernstein", best_response="single-shooting", contact_gap="plant",

@@ -32,6 +32,15 @@ def test_the_default_gamma_lies_below_the_push_gain_under_the_sweeps_lqr(problem
     np.testing.assert_allclose(problem.x_op, atlas15.stand_state())
 
 
+def test_grids_follow_the_horizon():
+    """10 ms scenario pieces, eight fine pieces each (at least the exchange's 150), each
+    fine piece 20 RK4 steps: 62.5 µs on 0.5 s."""
+    assert RS.grids(RS.RobustSweepSettings()) == (50, 400)
+    assert RS.grids(RS.RobustSweepSettings(horizon=1.0)) == (100, 800)
+    assert RS.grids(RS.RobustSweepSettings(horizon=0.05)) == (5, 150)
+    assert RS.grids(RS.RobustSweepSettings(scenario_intervals=25, fine=300)) == (25, 300)
+
+
 def test_worst_push_reads_the_share_at_the_bound_and_the_impulse(problem):
     sol = _motion(_dq(back_bky=0.1), n=5, T=0.5)
     sol.w[:, 0] = [80.0, 80.0, 80.0, 40.0, 0.0]
