@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from clients.sim.atlas_strategies import (LABEL_THRESHOLDS, THESIS, Kinematics, _load, _save, animation_gif,
-                                          curves_png, keyframes_png, metrics)
+                                          curves_png, keyframes_png, metrics, motion_cells, thesis_cell)
 
 
 @dataclass
@@ -138,14 +138,10 @@ def table(rows: list[dict]) -> str:
              "thesis CoM shift / pitch |", "|" + "---|" * 18]
     for r in rows:
         m, p = r.get("metrics", {}), r.get("push", {})
-        th = THESIS.get(m.get("strategy", ""), {})
         lines.append(
             f"| {r['w_bound_N']:g} | {r.get('status', '—')} | {r.get('rounds') or 0} | {r.get('cpu_s', np.nan):.0f} | "
             f"{r.get('tau', np.nan):.5g} | {r.get('worst_case_cost', np.nan):.5g} | {r.get('plant_gap') or np.nan:.1e} | "
             f"{p.get('mean_push_x_N', np.nan):.3g} ({p.get('share_at_bound', np.nan):.0%}) | "
-            f"{p.get('impulse_x_Ns', np.nan):.3g} | {p.get('theta_kg', np.nan):.3g} | "
-            f"{m.get('com_shift_m', np.nan):.3f} | {m.get('torso_pitch_rad', np.nan):.3f} | "
-            f"{m.get('hip_bend_rad', np.nan):.3f} | {m.get('step_length_m', np.nan):.3f} | "
-            f"{m.get('foot_lift_m', np.nan):.4f} | {r.get('max_torque_ratio', np.nan):.2f} | {m.get('strategy', '—')} | "
-            + (f"{th['com_shift_m']:.2f} / {th['torso_pitch_rad']:.1f} |" if th else "— |"))
+            f"{p.get('impulse_x_Ns', np.nan):.3g} | {p.get('theta_kg', np.nan):.3g} | {motion_cells(m)} | "
+            f"{r.get('max_torque_ratio', np.nan):.2f} | {m.get('strategy', '—')} | {thesis_cell(m)} |")
     return "\n".join(lines)

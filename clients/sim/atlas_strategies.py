@@ -374,14 +374,23 @@ def table(rows: list[dict]) -> str:
              "|" + "---|" * 16]
     for r in rows:
         m, c = r.get("metrics", {}), r.get("contact", {})
-        th = THESIS.get(m.get("strategy", ""), {})
         lines.append(
             f"| {r['impulse_Ns']:g} | {r.get('warm_start') or 'cold'} | "
             f"{r['com_velocity_mps']:.3f} → {m.get('com_velocity_end_mps', np.nan):.3f} | "
             f"{r['status']} | {r['ipopt_s']:.1f} | {r['iterations']} | {r['cost']:.4g} | "
-            f"{m.get('com_shift_m', np.nan):.3f} | {m.get('torso_pitch_rad', np.nan):.3f} | "
-            f"{m.get('hip_bend_rad', np.nan):.3f} | "
-            f"{m.get('step_length_m', np.nan):.3f} | {m.get('foot_lift_m', np.nan):.3f} | "
+            f"{motion_cells(m)} | "
             f"{c.get('min_gap', np.nan):.1e} | {c.get('max_gap_force', np.nan):.1e} | {m.get('strategy', '—')} | "
-            + (f"{th['com_shift_m']:.2f} / {th['torso_pitch_rad']:.1f} |" if th else "— |"))
+            f"{thesis_cell(m)} |")
     return "\n".join(lines)
+
+
+def motion_cells(m: dict) -> str:
+    """CoM shift, torso pitch, hip bend, step and lift of :func:`metrics` as table cells."""
+    return " | ".join(f"{m.get(k, np.nan):.3f}" for k in ("com_shift_m", "torso_pitch_rad", "hip_bend_rad",
+                                                          "step_length_m", "foot_lift_m"))
+
+
+def thesis_cell(m: dict) -> str:
+    """The thesis's CoM shift / torso pitch of the strategy :func:`metrics` labelled."""
+    th = THESIS.get(m.get("strategy", ""), {})
+    return f"{th['com_shift_m']:.2f} / {th['torso_pitch_rad']:.1f}" if th else "—"
