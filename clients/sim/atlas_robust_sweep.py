@@ -9,7 +9,8 @@ so the worst push goes out to the bound and the bound shapes the plan. What is l
 the motion under the worst case the exchange ends with (the solution's states: the compliant
 plant under the best response's push and torso mass), by the labels of
 :mod:`clients.sim.atlas_strategies`. Each bound after the first starts from the previous
-bound's plan; a solved bound's file in ``out/solutions`` is reused.
+bound's plan; a solved bound's file in ``out/solutions`` is reused, and a bound stopped
+between rounds resumes from its checkpoint there.
 """
 
 from __future__ import annotations
@@ -104,7 +105,8 @@ def robust_sweep(out: Path, settings: RobustSweepSettings, progress=None) -> lis
         else:
             row = {"w_bound_N": wb, "warm_start": "neighbouring bound" if prev is not None else "nominal solve"}
             t0, c0 = time.perf_counter(), time.process_time()
-            sol = solver.build(pr).solve(x0, warm_start=prev)
+            # the state after each round: a stopped bound resumes at its next round
+            sol = solver.build(pr).solve(x0, warm_start=prev, checkpoint=out / "solutions" / f"W{wb:g}.rounds.npz")
             row.update({"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0, "status": sol.status,
                         "message": sol.message, "rounds": sol.extras.get("rounds"), "tau": sol.cost,
                         "worst_case_cost": sol.worst_case_cost,

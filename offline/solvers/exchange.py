@@ -66,6 +66,7 @@ from __future__ import annotations
 
 import logging
 import time
+from pathlib import Path
 from typing import ClassVar, Literal
 
 import casadi as ca
@@ -82,6 +83,7 @@ from offline.problem import RobustProblem
 from offline.simulate import simulate
 from offline.solution import Solution, relative_gap
 from offline.solvers.base import Layout, ipopt_options, run_ipopt, succeeded
+from offline.solvers import exchange_checkpoint
 from offline.solvers.protocol import SolverSpec
 
 log = logging.getLogger(__name__)
@@ -637,9 +639,15 @@ class ExchangeSolver:
         return sol if sol.success else None
 
     # -- solve --------------------------------------------------------------------------------
-    def solve(self, x0, warm_start: Solution | None = None, sensitivity: bool = False) -> Solution:
+    def solve(self, x0, warm_start: Solution | None = None, sensitivity: bool = False,
+              checkpoint: str | Path | None = None) -> Solution:
+        """The exchange from x0 (module docstring). ``checkpoint``: a file the state after
+        each unfinished round is written to and a solve of the same problem, settings and x0
+        resumes from (:mod:`offline.solvers.exchange_checkpoint`); the round cap counts the
+        resumed rounds."""
         pr = self.problem
         x0 = pr.check_x0(x0)
+        digest = None if checkpoint is None else exchange_checkpoint.key(pr, self.spec, x0)
         t_start = time.perf_counter()
         self._timing = dict.fromkeys(("build_s", "epigraph_s", "epigraph_cpu_s", "epigraph_ipopt_s", "epigraph_fun_s",
                                       "best_response_s", "best_response_cpu_s", "epigraph_iterations",
@@ -656,11 +664,16 @@ class ExchangeSolver:
         else:
             U = np.zeros((pr.nu, len(self.t)))
         tau = 0.0
-        iters, rounds = 0, 0
+        iters, rounds, done = 0, 0, 0
         status, message, best = "failed", "", None
         res = args = built = prev = None
+        resumed = None if digest is None else exchange_checkpoint.load(checkpoint, digest)
+        if resumed is not None:
+            done, iters, U, tau = resumed["rounds"], resumed["iterations"], resumed["U"], resumed["tau"]
+            scenarios, found = resumed["scenarios"], resumed["found"]
+            log.info("resuming after round %d from %s (%d scenarios)", done, checkpoint, len(scenarios))
         why = None if self.contact is None else self._stiffness_check(x0, U, scenarios[-1])
-        for rounds in range(1, self.spec.max_rounds + 1):
+        for rounds in range(done + 1, self.spec.max_rounds + 1):
             if why is not None:
                 message, rounds = why, 0
                 break
@@ -710,7 +723,13 @@ class ExchangeSolver:
             found.append(best.scenario)
             scenarios.append(self._project(best.scenario))
             status, message = "not_certified", f"round cap {self.spec.max_rounds} reached (gap {gap:.2e})"
+            if digest is not None:
+                exchange_checkpoint.save(checkpoint, digest, rounds, iters, U, tau, scenarios, found)
         elapsed = time.perf_counter() - t_start
+        if best is None and resumed is not None and not message:
+            message = f"round cap {self.spec.max_rounds} reached: the checkpoint is after round {done}"
+        if digest is not None and best is not None and status != "failed" and not message.startswith("round cap"):
+            Path(checkpoint).unlink(missing_ok=True)  # converged: nothing left to resume
         if status == "failed" or best is None:
             n = len(self.t)
             return Solution(

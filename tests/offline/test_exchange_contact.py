@@ -336,3 +336,24 @@ def test_single_shooting_best_response_ends_the_exchange_alike(solved):
     assert sol.cost == pytest.approx(ref.cost, rel=1e-6)
     assert sol.worst_case_cost == pytest.approx(ref.worst_case_cost, rel=0.1 * 1e-2)
     assert sol.gap == pytest.approx(ref.gap, abs=0.1 * 1e-2)
+
+
+def test_a_solve_stopped_at_a_round_resumes_from_its_checkpoint(tmp_path):
+    """Two rounds in one solve, and one round then one more from the checkpoint, give the
+    same rounds; a checkpoint of another start is ignored."""
+    pr = box_problem()
+    kw = dict(gap_tol=1e-3, contact_gap="bound", scenario_intervals=10, certify_starts=0,
+              certify_cold_starts="nominal,theta_ub", certify_extra_starts=0)
+    whole = make_solver("exchange", max_rounds=2, **kw).build(pr).solve(np.zeros(6))
+    ck = tmp_path / "box.npz"
+    first = make_solver("exchange", max_rounds=1, **kw).build(pr).solve(np.zeros(6), checkpoint=ck)
+    assert first.message.startswith("round cap 1 reached") and ck.exists()
+    rest = make_solver("exchange", max_rounds=2, **kw).build(pr).solve(np.zeros(6), checkpoint=ck)
+    assert rest.extras["rounds"] == 2 and len(rest.extras["timing"]["rounds"]) == 1
+    for a, b in zip(whole.extras["timing"]["rounds"][1:], rest.extras["timing"]["rounds"], strict=True):
+        assert b["tau"] == pytest.approx(a["tau"], rel=1e-5)
+        assert b["best_response"] == pytest.approx(a["best_response"], rel=1e-5)
+    other = make_solver("exchange", max_rounds=1, **kw).build(pr).solve(np.array([0.02, 0, 0, 0, 0, 0]),
+                                                                       checkpoint=ck)
+    assert other.status != "failed", other.message
+    assert len(other.extras["timing"]["rounds"]) == 1 and other.extras["rounds"] == 1  # began at round 1
