@@ -59,15 +59,15 @@ def atlas15_kinematics():
 def worst_case_motion(pr, sol, kin) -> dict:
     """The strategy figures (clients.sim.atlas_strategies.metrics) of the plan's motion under
     its worst case (the solution's states: the compliant plant under the best response's
-    push and θ), the worst push at the nodes and the played torques against the efforts."""
+    push and θ), the worst push (clients.sim.atlas_robust_sweep.worst_push) and the played
+    torques against the efforts."""
+    from clients.sim.atlas_robust_sweep import worst_push
     from clients.sim.atlas_strategies import metrics
 
     m = metrics(sol, kin)
     u = pr.played(sol.x[0], sol.u) if hasattr(pr, "played") else sol.u
-    wb = pr.bounds("w")[1][0]
-    return {**{k: v for k, v in m.items() if k not in ("com_x", "pitch", "t")},
-            "mean_push_x_N": float(sol.w[:, 0].mean()), "share_at_bound": float(np.mean(sol.w[:, 0] > 0.99 * wb)),
-            "theta_kg": float(sol.theta.mean()), "max_torque_ratio": float(np.max(np.abs(u) / atlas15.efforts())),
+    return {**{k: v for k, v in m.items() if k not in ("com_x", "pitch", "t")}, **worst_push(pr, sol),
+            "max_torque_ratio": float(np.max(np.abs(u) / atlas15.efforts())),
             "t": sol.t.tolist(), "x": sol.x[0].tolist(), "w": sol.w.tolist()}
 
 

@@ -82,8 +82,8 @@ from library_db.trajectory import interpolate
 from offline.problem import RobustProblem
 from offline.simulate import simulate
 from offline.solution import Solution, relative_gap
-from offline.solvers.base import Layout, ipopt_options, run_ipopt, succeeded
 from offline.solvers import exchange_checkpoint
+from offline.solvers.base import Layout, ipopt_options, run_ipopt, succeeded
 from offline.solvers.protocol import SolverSpec
 
 log = logging.getLogger(__name__)
