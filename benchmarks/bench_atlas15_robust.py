@@ -50,24 +50,14 @@ def closed_loop(pr, r_scale: float):
     return with_state_feedback(pr, K, atlas15.stand_state())
 
 
-def atlas15_kinematics():
-    from clients.sim.atlas_strategies import Kinematics
-
-    return Kinematics()
-
-
 def worst_case_motion(pr, sol, kin) -> dict:
-    """The strategy figures (clients.sim.atlas_strategies.metrics) of the plan's motion under
-    its worst case (the solution's states: the compliant plant under the best response's
-    push and θ), the worst push (clients.sim.atlas_robust_sweep.worst_push) and the played
-    torques against the efforts."""
-    from clients.sim.atlas_robust_sweep import worst_push
-    from clients.sim.atlas_strategies import metrics
+    """The sweep's figures of a solved bound (clients.sim.atlas_robust_sweep.motion_figures),
+    flat, with the worst-case node states and push."""
+    from clients.sim.atlas_robust_sweep import motion_figures
 
-    m = metrics(sol, kin)
-    u = pr.played(sol.x[0], sol.u) if hasattr(pr, "played") else sol.u
-    return {**{k: v for k, v in m.items() if k not in ("com_x", "pitch", "t")}, **worst_push(pr, sol),
-            "max_torque_ratio": float(np.max(np.abs(u) / atlas15.efforts())),
+    f = motion_figures(pr, sol, kin)
+    m = {k: v for k, v in f["metrics"].items() if k not in ("com_x", "pitch", "t")}
+    return {**m, **f["push"], "max_torque_ratio": f["max_torque_ratio"],
             "t": sol.t.tolist(), "x": sol.x[0].tolist(), "w": sol.w.tolist()}
 
 
@@ -142,7 +132,12 @@ def main() -> None:
     if args.gamma is not None:
         opts["gamma"] = args.gamma
     rows, prev, nominal = [], None, None
-    kin = atlas15_kinematics() if args.stand_feedback else None
+    if args.stand_feedback:
+        from clients.sim.atlas_strategies import Kinematics
+
+        kin = Kinematics()
+    else:
+        kin = None
     if args.warm_nominal:
         pr = closed_loop(atlas15.SYSTEM.problem("contact", horizon=args.horizon, nodes=args.nodes,
                                                 intervals=args.intervals, **opts), args.stand_feedback)

@@ -83,6 +83,15 @@ def worst_push(pr, sol) -> dict:
             "impulse_x_Ns": float(np.trapezoid(wx, sol.t)), "theta_kg": float(sol.theta.mean())}
 
 
+def motion_figures(pr, sol, kin: Kinematics) -> dict:
+    """What a row reports of a solved bound: the worst-case motion's :func:`metrics`, the
+    worst push (:func:`worst_push`) and the played torques' largest share of the efforts."""
+    from offline.systems import atlas15
+
+    return {"metrics": metrics(sol, kin), "push": worst_push(pr, sol),
+            "max_torque_ratio": float(np.max(np.abs(pr.played(sol.x[0], sol.u)) / atlas15.efforts()))}
+
+
 def robust_sweep(out: Path, settings: RobustSweepSettings, progress=None) -> list[dict]:
     """Solve every bound, write the pictures and ``out/summary.json``; return the rows."""
     from offline.systems import atlas15
@@ -117,15 +126,12 @@ def robust_sweep(out: Path, settings: RobustSweepSettings, progress=None) -> lis
                 rows.append(row)
                 continue
             _save(f, sol)
-        if sol.status != "failed":
-            row["metrics"] = metrics(sol, kin)
-            row["push"] = worst_push(pr, sol)
-            row["max_torque_ratio"] = float(np.max(np.abs(pr.played(sol.x[0], sol.u)) / atlas15.efforts()))
-            name = f"W{wb:g}_{row['metrics']['strategy']}"
-            title = f"push bound {wb:g} N, worst case → {row['metrics']['strategy']}"
-            keyframes_png(sol, kin, out / f"{name}.png", title)
-            animation_gif(sol, kin, out / f"{name}.gif", title)
-            prev = sol
+        row.update(motion_figures(pr, sol, kin))
+        name = f"W{wb:g}_{row['metrics']['strategy']}"
+        title = f"push bound {wb:g} N, worst case → {row['metrics']['strategy']}"
+        keyframes_png(sol, kin, out / f"{name}.png", title)
+        animation_gif(sol, kin, out / f"{name}.gif", title)
+        prev = sol
         rows.append(row)
     curves_png([{**r, "impulse_Ns": r["w_bound_N"]} for r in rows], out / "com_and_torso.png")
     summary = {"settings": asdict(settings), "thesis": THESIS, "rows": rows, "label_thresholds": LABEL_THRESHOLDS}

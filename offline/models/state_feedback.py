@@ -43,7 +43,7 @@ class StateFeedbackProblem(RobustProblem):
         """u = v + K(x − x_op) (CasADi or numeric; numeric arrays may be stacked, time first)."""
         if isinstance(x, np.ndarray) and isinstance(v, np.ndarray):
             return v + (x - self.x_op) @ self.K.T
-        return v + ca.mtimes(ca.DM(self.K), x - ca.DM(self.x_op))
+        return _law(self.K, self.x_op, x, v)
 
     def stage_cost(self, model: Model, x, u, w):
         """The original stage cost of the played control."""

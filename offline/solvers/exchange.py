@@ -719,6 +719,8 @@ class ExchangeSolver:
                     status, message = "not_certified", self._contact_stop_message(gap, best.cost, tau, ref, rounds)
                 else:
                     status, message = "certified", f"certified in {rounds} rounds (gap {gap:.2e})"
+                if digest is not None:
+                    Path(checkpoint).unlink(missing_ok=True)  # converged: nothing left to resume
                 break
             found.append(best.scenario)
             scenarios.append(self._project(best.scenario))
@@ -728,8 +730,6 @@ class ExchangeSolver:
         elapsed = time.perf_counter() - t_start
         if best is None and resumed is not None and not message:
             message = f"round cap {self.spec.max_rounds} reached: the checkpoint is after round {done}"
-        if digest is not None and best is not None and status != "failed" and not message.startswith("round cap"):
-            Path(checkpoint).unlink(missing_ok=True)  # converged: nothing left to resume
         if status == "failed" or best is None:
             n = len(self.t)
             return Solution(

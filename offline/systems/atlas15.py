@@ -411,23 +411,26 @@ def stand_lqr(Q, R) -> tuple[np.ndarray, np.ndarray]:
     return np.linalg.solve(R, B.T @ S), S
 
 
-def stand_gain(Q, R) -> np.ndarray:
-    """K (15 × 30) of the stand's LQR (:func:`stand_lqr`) on the full state, in the sign of
-    u = u_eq + K(x − x_stand): −K_z (T ⊕ T) with T the projection :func:`tangent_projection`."""
+def _state_projection() -> np.ndarray:
+    """T ⊕ T (18 × 30): the full state's projection onto the tangent coordinates z, T of
+    :func:`tangent_projection` on both q − q_stand and q̇."""
     from scipy.linalg import block_diag
 
     Tq = tangent_projection()
-    return -stand_lqr(Q, R)[0] @ block_diag(Tq, Tq)
+    return block_diag(Tq, Tq)
+
+
+def stand_gain(Q, R) -> np.ndarray:
+    """K (15 × 30) of the stand's LQR (:func:`stand_lqr`) on the full state, in the sign of
+    u = u_eq + K(x − x_stand): −K_z (T ⊕ T) (:func:`_state_projection`)."""
+    return -stand_lqr(Q, R)[0] @ _state_projection()
 
 
 def terminal_weight(Q, R, scale: float = 1.0) -> np.ndarray:
     """P (30 × 30) = scale · Tᵀ S T, S of :func:`stand_lqr` (the stand's LQR value in the
     tangent coordinates) and T the projection onto them (:func:`tangent_projection`)."""
-    from scipy.linalg import block_diag
-
     S = stand_lqr(Q, R)[1]
-    Tq = tangent_projection()
-    T = block_diag(Tq, Tq)
+    T = _state_projection()
     P = scale * T.T @ S @ T
     return 0.5 * (P + P.T)
 
